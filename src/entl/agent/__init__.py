@@ -1,0 +1,1 @@
+"""agent stage (see DESIGN.md)."""

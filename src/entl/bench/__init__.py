@@ -1,0 +1,1 @@
+"""Benchmarks (``entl bench <name> --json``): speed and memory figures, printed as JSON."""

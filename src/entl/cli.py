@@ -1,0 +1,74 @@
+"""The ``entl`` command line: a thin layer over each stage's Python API.
+
+Each stage owns a ``cli`` module with ``add_parser(subparsers)``; the parser it adds sets
+``func(args) -> int``. Stage modules are imported lazily so ``entl --help`` stays fast and a
+stage's heavy imports (torch, MiniWorld) happen only when that stage runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+from entl.errors import EntlError
+
+# command name -> module that defines ``add_parser``
+COMMANDS = {
+    "collect": "entl.data.cli",
+    "data": "entl.data.cli",
+    "tokenizer": "entl.tokenizer.cli",
+    "model": "entl.model.cli",
+    "train": "entl.train.cli",
+    "eval": "entl.eval.cli",
+    "bench": "entl.bench.cli",
+    "report": "entl.report.cli",
+    "demo": "entl.report.cli",
+}
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: what was wrong and what is valid, no usage dump."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = Parser(prog="entl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    sub.required = True
+    seen = set()
+    for name, module_name in COMMANDS.items():
+        if module_name in seen:
+            continue
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:  # a stage not built yet must not break the others
+            if exc.name and exc.name.startswith(module_name):
+                continue
+            raise
+        seen.add(module_name)
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (EntlError, ValueError, FileNotFoundError, FileExistsError) as exc:
+        # Bad input reads as one line; ENTL_DEBUG=1 shows the traceback for bug reports.
+        if os.environ.get("ENTL_DEBUG"):
+            raise
+        print(f"entl {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

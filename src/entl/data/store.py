@@ -1,0 +1,212 @@
+"""Zarr v3 shard store: lossless (zstd) episodes concatenated with an ``episode_ends`` index.
+
+A shard holds whole episodes. Per frame ``t`` (arrays of length N = frames in the shard):
+
+* ``rgb``      (N, H, W, 3) uint8  the observation at t
+* ``action``   (N,) int8           the action taken after observing t (the last frame: Stop)
+* ``pose``     (N, 4) float32      x, y (m), heading θ (deg), camera pitch (deg), world frame
+* ``visible``  (N, C) bool         per category: in view, unoccluded, within 1.5 m
+* ``target``   (N,) int16          category the expert is heading for at t
+
+Per episode (length E): ``episode_ends`` (exclusive end index of each episode, int64),
+``scene_seed``, ``episode_seed`` (int64); the group's attributes carry the settings and
+each episode's target order.
+
+A shard is written into ``<name>.tmp`` and published by ``os.rename`` only when complete, so a
+reader never sees a partial shard; a crash leaves only a ``.tmp`` that the next run discards.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from entl.errors import EntlError
+
+FRAME_ARRAYS = ("rgb", "action", "pose", "visible", "target")
+EPISODE_ARRAYS = ("episode_ends", "scene_seed", "episode_seed")
+MANIFEST = "manifest.json"
+SETTINGS = "collection.json"
+RGB_CHUNK = 256  # frames per rgb chunk: ~3 MB raw at 64x64, a good zstd block and read unit
+
+
+def shard_name(index: int) -> str:
+    return f"shard-{index:05d}.zarr"
+
+
+@dataclass
+class EpisodeBuffer:
+    """Frames of finished episodes held in memory until the shard is written."""
+
+    frames: dict[str, list] = field(default_factory=lambda: {k: [] for k in FRAME_ARRAYS})
+    episode_ends: list[int] = field(default_factory=list)
+    scene_seed: list[int] = field(default_factory=list)
+    episode_seed: list[int] = field(default_factory=list)
+    target_orders: list[list[int]] = field(default_factory=list)
+
+    @property
+    def num_frames(self) -> int:
+        return self.episode_ends[-1] if self.episode_ends else 0
+
+    def add_episode(self, episode: dict, *, scene_seed: int, episode_seed: int, target_order) -> None:
+        n = len(episode["action"])
+        for k in FRAME_ARRAYS:
+            if len(episode[k]) != n:
+                raise ValueError(f"episode array {k!r} has {len(episode[k])} frames, expected {n}")
+            self.frames[k].append(np.asarray(episode[k]))
+        self.episode_ends.append(self.num_frames + n)
+        self.scene_seed.append(int(scene_seed))
+        self.episode_seed.append(int(episode_seed))
+        self.target_orders.append([int(t) for t in target_order])
+
+
+def _codec():
+    import zarr
+
+    return [zarr.codecs.ZstdCodec(level=3)]
+
+
+def _tree_checksum(path: Path) -> str:
+    """sha256 over every file of a store (relative path and bytes), in sorted order."""
+    h = hashlib.sha256()
+    for f in sorted(p for p in path.rglob("*") if p.is_file()):
+        h.update(str(f.relative_to(path)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def publish_shard(root: str | os.PathLike, index: int, buf: EpisodeBuffer, attrs: dict) -> dict:
+    """Write ``buf`` as shard ``index`` of ``root`` atomically; return its manifest entry."""
+    import zarr
+
+    root = Path(root)
+    final = root / shard_name(index)
+    tmp = root / (shard_name(index) + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    group = zarr.open_group(str(tmp), mode="w", zarr_format=3)
+    for k in FRAME_ARRAYS:
+        data = np.concatenate(buf.frames[k], axis=0)
+        chunks = (RGB_CHUNK,) + data.shape[1:] if k == "rgb" else (max(1, len(data)),) + data.shape[1:]
+        arr = group.create_array(k, shape=data.shape, dtype=data.dtype, chunks=chunks, compressors=_codec())
+        arr[...] = data
+    for k in EPISODE_ARRAYS:
+        data = np.asarray(getattr(buf, k), dtype=np.int64)
+        arr = group.create_array(k, shape=data.shape, dtype=data.dtype, chunks=data.shape, compressors=_codec())
+        arr[...] = data
+    group.attrs.update({**attrs, "target_orders": buf.target_orders})
+    entry = {
+        "name": final.name,
+        "frames": buf.num_frames,
+        "episodes": len(buf.episode_ends),
+        "min_episode_len": int(np.diff([0] + buf.episode_ends).min()),
+        "checksum": _tree_checksum(tmp),
+    }
+    (tmp / "entl-shard.json").write_text(json.dumps(entry))  # lets resume trust a published shard
+    if final.exists():
+        shutil.rmtree(final)
+    os.rename(tmp, final)
+    return entry
+
+
+def read_shard_entry(root: str | os.PathLike, index: int) -> dict | None:
+    """The manifest entry a published shard was written with, or None if it is not published."""
+    meta = Path(root) / shard_name(index) / "entl-shard.json"
+    if not meta.exists():
+        return None
+    return json.loads(meta.read_text())
+
+
+def read_shard(path: str | os.PathLike) -> dict:
+    """Open one shard: a dict of zarr arrays (read lazily) plus ``attrs``."""
+    import zarr
+
+    try:
+        group = zarr.open_group(str(path), mode="r", zarr_format=3)
+        out = {k: group[k] for k in FRAME_ARRAYS + EPISODE_ARRAYS}
+    except Exception as exc:  # zarr raises many types for damaged stores
+        raise EntlError(f"shard {path} is corrupt or truncated ({type(exc).__name__}: {exc}); "
+                        f"run `entl data verify {Path(path).parent}` and re-run the collection") from exc
+    out["attrs"] = dict(group.attrs)
+    return out
+
+
+class Dataset:
+    """Read access to a collected dataset directory.
+
+    Non-image arrays of every shard are loaded into memory at open (they are small);
+    ``rgb`` stays on disk and is read per episode or per frame range.
+
+    :param root: dataset directory written by ``entl collect``.
+    """
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+        manifest_path = self.root / MANIFEST
+        if not manifest_path.exists():
+            raise FileNotFoundError(f"{self.root} is not an ENTL dataset (no {MANIFEST}); "
+                                    f"create one with `entl collect --out {self.root}`")
+        self.manifest = json.loads(manifest_path.read_text())
+        self.settings = json.loads((self.root / SETTINGS).read_text())
+        self.shards = [read_shard(self.root / s["name"]) for s in self.manifest["shards"]]
+        # global frame offset of each shard, and per-episode (shard, start, end) in global frames
+        self._shard_offsets = np.cumsum([0] + [s["frames"] for s in self.manifest["shards"]])
+        ends = []
+        for i, shard in enumerate(self.shards):
+            e = np.asarray(shard["episode_ends"][...]) + self._shard_offsets[i]
+            ends.append(e)
+        self.episode_ends = np.concatenate(ends) if ends else np.zeros(0, np.int64)
+        self.episode_starts = np.concatenate([[0], self.episode_ends[:-1]]).astype(np.int64)
+        self._small = {k: np.concatenate([np.asarray(s[k][...]) for s in self.shards])
+                       for k in ("action", "pose", "visible", "target")} if self.shards else {}
+        self.scene_seed = np.concatenate([np.asarray(s["scene_seed"][...]) for s in self.shards])
+        self.episode_seed = np.concatenate([np.asarray(s["episode_seed"][...]) for s in self.shards])
+
+    @property
+    def frames(self) -> int:
+        return int(self._shard_offsets[-1])
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.episode_ends)
+
+    @property
+    def categories(self) -> list[str]:
+        return list(self.settings["categories"])
+
+    @property
+    def resolution(self) -> int:
+        return int(self.settings["resolution"])
+
+    def episode_lengths(self) -> np.ndarray:
+        return self.episode_ends - self.episode_starts
+
+    def array(self, name: str) -> np.ndarray:
+        """All frames of a small array (``action``, ``pose``, ``visible``, ``target``)."""
+        return self._small[name]
+
+    def rgb(self, start: int, stop: int) -> np.ndarray:
+        """Frames ``[start, stop)`` in global frame indices (may span shards)."""
+        out = []
+        for i, shard in enumerate(self.shards):
+            lo, hi = self._shard_offsets[i], self._shard_offsets[i + 1]
+            a, b = max(start, lo), min(stop, hi)
+            if a < b:
+                out.append(np.asarray(shard["rgb"][a - lo:b - lo]))
+        return np.concatenate(out) if out else np.zeros((0,) * 4, np.uint8)
+
+    def episode(self, i: int, with_rgb: bool = True) -> dict:
+        """Episode ``i`` as numpy arrays (keys of ``FRAME_ARRAYS``) plus its seeds."""
+        a, b = int(self.episode_starts[i]), int(self.episode_ends[i])
+        ep = {k: v[a:b] for k, v in self._small.items()}
+        if with_rgb:
+            ep["rgb"] = self.rgb(a, b)
+        ep["scene_seed"] = int(self.scene_seed[i])
+        ep["episode_seed"] = int(self.episode_seed[i])
+        return ep

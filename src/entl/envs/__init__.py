@@ -1,0 +1,1 @@
+"""envs stage (see DESIGN.md)."""

@@ -1,0 +1,1 @@
+"""expert stage (see DESIGN.md)."""

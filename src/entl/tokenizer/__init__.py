@@ -1,0 +1,1 @@
+"""tokenizer stage (see DESIGN.md)."""
