@@ -1,0 +1,203 @@
+"""Occupancy grid and geodesic distances: the one map that the expert, the envs and SPL share.
+
+The grid marks a cell free when a disc of the agent's radius (plus a small margin) centred on it
+touches no wall and no object, and the cell lies inside a room. Geodesic distance fields come
+from Dijkstra on that grid with a 32-connected neighbourhood (moves up to (3, 2) cells, each
+checked for a clear line), whose paths in open space are at most 1.3% longer than the straight
+line (the 8-connected grid's error is up to 8%, 16-connected 2.7%) — SPL divides by these
+distances, so their bias matters. Between cells, a point's distance is the best of its free
+neighbours' distances plus the straight hop to them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+CELL = 0.1  # metres
+# Neighbour offsets: the 32-neighbourhood, one move per direction (dx, dz) with gcd 1.
+_BASE = [(1, 0), (1, 1), (2, 1), (3, 1), (3, 2)]
+OFFSETS = sorted({(sx * a, sz * b) for a, b in _BASE for sx in (1, -1) for sz in (1, -1)}
+                 | {(sz * b, sx * a) for a, b in _BASE for sx in (1, -1) for sz in (1, -1)})
+
+
+def segment_distances(points: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """Distance from each point (M, 2) to each segment (K, 2, 2): array (M, K)."""
+    a, b = segs[:, 0], segs[:, 1]                      # (K, 2)
+    ab = b - a
+    denom = np.maximum((ab * ab).sum(-1), 1e-12)
+    t = ((points[:, None, :] - a[None]) * ab[None]).sum(-1) / denom
+    t = np.clip(t, 0.0, 1.0)
+    closest = a[None] + t[..., None] * ab[None]        # (M, K, 2)
+    return np.linalg.norm(points[:, None, :] - closest, axis=-1)
+
+
+def segments_cross(p: np.ndarray, q: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """Whether each segment p[i]→q[i] (M, 2) properly crosses any wall segment: bool (M,)."""
+    if len(segs) == 0 or len(p) == 0:
+        return np.zeros(len(p), bool)
+    a, b = segs[None, :, 0], segs[None, :, 1]          # (1, K, 2)
+    p, q = p[:, None], q[:, None]                      # (M, 1, 2)
+
+    def orient(u, v, w):
+        return (v[..., 0] - u[..., 0]) * (w[..., 1] - u[..., 1]) - (v[..., 1] - u[..., 1]) * (w[..., 0] - u[..., 0])
+
+    d1, d2 = orient(a, b, p), orient(a, b, q)
+    d3, d4 = orient(p, q, a), orient(p, q, b)
+    return ((d1 * d2 < 0) & (d3 * d4 < 0)).any(axis=1)
+
+
+@dataclass
+class Occupancy:
+    """A free-space grid over the house bounds, with cached geodesic fields.
+
+    :param free: bool (nz, nx), True where the agent's centre may be.
+    :param origin: (x0, z0) of cell (0, 0)'s centre, MiniWorld coordinates.
+    """
+
+    free: np.ndarray
+    origin: tuple[float, float]
+    walls: np.ndarray                     # (K, 2, 2) wall segments in (x, z)
+    _graph: csr_matrix | None = field(default=None, repr=False)
+
+    @classmethod
+    def build(cls, walls: np.ndarray, rooms: list[tuple[float, float, float, float]],
+              obstacles: np.ndarray, radius: float, margin: float = 0.05) -> "Occupancy":
+        """Grid for wall segments (K, 2, 2), room boxes (min_x, max_x, min_z, max_z),
+        and disc obstacles (n, 3) as (x, z, r), inflated by ``radius + margin``."""
+        x0 = min(r[0] for r in rooms); x1 = max(r[1] for r in rooms)
+        z0 = min(r[2] for r in rooms); z1 = max(r[3] for r in rooms)
+        xs = np.arange(x0 + CELL / 2, x1, CELL)
+        zs = np.arange(z0 + CELL / 2, z1, CELL)
+        gx, gz = np.meshgrid(xs, zs)                   # (nz, nx)
+        pts = np.stack([gx.ravel(), gz.ravel()], 1)
+        inside = np.zeros(len(pts), bool)
+        for (a, b, c, d) in rooms:
+            inside |= (pts[:, 0] > a) & (pts[:, 0] < b) & (pts[:, 1] > c) & (pts[:, 1] < d)
+        free = inside.copy()
+        clear = radius + margin
+        idx = np.flatnonzero(free)
+        for chunk in np.array_split(idx, max(1, len(idx) // 4096)):
+            free[chunk] = segment_distances(pts[chunk], walls).min(axis=1) > clear
+        for (ox, oz, r) in np.asarray(obstacles, float).reshape(-1, 3):
+            free &= np.hypot(pts[:, 0] - ox, pts[:, 1] - oz) > r + clear
+        return cls(free.reshape(gx.shape), (float(xs[0]), float(zs[0])), walls)
+
+    # -- coordinates -------------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.free.shape
+
+    def to_cell(self, xz: np.ndarray) -> np.ndarray:
+        """Nearest cell (row=z, col=x) of points (..., 2); may be out of bounds."""
+        xz = np.asarray(xz, float)
+        col = np.rint((xz[..., 0] - self.origin[0]) / CELL).astype(int)
+        row = np.rint((xz[..., 1] - self.origin[1]) / CELL).astype(int)
+        return np.stack([row, col], -1)
+
+    def cell_center(self, rc: np.ndarray) -> np.ndarray:
+        rc = np.asarray(rc)
+        return np.stack([self.origin[0] + rc[..., 1] * CELL, self.origin[1] + rc[..., 0] * CELL], -1)
+
+    def is_free(self, xz: np.ndarray) -> np.ndarray:
+        rc = self.to_cell(xz)
+        nz, nx = self.shape
+        ok = (rc[..., 0] >= 0) & (rc[..., 0] < nz) & (rc[..., 1] >= 0) & (rc[..., 1] < nx)
+        out = np.zeros(ok.shape, bool)
+        out[ok] = self.free[rc[..., 0][ok], rc[..., 1][ok]]
+        return out
+
+    def free_points(self) -> np.ndarray:
+        """Centres (x, z) of every free cell."""
+        return self.cell_center(np.argwhere(self.free))
+
+    # -- geodesics ---------------------------------------------------------------------------
+    def graph(self) -> csr_matrix:
+        """Sparse 32-connected graph over free cells (built once per house)."""
+        if self._graph is None:
+            nz, nx = self.shape
+            free = self.free
+            rows, cols, w = [], [], []
+            ids = np.arange(nz * nx).reshape(nz, nx)
+            for dx, dz in OFFSETS:
+                # every cell the straight move passes through must be free
+                steps = max(abs(dx), abs(dz)) * 2
+                ok = free.copy()
+                for s in range(1, steps + 1):
+                    ox = int(np.rint(dx * s / steps)); oz = int(np.rint(dz * s / steps))
+                    ok &= _shifted(free, oz, ox)
+                    if abs(dx) + abs(dz) > 1:  # diagonal moves must not cut a wall corner
+                        ok &= _shifted(free, int(np.floor(dz * s / steps)), int(np.floor(dx * s / steps)))
+                        ok &= _shifted(free, int(np.ceil(dz * s / steps)), int(np.ceil(dx * s / steps)))
+                src = ids[ok]
+                r, c = np.nonzero(ok)
+                rows.append(src)
+                cols.append(ids[r + dz, c + dx])
+                w.append(np.full(len(src), CELL * np.hypot(dx, dz)))
+            n = nz * nx
+            self._graph = csr_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(n + 1, n + 1))
+        return self._graph
+
+    def distance_field(self, goals_xz: np.ndarray) -> np.ndarray:
+        """Geodesic distance (m) from every cell to the nearest goal point: array (nz, nx).
+
+        Goal points are joined to the free cells around them by their exact straight-line
+        distance (through a virtual source node), so a goal between cells is not rounded.
+        """
+        goals_xz = np.asarray(goals_xz, float).reshape(-1, 2)
+        nz, nx = self.shape
+        n = nz * nx
+        src_cells, src_w = [], []
+        r = 3
+        for gxz in goals_xz:
+            rc = self.to_cell(gxz)
+            rr, cc = np.mgrid[rc[0] - r:rc[0] + r + 1, rc[1] - r:rc[1] + r + 1]
+            ok = (rr >= 0) & (rr < nz) & (cc >= 0) & (cc < nx)
+            rr, cc = rr[ok], cc[ok]
+            ok = self.free[rr, cc]
+            rr, cc = rr[ok], cc[ok]
+            centers = self.cell_center(np.stack([rr, cc], -1))
+            src_cells.append(rr * nx + cc)
+            src_w.append(np.linalg.norm(centers - gxz, axis=-1))
+        src_cells = np.concatenate(src_cells) if src_cells else np.zeros(0, int)
+        src_w = np.concatenate(src_w) if src_w else np.zeros(0)
+        base = self.graph()
+        extra = csr_matrix((np.maximum(src_w, 1e-6), (np.full(len(src_cells), n), src_cells)), shape=base.shape)
+        dist = dijkstra(base + extra, directed=True, indices=n)
+        return dist[:n].reshape(nz, nx)
+
+    def region_field(self, mask: np.ndarray) -> np.ndarray:
+        """Geodesic distance (m) from every cell to the nearest cell of ``mask`` (nz, nx)."""
+        nz, nx = self.shape
+        n = nz * nx
+        src = np.flatnonzero(mask & self.free)
+        base = self.graph()
+        extra = csr_matrix((np.full(len(src), 1e-9), (np.full(len(src), n), src)), shape=base.shape)
+        return dijkstra(base + extra, directed=True, indices=n)[:n].reshape(nz, nx)
+
+    def lookup(self, field_: np.ndarray, xz: np.ndarray, reach: int = 2) -> np.ndarray:
+        """Distance at continuous points (..., 2): min over nearby free cells of D(cell) + hop."""
+        xz = np.asarray(xz, float)
+        flat = xz.reshape(-1, 2)
+        nz, nx = self.shape
+        d = np.arange(-reach, reach + 1)
+        offs = np.stack(np.meshgrid(d, d, indexing="ij"), -1).reshape(-1, 2)   # (O, 2)
+        rc = self.to_cell(flat)[:, None, :] + offs[None]                        # (M, O, 2)
+        ok = (rc[..., 0] >= 0) & (rc[..., 0] < nz) & (rc[..., 1] >= 0) & (rc[..., 1] < nx)
+        r = np.clip(rc[..., 0], 0, nz - 1)
+        c = np.clip(rc[..., 1], 0, nx - 1)
+        val = np.where(ok, field_[r, c], np.inf)
+        hop = np.linalg.norm(self.cell_center(np.stack([r, c], -1)) - flat[:, None], axis=-1)
+        return (val + hop).min(axis=1).reshape(xz.shape[:-1])
+
+
+def _shifted(a: np.ndarray, dz: int, dx: int) -> np.ndarray:
+    """``out[i, j] = a[i + dz, j + dx]``, False outside the grid."""
+    out = np.zeros_like(a)
+    nz, nx = a.shape
+    src = a[max(dz, 0):nz + min(dz, 0), max(dx, 0):nx + min(dx, 0)]
+    out[max(-dz, 0):nz + min(-dz, 0), max(-dx, 0):nx + min(-dx, 0)] = src
+    return out

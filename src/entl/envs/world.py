@@ -1,0 +1,199 @@
+"""MiniWorld scene built from a :class:`~entl.envs.house.HouseSpec`, with the paper's actions.
+
+This is the only module that touches MiniWorld (through ``render.import_miniworld``). It turns a
+spec into rooms, doorways and objects, moves the agent with the paper's action set and motion
+noise, and renders first-person and top-down views. Everything task-specific (goals, success,
+rewards) lives in ``entl.envs.tasks``.
+
+Coordinates: MiniWorld is (x, z) on the floor with y up and heading ``dir`` such that
+forward = (cos dir, -sin dir). ENTL's world frame is X = x, Y = -z, θ = dir in degrees, so
+forward = (cos θ, sin θ) and positive turns are counter-clockwise seen from above.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from entl.envs.house import CATEGORIES, WALL_HEIGHT, HouseSpec, generate_house
+from entl.envs.occupancy import Occupancy, segments_cross
+from entl.envs.render import gl_error, import_miniworld
+from entl.envs.visibility import GOAL_RADIUS, visible_categories, visible_instances
+
+miniworld = import_miniworld()
+from miniworld.entity import Box, MeshEnt  # noqa: E402
+from miniworld.miniworld import MiniWorldEnv  # noqa: E402
+from miniworld.params import DEFAULT_PARAMS  # noqa: E402
+
+ACTIONS = ("MoveAhead", "MoveBack", "RotateLeft", "RotateRight", "LookUp", "LookDown", "Stop")
+MOVE_AHEAD, MOVE_BACK, ROTATE_LEFT, ROTATE_RIGHT, LOOK_UP, LOOK_DOWN, STOP = range(7)
+STEP = 0.25        # metres per move
+TURN = 30.0        # degrees per rotation
+TILT = 30.0        # degrees per camera tilt, clamped to ±MAX_TILT
+MAX_TILT = 30.0
+AGENT_RADIUS = 0.2
+CAM_HEIGHT = 0.75  # a low camera keeps floor objects in view within the 1.5 m goal radius
+FOV = 60.0         # vertical = horizontal field of view at square resolutions
+NOISE_PROFILES = ("none", "stochastic")
+# DESIGN §1's fixed "stochastic" profile; deliberately not a setting, so no result tunes it.
+STOCHASTIC = {"step_std": 0.025, "drift_std": 0.01, "turn_std": 2.0}
+
+
+class _StaticBox(Box):
+    """A box compiled into the static display list (objects never move here)."""
+
+    @property
+    def is_static(self):
+        return True
+
+
+def _entity(kind: str, name: str, height: float, color: str):
+    if kind == "box":
+        return _StaticBox(color=color, size=height)
+    if kind in ("ball", "key"):
+        return MeshEnt(mesh_name=f"{kind}_{color}", height=height, static=True)
+    return MeshEnt(mesh_name={"chair": "office_chair"}.get(name, name), height=height, static=True)
+
+
+class HouseWorld(MiniWorldEnv):
+    """A MiniWorld env that renders one house spec at a time (use via ``entl.envs.tasks``)."""
+
+    def __init__(self, resolution: int = 64, top_view: int = 256):
+        params = DEFAULT_PARAMS.no_random()
+        params.set("cam_height", CAM_HEIGHT)
+        params.set("cam_fov_y", FOV)
+        self._spec: HouseSpec = generate_house("train", 0)
+        self._start = (0.0, 0.0, 0.0)
+        self.occupancy: Occupancy | None = None
+        try:
+            super().__init__(max_episode_steps=2**31 - 1, obs_width=resolution, obs_height=resolution,
+                             window_width=top_view, window_height=top_view, params=params)
+        except Exception as exc:
+            if "NoSuchDisplay" in type(exc).__name__ or "EGL" in str(exc) or "GL" in type(exc).__name__:
+                raise gl_error(exc) from exc
+            raise
+        self.load(self._spec)
+
+    # -- scene -------------------------------------------------------------------------------
+    def load(self, spec: HouseSpec) -> None:
+        """Build ``spec`` (no-op if it is already loaded) and its occupancy grid."""
+        if self.occupancy is not None and spec.seed == self._spec.seed and spec.split == self._spec.split:
+            return
+        self._spec = spec
+        for key, value in spec.light.items():
+            self.params.set(key, list(map(float, value)))
+        MiniWorldEnv.reset(self, seed=0)
+        walls = self.wall_segs[:, :, [0, 2]].astype(float)
+        rooms = [(r.min_x, r.max_x, r.min_z, r.max_z) for r in self.rooms]
+        obstacles = np.array([[o.pos[0], o.pos[2], o.radius] for o in self.objects]).reshape(-1, 3)
+        # the margin covers the nearest-cell rounding (half a cell diagonal), so a move the grid
+        # calls free is never blocked by MiniWorld's exact collision test
+        self.occupancy = Occupancy.build(walls, rooms, obstacles, AGENT_RADIUS, margin=0.08)
+        cats = np.array([o.category for o in self.objects], int)
+        self.object_xz = obstacles[:, :2]
+        self.object_category = cats
+        self.object_height = np.array([CATEGORIES[c][2] for c in cats], float)
+        self.object_radius = obstacles[:, 2]
+
+    @property
+    def spec(self) -> HouseSpec:
+        return self._spec
+
+    def _gen_world(self):
+        spec = self._spec
+        rooms = [self.add_rect_room(min_x=r.min_x, max_x=r.max_x, min_z=r.min_z, max_z=r.max_z,
+                                    wall_tex=r.wall_tex, floor_tex=r.floor_tex, ceil_tex=r.ceil_tex,
+                                    wall_height=WALL_HEIGHT) for r in spec.rooms]
+        for d in spec.doors:
+            if d.axis == "z":
+                self.connect_rooms(rooms[d.a], rooms[d.b], min_z=d.lo, max_z=d.hi)
+            else:
+                self.connect_rooms(rooms[d.a], rooms[d.b], min_x=d.lo, max_x=d.hi)
+        self.objects = []
+        for o in spec.objects:
+            name, kind, height = CATEGORIES[o.category]
+            ent = self.place_entity(_entity(kind, name, height, o.color), pos=np.array([o.x, 0.0, o.z]), dir=o.yaw)
+            ent.category = o.category
+            self.objects.append(ent)
+        self.agent.radius = AGENT_RADIUS
+        r0 = spec.rooms[0]
+        self.place_agent(pos=np.array([(r0.min_x + r0.max_x) / 2, 0.0, (r0.min_z + r0.max_z) / 2]), dir=0.0)
+
+    # -- agent -------------------------------------------------------------------------------
+    def set_agent(self, x: float, z: float, dir_rad: float, pitch: float = 0.0) -> None:
+        self.agent.pos = np.array([x, 0.0, z])
+        self.agent.dir = float(dir_rad)
+        self.agent.cam_pitch = float(pitch)
+
+    def apply(self, action: int, noise: str, rng: np.random.Generator) -> bool:
+        """Carry out one action; returns False when a move was blocked (the agent stays put)."""
+        stochastic = noise == "stochastic"
+        if action in (MOVE_AHEAD, MOVE_BACK):
+            step = rng.normal(STEP, STOCHASTIC["step_std"]) if stochastic else STEP
+            drift = rng.normal(0.0, STOCHASTIC["drift_std"]) if stochastic else 0.0
+            return bool(self.move_agent(step if action == MOVE_AHEAD else -step, drift))
+        if action in (ROTATE_LEFT, ROTATE_RIGHT):
+            turn = rng.normal(TURN, STOCHASTIC["turn_std"]) if stochastic else TURN
+            self.turn_agent(turn if action == ROTATE_LEFT else -turn)
+            return True
+        if action in (LOOK_UP, LOOK_DOWN):
+            pitch = self.agent.cam_pitch + (TILT if action == LOOK_UP else -TILT)
+            self.agent.cam_pitch = float(np.clip(pitch, -MAX_TILT, MAX_TILT))
+            return True
+        return True  # Stop
+
+    def pose(self) -> np.ndarray:
+        """(X, Y, θ deg in [0, 360), pitch deg) in ENTL's world frame."""
+        p = self.agent.pos
+        return np.array([p[0], -p[2], math.degrees(self.agent.dir) % 360.0, self.agent.cam_pitch], np.float32)
+
+    def agent_xz(self) -> np.ndarray:
+        return np.array([self.agent.pos[0], self.agent.pos[2]])
+
+    def visible_instances(self) -> np.ndarray:
+        """Bool per object instance (see ``entl.envs.visibility``)."""
+        return visible_instances(self.agent_xz(), self.agent.dir, self.agent.cam_pitch, CAM_HEIGHT, FOV,
+                                 self.object_xz, self.object_height, self.occupancy.walls)
+
+    def visible(self) -> np.ndarray:
+        """Bool per category: an instance is in view, unoccluded and within 1.5 m."""
+        return visible_categories(self.visible_instances(), self.object_category, len(CATEGORIES))
+
+    def view_region(self, instances: np.ndarray, max_dist: float = GOAL_RADIUS) -> np.ndarray:
+        """Free cells (nz, nx) from which one of ``instances`` can be seen at pitch 0 once the
+        agent faces it: within ``max_dist``, far enough that its top is inside the vertical
+        field of view, and with no wall in between."""
+        occ = self.occupancy
+        cells = np.argwhere(occ.free)
+        pts = occ.cell_center(cells)
+        out = np.zeros(occ.shape, bool)
+        for i in np.atleast_1d(instances):
+            d = np.hypot(pts[:, 0] - self.object_xz[i, 0], pts[:, 1] - self.object_xz[i, 1])
+            # top of the object at the bottom edge of the view (with 5 degrees to spare)
+            min_dist = (CAM_HEIGHT - self.object_height[i]) / np.tan(np.radians(FOV / 2 - 5))
+            ring = (d <= max_dist) & (d >= max(min_dist, 0.0))
+            idx = np.flatnonzero(ring)
+            if len(idx):
+                los = ~segments_cross(pts[idx], np.repeat(self.object_xz[i][None], len(idx), 0), occ.walls)
+                keep = cells[idx[los]]
+                out[keep[:, 0], keep[:, 1]] = True
+        return out
+
+    def render_rgb(self) -> np.ndarray:
+        return self.render_obs()
+
+    def render_map(self) -> np.ndarray:
+        """Top-down view of the whole house (for reports)."""
+        return self.render_top_view(self.vis_fb, render_agent=True)
+
+
+def xz_to_world(xz: np.ndarray) -> np.ndarray:
+    """MiniWorld (x, z) → ENTL world (X, Y)."""
+    xz = np.asarray(xz, float)
+    return np.stack([xz[..., 0], -xz[..., 1]], -1)
+
+
+def world_to_xz(xy: np.ndarray) -> np.ndarray:
+    xy = np.asarray(xy, float)
+    return np.stack([xy[..., 0], -xy[..., 1]], -1)

@@ -1,0 +1,84 @@
+"""Closed-loop shortest-path planner over (position, heading) with the paper's actions.
+
+Every step it replans from the agent's true pose: of the twelve headings reachable by
+rotations (current heading + k·30°), it takes the one whose next 0.25 m step lands where the
+geodesic distance field is lowest, counting a tiny cost per rotation so it never dithers. It
+moves when that heading is the current one and rotates towards it otherwise. Because the
+distance field comes from the true map and the pose is re-read each step, motion noise only
+changes which action comes next, never derails the plan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from entl.envs.world import MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, STEP, STOP, TURN
+
+TURN_COST = 0.005            # metres-equivalent per rotation: breaks ties towards fewer turns
+POINT_STOP_RADIUS = 0.19     # the task's success radius is 0.2 m; stop with a hair to spare
+_K = np.arange(-5, 7)        # rotations: negative = right, positive = left, 6 = about turn
+_TURNS = np.abs(_K)
+
+
+class PointGoal:
+    """Reach a point (x, z in MiniWorld coordinates) and stop within ``POINT_STOP_RADIUS``."""
+
+    def __init__(self, world, xz):
+        self.xz = np.asarray(xz, float)
+        self.field = world.occupancy.distance_field(self.xz[None])
+
+    def reached(self, world) -> bool:
+        return float(np.linalg.norm(world.agent_xz() - self.xz)) < POINT_STOP_RADIUS
+
+    def in_region(self, world) -> bool:
+        return False
+
+
+class ViewGoal:
+    """See one of the object instances ``instances`` (in view, unoccluded, within 1.5 m)."""
+
+    def __init__(self, world, instances, max_dist: float = 1.45):
+        self.instances = np.atleast_1d(np.asarray(instances, int))
+        self.region = world.view_region(self.instances, max_dist)
+        self.field = world.occupancy.region_field(self.region)
+
+    def reached(self, world) -> bool:
+        return bool(world.visible_instances()[self.instances].any())
+
+    def in_region(self, world) -> bool:
+        r, c = world.occupancy.to_cell(world.agent_xz())
+        nz, nx = self.region.shape
+        return bool(0 <= r < nz and 0 <= c < nx and self.region[r, c])
+
+    def bearing(self, world) -> float:
+        """Signed angle (rad, left positive) from the heading to the nearest instance."""
+        d = world.object_xz[self.instances] - world.agent_xz()[None]
+        i = int(np.argmin(np.hypot(d[:, 0], d[:, 1])))
+        b = np.arctan2(-d[i, 1], d[i, 0]) - world.agent.dir
+        return float((b + np.pi) % (2 * np.pi) - np.pi)
+
+
+def reachable(world, goal) -> bool:
+    return bool(np.isfinite(world.occupancy.lookup(goal.field, world.agent_xz())))
+
+
+def expert_action(world, goal) -> int:
+    """The next action towards ``goal`` from the agent's current true pose (Stop when reached)."""
+    if goal.reached(world):
+        return STOP
+    if goal.in_region(world):
+        b = goal.bearing(world)
+        if abs(b) > np.radians(TURN / 2):
+            return ROTATE_LEFT if b > 0 else ROTATE_RIGHT
+    xz = world.agent_xz()
+    dirs = world.agent.dir + np.radians(TURN) * _K
+    nxt = xz[None] + STEP * np.stack([np.cos(dirs), -np.sin(dirs)], -1)   # (12, 2) in (x, z)
+    occ = world.occupancy
+    cost = occ.lookup(goal.field, nxt) + TURN_COST * _TURNS
+    cost[~occ.is_free(nxt)] = np.inf
+    if not np.isfinite(cost).any():
+        return ROTATE_LEFT  # boxed in: turning opens new headings
+    k = int(_K[int(np.argmin(cost))])
+    if k == 0:
+        return MOVE_AHEAD
+    return ROTATE_LEFT if k > 0 else ROTATE_RIGHT
