@@ -1,0 +1,446 @@
+"""ENTL: a divided space-time transformer over frames of tokens, with pose, action and frame heads.
+
+Frame t is a row of N = S + 8 + GOAL_LEN tokens (slots), in four groups:
+
+    slot  0 .. S-1      image tokens I_t                         ┐ group C ("context")
+    slot  S .. S+2      previous pose p_{t-1} (x, y, θ)          │  what the pose head reads
+    slot  S+3           previous action a_{t-1}                  ┘
+    slot  S+4 .. S+6    pose p_t (x, y, θ)                         group P
+    slot  S+7 .. S+9    goal g_t (task, a, b)                      group G
+    slot  S+10          action a_t                                 group A
+
+Spatial layers attend inside one frame under a group mask (query → keys): C → C; P → C, P;
+G → C, P, G; A → C, P, A. Temporal layers attend, per slot, to the same slot of frames ≤ t
+(causal, rotary time positions). A slot therefore only ever carries what its group may see:
+
+    C at t: I_≤t, p_<t, a_<t        → pose head   (reads C)           predicts p_t
+    G at t: I_≤t, p_≤t, a_<t, goal  → action head (reads C, P, G)     predicts a_t
+    A at t: I_≤t, p_≤t, a_≤t        → frame head  (reads C, P, A)     predicts I_{t+1}
+
+The previous pose/action enter as context slots because in divided attention an image slot
+at t+1 can only reach the same slot at t; without them the pose head could never use a_<t.
+The pose head does not see the goal: under hindsight relabelling a PointNav stop state's goal
+*is* its own position, which would leak p_t. Masked keys get softmax weight exactly 0, so the
+separation is bit-exact (tests perturb every input at every step to prove it).
+
+The encoder can run a frame at a time with a key/value cache of its temporal layers
+(:meth:`ENTL.encode` with a :class:`KVCache`): spatial layers only look inside a frame, and
+rotary positions keep cached keys valid when the cache slides past the trained window.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from einops import rearrange
+
+from entl.model import tokens as tk
+from entl.model.config import ENTLConfig
+
+
+class Layout:
+    """Slot indices of one frame's tokens, the spatial group mask, and each head's inputs."""
+
+    def __init__(self, S: int):
+        self.S = S
+        self.prev_pose = S  # first of 3
+        self.prev_action = S + 3
+        self.pose = S + 4
+        self.goal = S + 7
+        self.action = S + 7 + tk.GOAL_LEN
+        self.N = self.action + 1
+        group = torch.zeros(self.N, dtype=torch.long)  # 0 C, 1 P, 2 G, 3 A
+        group[self.pose:self.goal] = 1
+        group[self.goal:self.action] = 2
+        group[self.action] = 3
+        allowed = torch.tensor([[1, 0, 0, 0],   # C → C
+                                [1, 1, 0, 0],   # P → C, P
+                                [1, 1, 1, 0],   # G → C, P, G
+                                [1, 1, 0, 1]],  # A → C, P, A
+                               dtype=torch.bool)
+        self.group = group
+        self.spatial_mask = allowed[group[:, None], group[None, :]]  # (N, N) True = may attend
+        self.pose_inputs = torch.arange(0, self.pose)  # C
+        self.action_inputs = torch.arange(0, self.action)  # C, P, G
+        self.frame_inputs = torch.cat([torch.arange(0, self.goal), torch.tensor([self.action])])  # C, P, A
+        self.action_readout = self.goal  # the task slot, inside action_inputs
+
+
+def rotary(x: torch.Tensor, pos: torch.Tensor, base: float) -> torch.Tensor:
+    """Rotate channel pairs of ``x`` (B', h, L, hd) by angles pos · base^(-i/half) (RoPE)."""
+    half = x.shape[-1] // 2
+    freqs = base ** (-torch.arange(half, device=x.device, dtype=torch.float32) / half)
+    ang = pos.to(torch.float32)[:, None] * freqs[None]  # (L, half)
+    cos, sin = ang.cos().to(x.dtype), ang.sin().to(x.dtype)
+    x1, x2 = x[..., :half], x[..., half:]
+    return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
+
+
+class Attention(nn.Module):
+    """Multi-head self-attention over (B', L, D) sequences via ``scaled_dot_product_attention``."""
+
+    def __init__(self, cfg: ENTLConfig, *, zero_init_out: bool = False):
+        super().__init__()
+        self.n_heads = cfg.n_heads
+        self.qkv = nn.Linear(cfg.d_model, 3 * cfg.d_model)
+        self.proj = nn.Linear(cfg.d_model, cfg.d_model)
+        self.zero_init_out = zero_init_out  # temporal layers start as identity: a per-frame model
+        self.dropout = cfg.dropout
+
+    def qkv_heads(self, x: torch.Tensor):
+        """(B', L, D) → q, k, v each (B', h, L, hd)."""
+        q, k, v = rearrange(self.qkv(x), "b l (three h e) -> three b h l e", three=3, h=self.n_heads)
+        return q, k, v
+
+    def attend(self, q, k, v, *, mask=None, causal=False) -> torch.Tensor:
+        """q (B', h, Lq, hd), k/v (B', h, Lk, hd) → (B', Lq, D) after the output projection."""
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal,
+                                           dropout_p=self.dropout if self.training else 0.0)
+        return self.proj(rearrange(y, "b h l e -> b l (h e)"))
+
+    def forward(self, x, *, mask=None) -> torch.Tensor:
+        q, k, v = self.qkv_heads(x)
+        return self.attend(q, k, v, mask=mask)
+
+
+class TemporalAttention(Attention):
+    """Causal attention across time with rotary positions; keys/values can come from a cache.
+
+    ``qkv_heads(x, pos)`` gives the rotated q, k, v of new frames at absolute times ``pos`` —
+    all a streaming step needs to append to a cache.
+    """
+
+    def __init__(self, cfg: ENTLConfig):
+        super().__init__(cfg, zero_init_out=True)
+        self.rope_base = cfg.rope_base
+
+    def qkv_heads(self, x, pos=None):
+        q, k, v = super().qkv_heads(x)
+        return rotary(q, pos, self.rope_base), rotary(k, pos, self.rope_base), v
+
+    def forward(self, x, *, pos, past=None):
+        """x (B', L, D) new frames at times ``pos`` (L,); ``past`` = cached (k, v) of earlier frames.
+
+        Returns (output (B', L, D), (k, v) of past + new frames).
+        """
+        q, k, v = self.qkv_heads(x, pos)
+        if past is None:
+            return self.attend(q, k, v, causal=True), (k, v)
+        k = torch.cat([past[0], k], dim=2)
+        v = torch.cat([past[1], v], dim=2)
+        L, P = q.shape[2], past[0].shape[2]
+        # new frame i (absolute index P+i in the cache) sees cached frames and new frames ≤ i
+        mask = None if L == 1 else torch.ones(L, P + L, dtype=torch.bool, device=x.device).tril(P)
+        return self.attend(q, k, v, mask=mask), (k, v)
+
+
+class MLP(nn.Module):
+    def __init__(self, cfg: ENTLConfig):
+        super().__init__()
+        self.fc = nn.Linear(cfg.d_model, cfg.mlp_ratio * cfg.d_model)
+        self.proj = nn.Linear(cfg.mlp_ratio * cfg.d_model, cfg.d_model)
+        self.drop = nn.Dropout(cfg.dropout)
+
+    def forward(self, x):
+        return self.drop(self.proj(F.gelu(self.fc(x), approximate="tanh")))
+
+
+class Block(nn.Module):
+    """Pre-LayerNorm transformer block over (B', L, D); temporal blocks use TemporalAttention."""
+
+    def __init__(self, cfg: ENTLConfig, *, temporal: bool = False):
+        super().__init__()
+        self.temporal = temporal
+        self.ln1 = nn.LayerNorm(cfg.d_model)
+        self.attn = TemporalAttention(cfg) if temporal else Attention(cfg)
+        self.ln2 = nn.LayerNorm(cfg.d_model)
+        self.mlp = MLP(cfg)
+
+    def forward(self, x, *, mask=None):
+        x = x + self.attn(self.ln1(x), mask=mask)
+        return x + self.mlp(self.ln2(x))
+
+    def forward_temporal(self, x, *, pos, past=None):
+        a, kv = self.attn(self.ln1(x), pos=pos, past=past)
+        x = x + a
+        return x + self.mlp(self.ln2(x)), kv
+
+
+@dataclass
+class KVCache:
+    """Keys/values of every temporal layer for the frames encoded so far (streaming inference).
+
+    ``kv[i]`` holds layer i's (k, v), each (B·N, h, frames, hd). ``next_pos`` is the absolute
+    time index the next frame gets. :meth:`trim` keeps the last frames only (a sliding window);
+    rotary positions make the kept keys stay valid.
+    """
+
+    kv: list = field(default_factory=list)
+    next_pos: int = 0
+
+    @property
+    def frames(self) -> int:
+        return 0 if not self.kv else self.kv[0][0].shape[2]
+
+    def trim(self, max_frames: int) -> None:
+        self.kv = [(k[:, :, -max_frames:], v[:, :, -max_frames:]) for k, v in self.kv]
+
+
+class Head(nn.Module):
+    """An unmasked transformer over one frame's selected encoder outputs (B·T, n, D)."""
+
+    def __init__(self, cfg: ENTLConfig):
+        super().__init__()
+        self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.n_head_layers))
+        self.ln_f = nn.LayerNorm(cfg.d_model)
+
+    def forward(self, x):
+        for b in self.blocks:
+            x = b(x)
+        return self.ln_f(x)
+
+
+@dataclass
+class ENTLOutput:
+    loss: torch.Tensor | None
+    """weighted sum of the per-head losses (None when the batch has no labels)"""
+    losses: dict
+    """cross-entropy per head: "pose", "action", "frame" (unweighted)"""
+    logits: dict
+    """"pose" (B,T,3,POS_BINS) (θ beyond HEADING_BINS is -inf), "action" (B,T,7),
+    "frame" (B,T,S,vocab): frame[:, t] predicts image[:, t+1]"""
+
+
+class ENTL(nn.Module):
+    """The ENTL model. ``model(batch) -> ENTLOutput``; see the module docstring for the layout.
+
+    Batch (integer tensors unless noted): ``image`` (B,T,S) VQ tokens; ``pose`` (B,T,3) pose
+    tokens relative to the window's first frame; ``action`` (B,T) the action taken after frame
+    t; ``goal`` (B,T,GOAL_LEN); optional ``action_label`` (B,T) (HST targets; default
+    ``action``); ``features`` (B,T,S,F) float when ``config.frame_features`` > 0; optional
+    ``prev_pose`` (B,T,3) / ``prev_action`` (B,T) to override the one-step shift (streaming).
+    """
+
+    def __init__(self, config: ENTLConfig):
+        super().__init__()
+        self.config = cfg = config
+        self.layout = Layout(cfg.image_tokens)
+        d = cfg.d_model
+        if cfg.frame_features:
+            self.frame_proj = nn.Linear(cfg.frame_features, d)
+        else:
+            self.image_embed = nn.Embedding(cfg.vocab_size, d)
+        # one extra row per table: "no previous pose/action" at the first frame
+        self.pose_x = nn.Embedding(tk.POS_BINS + 1, d)
+        self.pose_y = nn.Embedding(tk.POS_BINS + 1, d)
+        self.pose_theta = nn.Embedding(tk.HEADING_BINS + 1, d)
+        self.action_embed = nn.Embedding(tk.NUM_ACTIONS + 1, d)
+        self.task_embed = nn.Embedding(tk.NUM_TASKS, d)
+        self.category_embed = nn.Embedding(cfg.num_categories, d)
+        self.goal_pad = nn.Parameter(torch.zeros(d))
+        self.slot_embed = nn.Parameter(torch.zeros(self.layout.N, d))
+        self.encoder = nn.ModuleList()
+        for i in range(max(cfg.n_spatial, cfg.n_temporal)):  # S T S T ... alternating
+            if i < cfg.n_spatial:
+                self.encoder.append(Block(cfg))
+            if i < cfg.n_temporal:
+                self.encoder.append(Block(cfg, temporal=True))
+        self.ln_enc = nn.LayerNorm(d)
+        self.pose_head, self.action_head, self.frame_head = Head(cfg), Head(cfg), Head(cfg)
+        self.pose_out = nn.ModuleList([nn.Linear(d, tk.POS_BINS), nn.Linear(d, tk.POS_BINS),
+                                       nn.Linear(d, tk.HEADING_BINS)])
+        self.action_out = nn.Linear(d, tk.NUM_ACTIONS)
+        self.tied = cfg.tie_frame_embedding and not cfg.frame_features
+        if self.tied:
+            self.frame_bias = nn.Parameter(torch.zeros(cfg.vocab_size))
+        else:
+            self.frame_out = nn.Linear(d, cfg.vocab_size)
+        self.register_buffer("spatial_mask", self.layout.spatial_mask, persistent=False)
+        self.register_buffer("frame_inputs", self.layout.frame_inputs, persistent=False)
+        self.apply(self._init)
+        for m in self.modules():
+            if isinstance(m, Attention) and m.zero_init_out:
+                nn.init.zeros_(m.proj.weight)
+        nn.init.normal_(self.slot_embed, std=0.02)
+
+    @staticmethod
+    def _init(m):
+        if isinstance(m, (nn.Linear, nn.Embedding)):
+            nn.init.normal_(m.weight, std=0.02)
+            if getattr(m, "bias", None) is not None:
+                nn.init.zeros_(m.bias)
+
+    # ---- inputs ---------------------------------------------------------------------------
+
+    def _pose_embed(self, p):  # (B, T, 3) → (B, T, 3, D)
+        return torch.stack([self.pose_x(p[..., 0]), self.pose_y(p[..., 1]), self.pose_theta(p[..., 2])], -2)
+
+    def _goal_embed(self, g):  # (B, T, 3) → (B, T, 3, D)
+        task, a, b = g.unbind(-1)
+        pn = (task == tk.TASK_POINTNAV)[..., None]
+        on = (task == tk.TASK_OBJECTNAV)[..., None]
+        pad = self.goal_pad.expand(*task.shape, -1)
+        g1 = torch.where(pn, self.pose_x(a.clamp(0, tk.POS_BINS - 1)),
+                         torch.where(on, self.category_embed(a.clamp(0, self.config.num_categories - 1)), pad))
+        g2 = torch.where(pn, self.pose_y(b.clamp(0, tk.POS_BINS - 1)), pad)
+        return torch.stack([self.task_embed(task), g1, g2], -2)
+
+    def embed(self, batch: dict) -> torch.Tensor:
+        """Batch → frame tokens (B, T, N, D), in the slot order of :class:`Layout`."""
+        pose, action, goal = batch["pose"], batch["action"], batch["goal"]
+        B, T = action.shape
+        if self.config.frame_features:
+            img = self.frame_proj(batch["features"])  # (B, T, S, D)
+        else:
+            img = self.image_embed(batch["image"])  # (B, T, S, D)
+        prev_pose = batch.get("prev_pose")
+        if prev_pose is None:
+            start = torch.tensor([tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS], device=pose.device)
+            prev_pose = torch.cat([start.expand(B, 1, 3), pose[:, :-1]], 1)
+        prev_action = batch.get("prev_action")
+        if prev_action is None:
+            prev_action = torch.cat([torch.full_like(action[:, :1], tk.NUM_ACTIONS), action[:, :-1]], 1)
+        x = torch.cat([img.to(self.slot_embed.dtype),
+                       self._pose_embed(prev_pose), self.action_embed(prev_action)[:, :, None],
+                       self._pose_embed(pose), self._goal_embed(goal), self.action_embed(action)[:, :, None]],
+                      dim=2)
+        return x + self.slot_embed  # (B, T, N, D)
+
+    # ---- encoder --------------------------------------------------------------------------
+
+    def encode(self, x: torch.Tensor, cache: KVCache | None = None) -> torch.Tensor:
+        """Frame tokens (B, T, N, D) → encoder outputs (B, T, N, D).
+
+        Without ``cache`` the T frames are a whole sequence starting at time 0. With one, they
+        follow the cached frames: their keys/values are appended and ``cache.next_pos``
+        advances. To evaluate a frame without keeping it (e.g. before its action is known),
+        encode it against a copy: ``model.encode(x, KVCache(list(c.kv), c.next_pos))``.
+        """
+        B, T, N, D = x.shape
+        start = cache.next_pos if cache is not None else 0
+        pos = torch.arange(start, start + T, device=x.device)
+        new_kv, li = [], 0
+        for block in self.encoder:
+            if block.temporal:
+                h = rearrange(x, "b t n d -> (b n) t d")
+                past = cache.kv[li] if cache is not None and cache.kv else None
+                h, kv = block.forward_temporal(h, pos=pos, past=past)
+                new_kv.append(kv)
+                li += 1
+                x = rearrange(h, "(b n) t d -> b t n d", b=B)
+            else:
+                x = block(x.reshape(B * T, N, D), mask=self.spatial_mask).view(B, T, N, D)
+        if cache is not None:
+            cache.kv, cache.next_pos = new_kv, start + T
+        return self.ln_enc(x)
+
+    # ---- heads ----------------------------------------------------------------------------
+
+    def heads(self, h: torch.Tensor) -> dict:
+        """Encoder outputs (B, T, N, D) → logits of the three heads."""
+        L, cfg = self.layout, self.config
+        B, T, N, D = h.shape
+        hp = self.pose_head(h[:, :, :L.pose].reshape(B * T, L.pose, D))
+        r = hp[:, L.prev_pose:L.prev_pose + 3]  # read p_t out of the p_{t-1} slots  (B·T, 3, D)
+        px, py, pt = (out(r[:, i]) for i, out in enumerate(self.pose_out))
+        pt = F.pad(pt, (0, tk.POS_BINS - tk.HEADING_BINS), value=float("-inf"))
+        pose = torch.stack([px, py, pt], 1).view(B, T, 3, tk.POS_BINS)
+        ha = self.action_head(h[:, :, :L.action].reshape(B * T, L.action, D))
+        action = self.action_out(ha[:, L.action_readout]).view(B, T, tk.NUM_ACTIONS)
+        hf = self.frame_head(h.index_select(2, self.frame_inputs).view(B * T, -1, D))[:, :L.S]
+        if self.tied:
+            frame = F.linear(hf, self.image_embed.weight, self.frame_bias)
+        else:
+            frame = self.frame_out(hf)
+        return {"pose": pose, "action": action, "frame": frame.view(B, T, L.S, cfg.vocab_size)}
+
+    def forward(self, batch: dict, *, compute_loss: bool = True) -> ENTLOutput:
+        logits = self.heads(self.encode(self.embed(batch)))
+        if not compute_loss:
+            return ENTLOutput(None, {}, logits)
+        losses = self.losses(logits, batch)
+        c = self.config
+        loss = (c.pose_loss_weight * losses["pose"] + c.action_loss_weight * losses["action"]
+                + c.frame_loss_weight * losses["frame"])
+        return ENTLOutput(loss, losses, logits)
+
+    @staticmethod
+    def losses(logits: dict, batch: dict) -> dict:
+        """Cross-entropy per head (fp32): pose (mean of x, y, θ), action, frame (t < T-1)."""
+        pose = batch["pose"]
+        pl = logits["pose"].float()
+        lp = (F.cross_entropy(pl[:, :, 0].flatten(0, 1), pose[..., 0].flatten())
+              + F.cross_entropy(pl[:, :, 1].flatten(0, 1), pose[..., 1].flatten())
+              + F.cross_entropy(pl[:, :, 2, :tk.HEADING_BINS].flatten(0, 1), pose[..., 2].flatten())) / 3
+        label = batch.get("action_label", batch["action"])
+        la = F.cross_entropy(logits["action"].float().flatten(0, 1), label.flatten())
+        fl = logits["frame"][:, :-1]
+        if fl.shape[1]:
+            lf = F.cross_entropy(fl.float().flatten(0, 2), batch["image"][:, 1:].flatten())
+        else:
+            lf = logits["frame"].sum().float() * 0  # one frame: nothing to predict
+        return {"pose": lp, "action": la, "frame": lf}
+
+    # ---- bookkeeping ----------------------------------------------------------------------
+
+    def param_counts(self) -> dict:
+        """Parameters per part (the tied frame output is counted once, under embeddings)."""
+        parts = {"embeddings": [], "encoder": [self.encoder, self.ln_enc], "pose_head": [self.pose_head, self.pose_out],
+                 "action_head": [self.action_head, self.action_out],
+                 "frame_head": [self.frame_head] + ([] if self.tied else [self.frame_out])}
+        counted = {id(p) for mods in parts.values() for m in mods for p in m.parameters()}
+        out = {k: sum(p.numel() for m in mods for p in m.parameters()) for k, mods in parts.items()}
+        out["embeddings"] = sum(p.numel() for p in self.parameters() if id(p) not in counted)
+        out["params"] = sum(p.numel() for p in self.parameters())
+        return out
+
+    def flops_per_frame(self, T: int) -> float:
+        """Training FLOPs (forward + backward ≈ 3 × forward) per frame of a T-frame window.
+
+        Matmuls only: linear layers, attention scores and weighted sums (causal temporal
+        attention counted at its mean context (T+1)/2), and the output layers.
+        """
+        c, L = self.config, self.layout
+        d, N, S = c.d_model, L.N, L.S
+        per_tok_layer = 2 * (4 + 2 * c.mlp_ratio) * d * d  # qkv + proj + MLP
+        enc = c.n_spatial * N * (per_tok_layer + 4 * N * d) + c.n_temporal * N * (per_tok_layer + 4 * (T + 1) / 2 * d)
+        head_tokens = [L.pose, L.action, len(L.frame_inputs)]
+        heads = sum(c.n_head_layers * n * (per_tok_layer + 4 * n * d) for n in head_tokens)
+        outs = 2 * d * (2 * tk.POS_BINS + tk.HEADING_BINS + tk.NUM_ACTIONS + S * c.vocab_size)
+        return 3.0 * (enc + heads + outs)
+
+    def configure_optimizer(self, lr: float, weight_decay: float = 0.1, betas=(0.9, 0.95)):
+        """AdamW with decay on ≥2-D weights only (nanoGPT); norms, biases, slots undecayed."""
+        params = [p for p in self.parameters() if p.requires_grad]
+        decay = [p for p in params if p.dim() >= 2 and p is not self.slot_embed]
+        keep = [p for p in params if not (p.dim() >= 2 and p is not self.slot_embed)]
+        return torch.optim.AdamW([{"params": decay, "weight_decay": weight_decay},
+                                  {"params": keep, "weight_decay": 0.0}], lr=lr, betas=betas)
+
+    @staticmethod
+    def example_batch(config: ENTLConfig, B: int = 2, T: int = 6, *, seed: int = 0) -> dict:
+        """A valid random batch (with a mix of PointNav, ObjectNav and empty goals)."""
+        g = torch.Generator().manual_seed(seed)
+        S = config.image_tokens
+        pose = torch.stack([torch.randint(0, tk.POS_BINS, (B, T), generator=g),
+                            torch.randint(0, tk.POS_BINS, (B, T), generator=g),
+                            torch.randint(0, tk.HEADING_BINS, (B, T), generator=g)], -1)
+        pose[:, 0] = torch.tensor([tk.ORIGIN_BIN, tk.ORIGIN_BIN, 0])
+        task = torch.randint(0, tk.NUM_TASKS, (B, T), generator=g)
+        a = torch.where(task == tk.TASK_POINTNAV, torch.randint(0, tk.POS_BINS, (B, T), generator=g),
+                        torch.randint(0, config.num_categories, (B, T), generator=g))
+        b = torch.where(task == tk.TASK_POINTNAV, torch.randint(0, tk.POS_BINS, (B, T), generator=g), 0)
+        a = torch.where(task == tk.TASK_NONE, 0, a)
+        batch = {
+            "image": torch.randint(0, config.vocab_size, (B, T, S), generator=g),
+            "pose": pose,
+            "action": torch.randint(0, tk.NUM_ACTIONS, (B, T), generator=g),
+            "goal": torch.stack([task, a, b], -1),
+        }
+        batch["action_label"] = batch["action"].clone()
+        if config.frame_features:
+            batch["features"] = torch.randn(B, T, S, config.frame_features, generator=g)
+        return batch

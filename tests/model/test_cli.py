@@ -1,0 +1,19 @@
+"""``entl model info``: JSON with parameter counts; paper preset at 96M ± 10%."""
+
+import json
+
+from entl.cli import main
+
+
+def test_model_info_json(capsys):
+    assert main(["model", "info", "--preset", "entl-100m", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["config"]["image_tokens"] == 256 and info["config"]["vocab_size"] == 16384
+    assert abs(info["params"] - 96e6) <= 9.6e6
+    parts = ("embeddings", "encoder", "pose_head", "action_head", "frame_head")
+    assert sum(info[k] for k in parts) == info["params"]
+
+
+def test_model_info_bad_preset(capsys):
+    assert main(["model", "info", "--preset", "entl-7b"]) == 2
+    assert "valid: entl-tiny" in capsys.readouterr().err

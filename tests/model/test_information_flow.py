@@ -1,0 +1,116 @@
+"""DESIGN §5 information flow, proven by perturbing every input at every step of a T=6 batch.
+
+pose head at t: I_≤t, p_<t, a_<t (not the goal); action head: I_≤t, p_≤t, a_<t, goal;
+frame head: I_≤t, p_≤t, a_≤t and nothing of I_{t+1}. "Unchanged" means bit-identical.
+"""
+
+import contextlib
+
+import pytest
+import torch
+
+from entl.model import ENTL
+from entl.model import tokens as tk
+
+T = 6
+
+
+def run(model, batch, precision):
+    ctx = torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else contextlib.nullcontext()
+    with torch.no_grad(), ctx:
+        return model(batch, compute_loss=False).logits
+
+
+def perturbed(batch, key, t):
+    b = {k: v.clone() for k, v in batch.items()}
+    if key == "action":
+        b["action"][:, t] = (b["action"][:, t] + 3) % tk.NUM_ACTIONS
+    elif key == "pose":
+        b["pose"][:, t] = (b["pose"][:, t] + torch.tensor([37, 501, 13])) % torch.tensor(
+            [tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS])
+    elif key == "image":
+        b["image"][:, t] = (b["image"][:, t] + 5) % 32
+        if "features" in b:
+            b["features"][:, t] = torch.randn_like(b["features"][:, t])
+    elif key == "goal":
+        b["goal"][:, t] = torch.where(b["goal"][:, t, :1] == tk.TASK_POINTNAV,
+                                      torch.tensor([tk.TASK_OBJECTNAV, 3, 0]), torch.tensor([tk.TASK_POINTNAV, 1234, 77]))
+    return b
+
+
+def same(a, b):
+    return torch.equal(a, b)
+
+
+@pytest.fixture(params=[("tokens", "fp32"), ("tokens", "bf16"), ("features", "fp32"), ("features", "bf16")],
+                ids=lambda p: "-".join(p))
+def setup(request, make_model):
+    inputs, precision = request.param
+    model = make_model(frame_features=24 if inputs == "features" else 0)
+    batch = ENTL.example_batch(model.config, B=2, T=T, seed=1)
+    if inputs == "features":
+        # a randomly initialised frame encoder: patches of random images → per-patch features
+        torch.manual_seed(3)
+        encoder = torch.nn.Linear(48, 24)
+        with torch.no_grad():
+            batch["features"] = encoder(torch.rand(2, T, 4, 48))
+    return model, batch, precision
+
+
+@pytest.mark.parametrize("t", range(T))
+def test_action_t(setup, t):
+    model, batch, precision = setup
+    a, b = run(model, batch, precision), run(model, perturbed(batch, "action", t), precision)
+    assert same(a["action"][:, :t + 1], b["action"][:, :t + 1])
+    assert same(a["pose"][:, :t + 1], b["pose"][:, :t + 1])
+    assert same(a["frame"][:, :t], b["frame"][:, :t])
+    assert not same(a["frame"][:, t], b["frame"][:, t])
+    if t + 1 < T:  # a_t reaches every head from step t+1 on
+        assert not same(a["pose"][:, t + 1], b["pose"][:, t + 1])
+
+
+@pytest.mark.parametrize("t", range(T))
+def test_pose_t(setup, t):
+    model, batch, precision = setup
+    a, b = run(model, batch, precision), run(model, perturbed(batch, "pose", t), precision)
+    assert same(a["pose"][:, :t + 1], b["pose"][:, :t + 1])
+    assert same(a["action"][:, :t], b["action"][:, :t])
+    assert same(a["frame"][:, :t], b["frame"][:, :t])
+    assert not same(a["action"][:, t], b["action"][:, t])
+    assert not same(a["frame"][:, t], b["frame"][:, t])
+    if t + 1 < T:  # the pose head uses p_<t (dead reckoning)
+        assert not same(a["pose"][:, t + 1], b["pose"][:, t + 1])
+
+
+@pytest.mark.parametrize("t", range(T))
+def test_image_t(setup, t):
+    model, batch, precision = setup
+    a, b = run(model, batch, precision), run(model, perturbed(batch, "image", t), precision)
+    for head in ("pose", "action", "frame"):
+        assert same(a[head][:, :t], b[head][:, :t]), head  # no head at s < t sees I_t
+        assert not same(a[head][:, t], b[head][:, t]), head
+
+
+@pytest.mark.parametrize("t", range(T))
+def test_goal_t(setup, t):
+    model, batch, precision = setup
+    a, b = run(model, batch, precision), run(model, perturbed(batch, "goal", t), precision)
+    assert same(a["pose"], b["pose"])  # pose head never sees the goal
+    assert same(a["frame"], b["frame"])  # nor does the frame head
+    assert same(a["action"][:, :t], b["action"][:, :t])
+    assert not same(a["action"][:, t], b["action"][:, t])
+
+
+def test_nothing_of_the_future_reaches_the_past(setup):
+    """frame[:, t] predicts image[:, t+1]: replacing all of steps > t changes no logits at ≤ t."""
+    model, batch, precision = setup
+    other = ENTL.example_batch(model.config, B=2, T=T, seed=9)
+    if "features" in batch:
+        other["features"] = torch.randn_like(batch["features"])
+    a = run(model, batch, precision)
+    for t in range(T - 1):
+        b = {k: torch.cat([v[:, :t + 1], other[k][:, t + 1:]], 1) for k, v in batch.items()}
+        out = run(model, b, precision)
+        for head in ("pose", "action", "frame"):
+            assert same(a[head][:, :t + 1], out[head][:, :t + 1]), (head, t)
+            assert not same(a[head][:, t + 1], out[head][:, t + 1]), (head, t)

@@ -1,0 +1,98 @@
+"""ENTL model: shapes, presets, parameter counts, losses, streaming encoder equals full recompute."""
+
+import pytest
+import torch
+
+from entl.model import ENTL, ENTLConfig, KVCache, PRESETS
+from entl.model import tokens as tk
+
+
+def test_output_shapes_and_losses(make_model):
+    model = make_model()
+    batch = ENTL.example_batch(model.config, B=3, T=5)
+    out = model(batch)
+    S, V = model.config.image_tokens, model.config.vocab_size
+    assert out.logits["pose"].shape == (3, 5, 3, tk.POS_BINS)
+    assert out.logits["action"].shape == (3, 5, tk.NUM_ACTIONS)
+    assert out.logits["frame"].shape == (3, 5, S, V)
+    assert torch.isinf(out.logits["pose"][:, :, 2, tk.HEADING_BINS:]).all()
+    assert set(out.losses) == {"pose", "action", "frame"}
+    assert torch.isfinite(out.loss)
+    assert torch.allclose(out.loss, sum(out.losses.values()))
+
+
+def test_loss_weights_and_action_label(make_model):
+    model = make_model(frame_loss_weight=0.0, pose_loss_weight=2.0)
+    batch = ENTL.example_batch(model.config, B=2, T=4)
+    out = model(batch)
+    assert torch.allclose(out.loss, 2 * out.losses["pose"] + out.losses["action"])
+    batch["action_label"] = torch.full_like(batch["action"], tk.STOP)
+    assert not torch.equal(model(batch).losses["action"], out.losses["action"])
+
+
+def test_frame_loss_predicts_next_frame(make_model):
+    model = make_model()
+    batch = ENTL.example_batch(model.config, B=2, T=4)
+    logits = model(batch).logits["frame"]
+    manual = torch.nn.functional.cross_entropy(logits[:, :-1].reshape(-1, 32), batch["image"][:, 1:].reshape(-1))
+    assert torch.allclose(model(batch).losses["frame"], manual)
+
+
+def test_presets_and_overrides():
+    assert set(PRESETS) == {"entl-tiny", "entl-10m", "entl-50m", "entl-100m"}
+    cfg = ENTLConfig.preset("entl-tiny", vocab_size=64)
+    assert cfg.vocab_size == 64 and ENTLConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="unknown preset"):
+        ENTLConfig.preset("entl-huge")
+    with pytest.raises(ValueError, match="unknown ENTLConfig field"):
+        ENTLConfig.preset("entl-tiny", d_modle=3)
+    with pytest.raises(ValueError, match="divisible"):
+        ENTLConfig(d_model=100, n_heads=8)
+
+
+def test_paper_model_has_96m_parameters():
+    with torch.device("meta"):  # count without allocating
+        model = ENTL(ENTLConfig.preset("entl-100m", image_tokens=256, vocab_size=16384))
+    n = model.param_counts()["params"]
+    assert abs(n - 96e6) <= 0.1 * 96e6, n
+
+
+def test_streaming_encoder_equals_full_recompute(make_model):
+    model = make_model()
+    batch = ENTL.example_batch(model.config, B=2, T=6)
+    with torch.no_grad():
+        x = model.embed(batch)
+        full = model.encode(x)
+        cache = KVCache()
+        steps = [model.encode(x[:, t:t + 1], cache) for t in range(6)]
+        assert cache.frames == 6 and cache.next_pos == 6
+        assert torch.allclose(torch.cat(steps, 1), full, atol=1e-5, rtol=1e-5)
+        # two frames at once after a cached prefix
+        cache = KVCache()
+        model.encode(x[:, :3], cache)
+        assert torch.allclose(model.encode(x[:, 3:5], cache), full[:, 3:5], atol=1e-5, rtol=1e-5)
+        # a trial step against a copy leaves the cache as it was
+        trial = KVCache(list(cache.kv), cache.next_pos)
+        model.encode(x[:, 5:6], trial)
+        assert cache.frames == 5 and trial.frames == 6
+        cache.trim(3)
+        assert cache.frames == 3 and cache.next_pos == 5
+
+
+def test_streaming_embed_with_explicit_previous(make_model):
+    """One frame at a time with prev_pose/prev_action equals the shifted full-sequence embedding."""
+    model = make_model()
+    batch = ENTL.example_batch(model.config, B=2, T=3)
+    with torch.no_grad():
+        full = model.embed(batch)
+        step = {k: v[:, 2:3] for k, v in batch.items()}
+        step["prev_pose"], step["prev_action"] = batch["pose"][:, 1:2], batch["action"][:, 1:2]
+        assert torch.equal(model.embed(step), full[:, 2:3])
+
+
+def test_backward_reaches_every_parameter(make_model):
+    model = make_model()
+    model.train()
+    model(ENTL.example_batch(model.config, B=2, T=4)).loss.backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None]
+    assert not missing, missing
