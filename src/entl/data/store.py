@@ -72,10 +72,10 @@ def _codec():
     return [zarr.codecs.ZstdCodec(level=3)]
 
 
-def _tree_checksum(path: Path) -> str:
+def _tree_checksum(path: Path, skip: tuple[str, ...] = ()) -> str:
     """sha256 over every file of a store (relative path and bytes), in sorted order."""
     h = hashlib.sha256()
-    for f in sorted(p for p in path.rglob("*") if p.is_file()):
+    for f in sorted(p for p in path.rglob("*") if p.is_file() and p.name not in skip):
         h.update(str(f.relative_to(path)).encode())
         h.update(f.read_bytes())
     return h.hexdigest()

@@ -1,0 +1,68 @@
+"""CLI of the dataset stage: ``entl collect`` and ``entl data info|verify``."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("collect", help="collect expert tours into a zarr dataset (resumable)")
+    p.add_argument("--split", default="train", help="house family: train, val or shift")
+    p.add_argument("--frames", type=int, required=True, help="collect until the dataset holds this many frames")
+    p.add_argument("--workers", type=int, default=1, help="parallel collection processes")
+    p.add_argument("--out", required=True, help="dataset directory (re-run the same command to resume)")
+    p.add_argument("--resolution", type=int, default=64, help="frame size: 64, 128 or 256")
+    p.add_argument("--noise", default="none", help="motion noise profile: none or stochastic")
+    p.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds derive from it)")
+    p.add_argument("--episodes-per-shard", type=int, default=None, help="episodes per shard store (default 2)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_collect)
+
+    d = sub.add_parser("data", help="inspect or verify a dataset")
+    dsub = d.add_subparsers(dest="data_command", metavar="ACTION", parser_class=type(d))
+    dsub.required = True
+    i = dsub.add_parser("info", help="frames, episodes, shards, episode lengths")
+    i.add_argument("dir")
+    i.add_argument("--json", action="store_true", help="print one JSON object")
+    i.set_defaults(func=_info)
+    v = dsub.add_parser("verify", help="check checksums and structure; non-zero exit names bad shards")
+    v.add_argument("dir")
+    v.set_defaults(func=_verify)
+
+
+def _collect(args) -> int:
+    from entl.data.collect import EPISODES_PER_SHARD, collect
+
+    m = collect(args.out, args.frames, workers=args.workers, split=args.split, resolution=args.resolution,
+                noise=args.noise, seed=args.seed, episodes_per_shard=args.episodes_per_shard or EPISODES_PER_SHARD,
+                progress=not args.quiet)
+    print(f"{args.out}: {m['frames']} frames, {m['episodes']} episodes, {len(m['shards'])} shards, "
+          f"shortest episode {m['min_episode_len']} steps")
+    return 0
+
+
+def _info(args) -> int:
+    from entl.data.verify import info
+
+    out = info(args.dir)
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for k, v in out.items():
+            print(f"{k:<18} {v}")
+    return 0
+
+
+def _verify(args) -> int:
+    from entl.data.verify import verify
+
+    problems = verify(args.dir)
+    for line in problems:
+        print(f"{args.dir}/{line}", file=sys.stderr)
+    if problems:
+        print(f"{len(problems)} damaged shard(s); delete them and re-run `entl collect` with the same settings "
+              f"to remake them", file=sys.stderr)
+        return 1
+    print(f"{args.dir}: all shards intact")
+    return 0

@@ -1,0 +1,207 @@
+"""``entl collect``: expert tours into zarr shards, in parallel, resumable after any crash.
+
+Shard ``k`` holds ``episodes_per_shard`` episodes whose seeds depend only on the collection's
+settings and ``(k, j)``, so a shard's content never depends on which worker made it or when.
+The dataset is the shortest prefix of shards holding at least ``frames`` frames. A worker
+writes its shard to ``.tmp`` and publishes it by rename; after ``kill -9`` the rerun keeps every
+published shard, discards the ``.tmp`` ones and makes only what is missing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import shutil
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+import numpy as np
+
+from entl.data.store import MANIFEST, SETTINGS, EpisodeBuffer, publish_shard, read_shard_entry, shard_name
+from entl.envs.house import CATEGORY_NAMES, SPLITS
+from entl.errors import EntlError, check_choice
+
+FORMAT = 1
+EPISODES_PER_SHARD = 2
+# settings that define a collection; a rerun must match them (``frames`` may grow)
+KEYS = ("format", "split", "resolution", "noise", "seed", "episodes_per_shard", "min_episode_len")
+
+
+def collection_settings(split: str, resolution: int, noise: str, seed: int,
+                        episodes_per_shard: int = EPISODES_PER_SHARD, min_episode_len: int = 100) -> dict:
+    from entl.envs.world import NOISE_PROFILES
+
+    check_choice("split", split, SPLITS)
+    check_choice("noise profile", noise, NOISE_PROFILES)
+    if resolution not in (64, 128, 256):
+        raise ValueError(f"unknown resolution {resolution}; valid: 64, 128, 256")
+    return {"format": FORMAT, "split": split, "resolution": int(resolution), "noise": noise, "seed": int(seed),
+            "episodes_per_shard": int(episodes_per_shard), "min_episode_len": int(min_episode_len),
+            "categories": list(CATEGORY_NAMES)}
+
+
+def _episode_seed(settings: dict, shard: int, j: int) -> int:
+    key = f"entl-collect/{settings['split']}/{settings['seed']}/{shard}/{j}"
+    return int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "little") >> 1
+
+
+# -- worker side --------------------------------------------------------------------------------
+_WORLD = None
+_PROGRESS = None
+
+
+def _init_worker(resolution: int, progress_queue) -> None:
+    global _WORLD, _PROGRESS
+    from entl.envs.world import HouseWorld
+
+    _WORLD = HouseWorld(resolution)
+    _PROGRESS = progress_queue
+
+
+def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=None) -> dict:
+    """Collect and publish shard ``shard``; returns its manifest entry."""
+    from entl.envs.house import generate_house
+    from entl.envs.tasks import HOUSE_POOL
+    from entl.expert.tour import run_tour
+
+    world = world or _WORLD
+    buf = EpisodeBuffer()
+    j = 0
+    attempt = 0
+    while len(buf.episode_ends) < settings["episodes_per_shard"]:
+        seed = _episode_seed(settings, shard, attempt)
+        attempt += 1
+        rng = np.random.default_rng(seed)
+        house = int(rng.integers(HOUSE_POOL[settings["split"]]))
+        world.load(generate_house(settings["split"], house))
+        ep = run_tour(world, rng, settings["noise"], min_steps=settings["min_episode_len"])
+        if ep is None:
+            continue  # a house with nothing reachable to see: the next seed replaces it
+        buf.add_episode(ep, scene_seed=world.spec.seed, episode_seed=seed, target_order=ep["target_order"])
+        j += 1
+        if on_episode is not None:
+            on_episode(len(ep["action"]))
+        elif _PROGRESS is not None:
+            _PROGRESS.put(len(ep["action"]))
+    attrs = {k: settings[k] for k in KEYS} | {"categories": settings["categories"], "shard": shard}
+    return publish_shard(root, shard, buf, attrs)
+
+
+def _worker_shard(root: str, settings: dict, shard: int) -> dict:
+    return make_shard(root, settings, shard)
+
+
+# -- coordinator --------------------------------------------------------------------------------
+def check_settings(root: Path, settings: dict) -> None:
+    """Refuse a directory collected with other settings, naming what differs."""
+    path = root / SETTINGS
+    if not path.exists():
+        if any(root.glob("shard-*.zarr")):
+            raise EntlError(f"{root} holds shards but no {SETTINGS}; use an empty directory")
+        return
+    old = json.loads(path.read_text())
+    for k in KEYS:
+        if old.get(k) != settings[k]:
+            raise EntlError(f"{root} was collected with {k}={old.get(k)!r}, not {settings[k]!r}; "
+                            f"use the same settings to resume, or another --out directory")
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2))
+    os.replace(tmp, path)
+
+
+def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = "train", resolution: int = 64,
+            noise: str = "none", seed: int = 0, episodes_per_shard: int = EPISODES_PER_SHARD,
+            progress: bool = True) -> dict:
+    """Collect expert tours into ``out`` until it holds at least ``frames`` frames.
+
+    :returns: the manifest (``shards``, ``frames``, ``episodes``, ``min_episode_len``).
+    """
+    if frames <= 0:
+        raise ValueError(f"--frames must be positive, got {frames}")
+    if workers <= 0:
+        raise ValueError(f"--workers must be positive, got {workers}")
+    root = Path(out)
+    settings = collection_settings(split, resolution, noise, seed, episodes_per_shard)
+    root.mkdir(parents=True, exist_ok=True)
+    check_settings(root, settings)
+    _write_json(root / SETTINGS, settings)
+    for tmp in root.glob("*.tmp"):  # left by a killed run: never published, so never read
+        shutil.rmtree(tmp) if tmp.is_dir() else tmp.unlink()
+
+    entries: dict[int, dict] = {}
+    k = 0
+    while (e := read_shard_entry(root, k)) is not None:
+        entries[k] = e
+        k += 1
+
+    def prefix() -> tuple[int, int]:
+        """(number of leading shards present, their frames) up to the first that reaches ``frames``."""
+        total, n = 0, 0
+        while n in entries and total < frames:
+            total += entries[n]["frames"]
+            n += 1
+        return n, total
+
+    from tqdm import tqdm
+
+    n0, have = prefix()
+    bar = tqdm(total=frames, initial=min(have, frames), unit="frame", desc=f"collect {split}",
+               disable=not progress, dynamic_ncols=True)
+    started = time.time()
+    if have < frames:
+        if workers == 1:
+            from entl.envs.world import HouseWorld
+
+            world = HouseWorld(resolution)
+            nxt = n0
+            while prefix()[1] < frames:
+                while nxt in entries:
+                    nxt += 1
+                entries[nxt] = make_shard(str(root), settings, nxt, world=world,
+                                         on_episode=lambda n: bar.update(min(n, max(0, bar.total - bar.n))))
+        else:
+            _collect_parallel(root, settings, frames, workers, resolution, entries, prefix, bar)
+    bar.close()
+    n, total = prefix()
+    shards = [entries[i] for i in range(n)]
+    manifest = {
+        "shards": shards,
+        "frames": sum(s["frames"] for s in shards),
+        "episodes": sum(s["episodes"] for s in shards),
+        "min_episode_len": min(s["min_episode_len"] for s in shards),
+        "collect_seconds": round(time.time() - started, 2),
+    }
+    _write_json(root / MANIFEST, manifest)
+    return manifest
+
+
+def _collect_parallel(root, settings, frames, workers, resolution, entries, prefix, bar) -> None:
+    # ``spawn``: a forked process that inherits a MiniWorld/GL context hangs.
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    inflight: dict = {}  # future -> shard index
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(resolution, queue)) as pool:
+        while prefix()[1] < frames or inflight:
+            # Submit shards in order while the expected frames (known shards + the average for
+            # those in flight) fall short; at most one shard per worker is ever surplus.
+            avg = np.mean([e["frames"] for e in entries.values()]) if entries else 250 * settings["episodes_per_shard"]
+            nxt = 0
+            while len(inflight) < workers:
+                while nxt in entries or nxt in inflight.values():
+                    nxt += 1
+                expected = sum(e["frames"] for i, e in entries.items() if i < nxt) + avg * len(inflight)
+                if expected >= frames:
+                    break
+                inflight[pool.submit(_worker_shard, str(root), settings, nxt)] = nxt
+            done, _ = wait(list(inflight), timeout=0.2, return_when=FIRST_COMPLETED)
+            while not queue.empty():
+                bar.update(min(queue.get(), max(0, bar.total - bar.n)))
+            for fut in done:
+                entries[inflight.pop(fut)] = fut.result()

@@ -1,0 +1,80 @@
+"""Tours, as in the paper's ProcTHOR data: from a random start, see every object in turn.
+
+The target order is random; reaching a target means seeing it (in view, unoccluded, within
+1.5 m). A house whose objects are all seen in fewer than ``min_steps`` steps is toured again
+in a new order, so every trajectory is at least ``min_steps`` long. The last frame's action is
+Stop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from entl.envs.world import STOP
+from entl.expert.planner import ViewGoal, expert_action, reachable
+
+MIN_STEPS = 100
+MAX_STEPS = 1500
+MAX_STEPS_PER_TARGET = 300  # a target the planner cannot see within this many steps is skipped
+
+
+def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: int = MIN_STEPS,
+             max_steps: int = MAX_STEPS) -> dict | None:
+    """Drive the expert through the loaded house; ``None`` when the house has nothing to tour.
+
+    Returns per-frame arrays ``rgb, action, pose, visible, target`` and the ``target_order``
+    (instance indices, in visiting order).
+    """
+    occ = world.occupancy
+    free = occ.free_points()
+    start = free[int(rng.integers(len(free)))]
+    world.set_agent(start[0], start[1], float(rng.uniform(-math.pi, math.pi)))
+    noise_rng = np.random.default_rng(int(rng.integers(2**63)))
+    n = len(world.object_xz)
+    goals: dict[int, ViewGoal] = {}
+    frames = {k: [] for k in ("rgb", "action", "pose", "visible", "target")}
+    order: list[int] = []
+    queue = [int(i) for i in rng.permutation(n)]
+    target_steps = 0
+    while len(frames["action"]) < max_steps:
+        if not queue:
+            if len(frames["action"]) >= min_steps or not order:
+                break
+            queue = [int(i) for i in rng.permutation(n)]
+        target = queue[0]
+        if target not in goals:
+            goals[target] = ViewGoal(world, [target])
+            target_steps = 0
+        goal = goals[target]
+        if goal.reached(world) or not reachable(world, goal) or target_steps >= MAX_STEPS_PER_TARGET:
+            if goal.reached(world):
+                order.append(target)
+            queue.pop(0)
+            goals.pop(target)
+            continue
+        action = expert_action(world, goal)
+        frames["rgb"].append(world.render_rgb())
+        frames["action"].append(action)
+        frames["pose"].append(world.pose())
+        frames["visible"].append(world.visible())
+        frames["target"].append(int(world.object_category[target]))
+        world.apply(action, noise, noise_rng)
+        target_steps += 1
+    if not order:
+        return None
+    # the final state, where the last target is in view: Stop
+    frames["rgb"].append(world.render_rgb())
+    frames["action"].append(STOP)
+    frames["pose"].append(world.pose())
+    frames["visible"].append(world.visible())
+    frames["target"].append(int(world.object_category[order[-1]]))
+    return {
+        "rgb": np.stack(frames["rgb"]).astype(np.uint8),
+        "action": np.asarray(frames["action"], np.int8),
+        "pose": np.stack(frames["pose"]).astype(np.float32),
+        "visible": np.stack(frames["visible"]).astype(bool),
+        "target": np.asarray(frames["target"], np.int16),
+        "target_order": order,
+    }
