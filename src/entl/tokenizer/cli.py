@@ -1,0 +1,117 @@
+"""``entl tokenizer train|eval|encode|recon``: the command line over ``entl.tokenizer``.
+
+Heavy imports (torch, zarr) happen inside the handlers so ``entl --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from entl.tokenizer.frames import EVAL_SPLITS
+
+PRESET_NAMES = ("quick", "base", "paper")  # checked against config.PRESETS in a test
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("tokenizer", help="train, evaluate and apply the image tokenizer")
+    tsub = p.add_subparsers(dest="tokenizer_command", metavar="SUBCOMMAND", parser_class=type(p))
+    tsub.required = True
+
+    t = tsub.add_parser("train", help="train (or resume) a tokenizer on a dataset's frames")
+    t.add_argument("--data", required=True, help="dataset directory (entl collect --out)")
+    t.add_argument("--out", required=True, help="tokenizer file to write; FILE.ckpt and FILE.logs/ sit beside it")
+    t.add_argument("--preset", default="quick", choices=PRESET_NAMES, help="model size (default: quick)")
+    t.add_argument("--steps", type=int, help="total training steps (default: the preset's)")
+    t.add_argument("--seed", type=int, default=0, help="weights, batch order and augmentation seed")
+    t.add_argument("--batch-size", type=int, help="frames per step (default: the preset's)")
+    t.add_argument("--lr", type=float, help="peak learning rate (default: the preset's)")
+    t.add_argument("--quantizer", choices=("vq", "fsq"), help="override the preset's quantizer")
+    _device_args(t)
+    t.add_argument("--ckpt-every", type=int, default=250, help="steps between checkpoints")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train)
+
+    e = tsub.add_parser("eval", help="PSNR, SSIM, codebook usage and the repeat-last baseline on held-out frames")
+    _tok_data_args(e)
+    e.add_argument("--json", dest="json_out", metavar="OUT", help="also write the results to this JSON file")
+    e.add_argument("--split", default="auto", choices=EVAL_SPLITS,
+                   help="auto: held-out episodes of a train dataset, every episode of val/shift")
+    e.add_argument("--max-frames", type=int, default=2000, help="cap on frames scored (0: all)")
+    e.set_defaults(func=cmd_eval)
+
+    c = tsub.add_parser("encode", help="write the dataset's tokenized view (a no-op if it is current)")
+    _tok_data_args(c)
+    c.add_argument("--batch-size", type=int, help="frames per forward pass")
+    c.set_defaults(func=cmd_encode)
+
+    r = tsub.add_parser("recon", help="PNG grid: originals above their reconstructions")
+    _tok_data_args(r)
+    r.add_argument("--out", required=True, help="PNG file to write")
+    r.add_argument("--n", type=int, default=8, help="frames in the grid")
+    r.add_argument("--split", default="auto", choices=EVAL_SPLITS)
+    r.set_defaults(func=cmd_recon)
+
+
+def _device_args(p) -> None:
+    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
+    p.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"),
+                   help="auto: bf16 on AMX CPUs and bf16 GPUs, else fp32")
+
+
+def _tok_data_args(p) -> None:
+    p.add_argument("--tokenizer", required=True, help="tokenizer file (entl tokenizer train --out)")
+    p.add_argument("--data", required=True, help="dataset directory")
+    _device_args(p)
+
+
+def _load(args):
+    from entl.tokenizer.tokenizer import Tokenizer
+
+    return Tokenizer.load(args.tokenizer, device=args.device, precision=args.precision)
+
+
+def cmd_train(args) -> int:
+    from entl.tokenizer.config import preset
+    from entl.tokenizer.trainer import train
+
+    for name in ("steps", "batch_size"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
+    cfg = preset(args.preset).with_overrides(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+                                             quantizer=args.quantizer)
+    summary = train(args.data, args.out, cfg, seed=args.seed, device=args.device, precision=args.precision,
+                    ckpt_every=args.ckpt_every, progress=not args.no_progress)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from entl.tokenizer.evaluation import evaluate
+
+    result = evaluate(_load(args), args.data, split=args.split, max_frames=args.max_frames or None)
+    text = json.dumps(result, indent=2)
+    if args.json_out:
+        out = Path(args.json_out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
+    print(text)
+    return 0
+
+
+def cmd_encode(args) -> int:
+    from entl.tokenizer.view import view_dir, view_problem, write_view
+
+    tok = _load(args)
+    problem = view_problem(args.data, tok.hash)
+    path = write_view(args.data, tok, batch_size=args.batch_size, progress=sys.stderr.isatty())
+    print(f"{'wrote' if problem else 'up to date'}: {path}")
+    return 0
+
+
+def cmd_recon(args) -> int:
+    from entl.tokenizer.recon import write_recon_grid
+
+    print(write_recon_grid(_load(args), args.data, args.out, n=args.n, split=args.split))
+    return 0

@@ -1,0 +1,41 @@
+"""A reconstruction grid: evaluation frames in the top row, their reconstructions below."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from entl.data import Dataset
+from entl.tokenizer.frames import check_resolution, eval_episodes, read_frames
+
+
+def grid_image(originals: np.ndarray, recons: np.ndarray, scale: int = 1, pad: int = 2) -> np.ndarray:
+    """Two rows of (N, H, W, 3) uint8 tiles with white gutters, upscaled by ``scale``."""
+    n, h, w, _ = originals.shape
+    img = np.full((2 * h + 3 * pad, n * w + (n + 1) * pad, 3), 255, np.uint8)
+    for row, tiles in enumerate((originals, recons)):
+        for i, t in enumerate(tiles):
+            y, x = pad + row * (h + pad), pad + i * (w + pad)
+            img[y:y + h, x:x + w] = t
+    return img.repeat(scale, 0).repeat(scale, 1) if scale > 1 else img
+
+
+def write_recon_grid(tokenizer, data_dir: str | os.PathLike, out: str | os.PathLike, *, n: int = 8,
+                     split: str = "auto", scale: int | None = None) -> Path:
+    """Pick ``n`` evaluation frames spread over the episodes and write the grid as PNG."""
+    import imageio.v3 as iio
+
+    ds = Dataset(data_dir)
+    check_resolution(ds, tokenizer.resolution)
+    episodes = eval_episodes(ds, tokenizer.cfg.holdout_fraction, split)
+    index = np.concatenate([np.arange(ds.episode_starts[e], ds.episode_ends[e]) for e in episodes])
+    pick = index[np.linspace(0, len(index) - 1, min(n, len(index))).round().astype(int)]
+    originals = read_frames(ds, np.unique(pick))
+    recons = tokenizer.reconstruct(originals)
+    scale = scale or max(1, 128 // tokenizer.resolution)  # tiles at least 128 px so they can be seen
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(out, grid_image(originals, recons, scale))
+    return out

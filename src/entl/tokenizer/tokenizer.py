@@ -1,0 +1,142 @@
+"""``Tokenizer``: the frozen, trained image tokenizer other stages use.
+
+    tok = Tokenizer.load("tok.pt")
+    tokens = tok.encode(frames)          # uint8 (N, H, W, 3) -> int64 tensor (N, h, w)
+    frames2 = tok.decode(tokens)         # -> uint8 numpy (N, H, W, 3)
+
+``hash`` is a sha256 over the config and every tensor of the weights: it names the tokenized
+views (``entl.tokenizer.view``) so a view made by other weights is never read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from contextlib import nullcontext
+
+import numpy as np
+import torch
+
+from entl.errors import EntlError
+from entl.tokenizer.checkpoint import TOKENIZER_FORMAT, VERSION, atomic_save, load_checked
+from entl.tokenizer.config import TokenizerConfig
+from entl.tokenizer.model import VQModel, to_model_input, to_uint8
+from entl.tokenizer.precision import autocast, resolve_precision
+
+
+def weights_hash(cfg: TokenizerConfig, model: torch.nn.Module) -> str:
+    h = hashlib.sha256(json.dumps(cfg.to_dict(), sort_keys=True).encode())
+    for name, t in sorted(model.state_dict().items()):
+        t = t.detach().cpu().contiguous().reshape(-1)
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+class Tokenizer:
+    """A trained VQ tokenizer in inference mode.
+
+    :param model: the trained ``VQModel`` (put in eval mode, gradients off).
+    :param device: where encode/decode run.
+    :param precision: ``fp32``, ``bf16`` or ``auto`` (see ``entl.tokenizer.precision``).
+    """
+
+    def __init__(self, model: VQModel, *, device: str | torch.device = "cpu", precision: str = "auto"):
+        self.cfg: TokenizerConfig = model.cfg
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval().requires_grad_(False)
+        self.precision = resolve_precision(precision, self.device)
+        self._hash: str | None = None
+        self.meta: dict = {}
+
+    # -- identity ---------------------------------------------------------------------------
+    @property
+    def vocab_size(self) -> int:
+        return self.cfg.vocab_size
+
+    @property
+    def grid(self) -> tuple[int, int]:
+        return (self.cfg.grid, self.cfg.grid)
+
+    @property
+    def resolution(self) -> int:
+        return self.cfg.resolution
+
+    @property
+    def hash(self) -> str:
+        if self._hash is None:  # weights are frozen, so hashing once is enough
+            self._hash = weights_hash(self.cfg, self.model)
+        return self._hash
+
+    def default_batch_size(self) -> int:
+        return max(1, (1 << 20) // (self.resolution * self.resolution))  # 256 frames at 64x64
+
+    # -- encode / decode --------------------------------------------------------------------
+    def encode(self, frames, batch_size: int | None = None) -> torch.Tensor:
+        """uint8 frames (N, H, W, 3), numpy or torch -> int64 tokens (N, h, w) on the CPU."""
+        frames = torch.as_tensor(frames)
+        r = self.resolution
+        if frames.dtype != torch.uint8 or frames.ndim != 4 or tuple(frames.shape[1:]) != (r, r, 3):
+            raise ValueError(f"encode expects uint8 frames (N, {r}, {r}, 3), got {frames.dtype} "
+                             f"{tuple(frames.shape)}")
+        bs = batch_size or self.default_batch_size()
+        out = []
+        with torch.inference_mode(), self._autocast():
+            for i in range(0, len(frames), bs):
+                x = to_model_input(frames[i:i + bs].to(self.device))
+                out.append(self.model.encode(x).cpu())
+        h, w = self.grid
+        return torch.cat(out) if out else torch.zeros((0, h, w), dtype=torch.int64)
+
+    def decode(self, tokens, batch_size: int | None = None) -> np.ndarray:
+        """Integer tokens (N, h, w), numpy or torch -> uint8 frames (N, H, W, 3) numpy."""
+        tokens = torch.as_tensor(tokens)
+        if tokens.dtype.is_floating_point or tokens.dtype == torch.bool or tokens.ndim != 3 \
+                or tuple(tokens.shape[1:]) != self.grid:
+            raise ValueError(f"decode expects integer tokens (N, {self.grid[0]}, {self.grid[1]}), got "
+                             f"{tokens.dtype} {tuple(tokens.shape)}")
+        if tokens.numel() and (int(tokens.min()) < 0 or int(tokens.max()) >= self.vocab_size):
+            raise ValueError(f"tokens must lie in [0, {self.vocab_size}), got [{int(tokens.min())}, "
+                             f"{int(tokens.max())}]")
+        bs = batch_size or self.default_batch_size()
+        out = []
+        with torch.inference_mode(), self._autocast():
+            for i in range(0, len(tokens), bs):
+                x = self.model.decode(tokens[i:i + bs].to(self.device, torch.int64))
+                out.append(to_uint8(x).cpu().numpy())
+        r = self.resolution
+        return np.concatenate(out) if out else np.zeros((0, r, r, 3), np.uint8)
+
+    def reconstruct(self, frames, batch_size: int | None = None) -> np.ndarray:
+        return self.decode(self.encode(frames, batch_size), batch_size)
+
+    def _autocast(self):
+        return autocast(self.device, self.precision) if self.precision == "bf16" else nullcontext()
+
+    # -- files ------------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike, meta: dict | None = None) -> None:
+        state = {k: v.cpu() for k, v in self.model.state_dict().items()}
+        atomic_save({"format": TOKENIZER_FORMAT, "version": VERSION, "config": self.cfg.to_dict(),
+                     "model": state, "hash": self.hash, "meta": meta or {}}, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, *, device: str = "cpu", precision: str = "auto") -> "Tokenizer":
+        hint = "train one with `entl tokenizer train --data DIR --out FILE`"
+        obj = load_checked(path, TOKENIZER_FORMAT, hint)
+        try:
+            cfg = TokenizerConfig.from_dict(obj["config"])
+            model = VQModel(cfg)
+            model.load_state_dict(obj["model"])
+        except (KeyError, ValueError, TypeError, RuntimeError) as exc:
+            raise EntlError(f"{path}: tokenizer weights do not match its config ({type(exc).__name__}: "
+                            f"{str(exc).splitlines()[0][:160]}); {hint}") from None
+        tok = cls(model, device=device, precision=precision)
+        if obj.get("hash") and obj["hash"] != tok.hash:
+            raise EntlError(f"{path}: weights do not match the hash recorded in the file (corrupt?); {hint}")
+        tok.meta = obj.get("meta", {})
+        return tok
+
+    def __repr__(self) -> str:
+        return (f"Tokenizer({self.resolution}x{self.resolution} -> {self.grid[0]}x{self.grid[1]}, "
+                f"vocab {self.vocab_size}, {self.cfg.quantizer}, hash {self.hash[:12]})")

@@ -1,0 +1,130 @@
+"""Tokenized views: a dataset's frames as image tokens, stored beside it, keyed by tokenizer.
+
+Layout, inside the dataset directory::
+
+    tokens-<tokenizer.hash[:16]>/
+        view.json     {"tokenizer_hash", "vocab_size", "grid": [h, w], "frames",
+                       "dataset_checksum": sha256 of the dataset's manifest.json bytes}
+        tokens.zarr   zarr v3 array (frames, h, w), int16 (int32 if vocab > 32767),
+                      row i = the tokens of global frame i
+
+A view is built in ``<name>.tmp`` and published by ``os.rename``. ``load_view`` refuses a view
+whose tokenizer hash or dataset checksum differs from now, so a stale view is never read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from entl.errors import EntlError
+
+VIEW_JSON = "view.json"
+TOKENS = "tokens.zarr"
+ENCODE_BLOCK = 4096  # frames read and encoded at a time: bounded memory on any dataset
+
+
+def dataset_checksum(dataset_dir: str | os.PathLike) -> str:
+    path = Path(dataset_dir) / "manifest.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{dataset_dir} is not an ENTL dataset (no manifest.json)")
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def view_dir(dataset_dir: str | os.PathLike, tokenizer_hash: str) -> Path:
+    return Path(dataset_dir) / f"tokens-{tokenizer_hash[:16]}"
+
+
+def token_dtype(vocab_size: int) -> np.dtype:
+    return np.dtype(np.int16 if vocab_size <= 32767 else np.int32)
+
+
+def view_problem(dataset_dir: str | os.PathLike, tokenizer_hash: str) -> str | None:
+    """Why the view for ``tokenizer_hash`` cannot be used, or None if it is valid."""
+    d = view_dir(dataset_dir, tokenizer_hash)
+    meta_path = d / VIEW_JSON
+    if not meta_path.is_file():
+        return f"no tokenized view at {d}"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError):
+        return f"{meta_path} is unreadable"
+    if meta.get("tokenizer_hash") != tokenizer_hash:
+        return f"{d} was made by another tokenizer ({str(meta.get('tokenizer_hash'))[:16]}...)"
+    if meta.get("dataset_checksum") != dataset_checksum(dataset_dir):
+        return f"{d} is stale: the dataset's manifest changed since it was encoded"
+    if not (d / TOKENS).is_dir():
+        return f"{d / TOKENS} is missing"
+    return None
+
+
+def _stale_error(dataset_dir, tokenizer_hash: str, problem: str) -> EntlError:
+    return EntlError(f"{problem}; run `entl tokenizer encode --tokenizer FILE --data {dataset_dir}` "
+                     f"with the tokenizer whose hash starts {tokenizer_hash[:16]}")
+
+
+def load_view(dataset_dir: str | os.PathLike, tokenizer_hash: str) -> np.ndarray:
+    """Tokens (frames, h, w) of every frame of the dataset, as written by ``write_view``."""
+    import zarr
+
+    problem = view_problem(dataset_dir, tokenizer_hash)
+    if problem:
+        raise _stale_error(dataset_dir, tokenizer_hash, problem)
+    d = view_dir(dataset_dir, tokenizer_hash)
+    meta = json.loads((d / VIEW_JSON).read_text())
+    try:
+        tokens = zarr.open_array(str(d / TOKENS), mode="r", zarr_format=3)[...]
+    except Exception as exc:  # zarr raises many types for damaged stores
+        raise _stale_error(dataset_dir, tokenizer_hash,
+                           f"{d / TOKENS} is corrupt ({type(exc).__name__}); delete {d}") from None
+    if tokens.shape != (meta["frames"], *meta["grid"]):
+        raise _stale_error(dataset_dir, tokenizer_hash, f"{d / TOKENS} has shape {tokens.shape}, expected "
+                           f"{(meta['frames'], *meta['grid'])}; delete {d}")
+    return tokens
+
+
+def write_view(dataset_dir: str | os.PathLike, tokenizer, batch_size: int | None = None,
+               progress: bool = False) -> Path:
+    """Encode every frame of the dataset with ``tokenizer``; a no-op if a valid view exists."""
+    import zarr
+    from tqdm import tqdm
+
+    from entl.data import Dataset
+    from entl.tokenizer.frames import check_resolution
+
+    final = view_dir(dataset_dir, tokenizer.hash)
+    if view_problem(dataset_dir, tokenizer.hash) is None:
+        return final
+    ds = Dataset(dataset_dir)
+    check_resolution(ds, tokenizer.resolution)
+    checksum = dataset_checksum(dataset_dir)
+    h, w = tokenizer.grid
+    dtype = token_dtype(tokenizer.vocab_size)
+    tmp = final.with_name(final.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)  # left by a crashed run
+    tmp.mkdir()
+    chunk = max(1, (1 << 20) // (h * w * dtype.itemsize))  # ~1 MB chunks
+    arr = zarr.create_array(str(tmp / TOKENS), shape=(ds.frames, h, w), chunks=(min(chunk, ds.frames), h, w),
+                            dtype=dtype, compressors=[zarr.codecs.ZstdCodec(level=3)], zarr_format=3)
+    for a in tqdm(range(0, ds.frames, ENCODE_BLOCK), desc="encode", unit="block", disable=not progress):
+        b = min(a + ENCODE_BLOCK, ds.frames)
+        arr[a:b] = tokenizer.encode(ds.rgb(a, b), batch_size=batch_size).numpy().astype(dtype)
+    meta = {"tokenizer_hash": tokenizer.hash, "vocab_size": tokenizer.vocab_size, "grid": [h, w],
+            "frames": ds.frames, "dataset_checksum": checksum}
+    (tmp / VIEW_JSON).write_text(json.dumps(meta, indent=2))
+    if final.exists():  # a stale view under the same name: move it aside, publish, then delete
+        old = final.with_name(final.name + ".old")
+        if old.exists():
+            shutil.rmtree(old)
+        os.rename(final, old)
+        os.rename(tmp, final)
+        shutil.rmtree(old)
+    else:
+        os.rename(tmp, final)
+    return final

@@ -1,0 +1,68 @@
+"""``Tokenizer``: encode/decode shapes and dtypes, determinism, hash, bad input."""
+
+import numpy as np
+import pytest
+import torch
+
+from entl.data import Dataset
+from entl.tokenizer.tokenizer import Tokenizer
+
+
+@pytest.fixture(scope="module")
+def tok(trained):
+    return Tokenizer.load(trained)
+
+
+@pytest.fixture(scope="module")
+def frames(dataset):
+    return Dataset(dataset).rgb(0, 12)
+
+
+def test_round_trip_keeps_shapes_and_dtypes(tok, frames):
+    tokens = tok.encode(frames)
+    assert tokens.dtype == torch.int64 and tokens.shape == (12, 4, 4)
+    assert 0 <= int(tokens.min()) and int(tokens.max()) < tok.vocab_size
+    recon = tok.decode(tokens)
+    assert isinstance(recon, np.ndarray) and recon.dtype == np.uint8 and recon.shape == frames.shape
+    assert tok.grid == (4, 4) and tok.resolution == 32 and tok.vocab_size == 64
+
+
+def test_encode_is_deterministic_and_batch_independent(tok, frames):
+    a = tok.encode(frames)
+    assert torch.equal(a, tok.encode(frames))
+    assert torch.equal(a, tok.encode(torch.from_numpy(frames), batch_size=5))
+
+
+def test_hash_is_stable_across_save_and_load(tok, tmp_path):
+    tok.save(tmp_path / "copy.pt")
+    again = Tokenizer.load(tmp_path / "copy.pt")
+    assert again.hash == tok.hash and len(tok.hash) == 64
+    assert not (tmp_path / "copy.pt.tmp").exists()
+
+
+def test_hash_changes_with_the_weights(tok, tmp_path):
+    tok.save(tmp_path / "t.pt")
+    other = Tokenizer.load(tmp_path / "t.pt")
+    with torch.no_grad():
+        next(other.model.decoder.parameters()).add_(1e-3)
+    other._hash = None  # the cache assumes frozen weights; this test unfreezes them on purpose
+    assert other.hash != tok.hash
+
+
+@pytest.mark.parametrize("bad", [np.zeros((2, 32, 32, 3), np.float32), np.zeros((32, 32, 3), np.uint8),
+                                 np.zeros((2, 64, 64, 3), np.uint8)])
+def test_encode_rejects_wrong_input(tok, bad):
+    with pytest.raises(ValueError, match="uint8 frames"):
+        tok.encode(bad)
+
+
+def test_decode_rejects_out_of_range_tokens(tok):
+    with pytest.raises(ValueError, match=r"\[0, 64\)"):
+        tok.decode(np.full((1, 4, 4), 64))
+    with pytest.raises(ValueError, match="integer tokens"):
+        tok.decode(np.zeros((1, 4, 4), np.float32))
+
+
+def test_empty_batches(tok):
+    assert tok.encode(np.zeros((0, 32, 32, 3), np.uint8)).shape == (0, 4, 4)
+    assert tok.decode(np.zeros((0, 4, 4), np.int64)).shape == (0, 32, 32, 3)
