@@ -76,5 +76,5 @@ def trained(tmp_path_factory, dataset) -> Path:
 
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("tok") / "tok.pt"
-    train(dataset, out, TINY, seed=0, progress=False)
+    train(dataset, out, TINY, seed=0, progress=False, log_every=1)
     return out
