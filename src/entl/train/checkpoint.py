@@ -1,0 +1,47 @@
+"""Atomic checkpoints: written to ``NAME.tmp``, fsynced, then ``os.replace``d over ``NAME``.
+
+A crash (even ``kill -9``) mid-write leaves the previous ``last.pt`` intact and at most a stray
+``.tmp``, which the next save replaces. A checkpoint that cannot be read raises ``EntlError``
+naming the file; it is never overwritten by a run that failed to load it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+from entl.errors import EntlError
+
+REQUIRED = ("model", "optimizer", "scheduler", "step", "config", "train_config", "rng", "data_position")
+
+
+def save_checkpoint(state: dict, path: str | os.PathLike) -> None:
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        torch.save(state, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """Read a checkpoint written by :func:`save_checkpoint`, or raise a clear ``EntlError``."""
+    path = Path(path)
+    if not path.exists():
+        raise EntlError(f"no checkpoint at {path}; start a run without --resume")
+    others = sorted(p.name for p in path.parent.glob("ckpt-*.pt"))
+    hint = (f"copy one of the periodic checkpoints ({', '.join(others[-3:])}) over it to resume from there"
+            if others else "start a new run with another --out")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for truncated/garbled files
+        raise EntlError(f"checkpoint {path} is damaged ({type(exc).__name__}: {str(exc)[:120]}); it was "
+                        f"left untouched: {hint}") from exc
+    missing = [k for k in REQUIRED if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise EntlError(f"checkpoint {path} is incomplete (missing {', '.join(missing)}); it was left "
+                        f"untouched: {hint}")
+    return state

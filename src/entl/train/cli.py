@@ -1,0 +1,76 @@
+"""``entl train``: train ENTL on a dataset's tokenized view (``--resume`` continues RUN/last.pt)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+
+def _kv(text: str):
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise ValueError(f"--set expects KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("train", help="train ENTL (single process or under torchrun)")
+    p.add_argument("--data", required=True, help="dataset directory (entl collect)")
+    p.add_argument("--tokenizer", help="tokenizer file whose tokenized view of --data is used")
+    p.add_argument("--tokens", help="image tokens as a .npy array (N, h, w) instead of --tokenizer")
+    p.add_argument("--val-data", help="validation dataset directory (same tokenizer)")
+    p.add_argument("--val-tokens", help="validation tokens .npy (with --tokens)")
+    p.add_argument("--preset", default="entl-tiny", help="entl-tiny | entl-10m | entl-50m | entl-100m")
+    p.add_argument("--set", action="append", default=[], type=_kv, metavar="KEY=VALUE",
+                   help="override an ENTLConfig field, e.g. --set d_model=64 (repeatable)")
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--steps", type=int, default=1000, help="total steps (a resumed run continues up to this)")
+    p.add_argument("--stop-at", type=int, help="stop after this step; the schedule still spans --steps")
+    p.add_argument("--batch-size", type=int, default=8, help="global batch size (split across ranks)")
+    p.add_argument("--window", type=int, help="frames per window (default: the preset's)")
+    p.add_argument("--seed", type=int, default=0, help="model initialisation seed")
+    p.add_argument("--data-seed", type=int, default=0, help="data order and HST seed")
+    p.add_argument("--precision", default="bf16", choices=["bf16", "fp32"])
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--warmup", type=int, default=100, help="linear warmup steps before the cosine decay")
+    p.add_argument("--min-lr-ratio", type=float, default=0.1)
+    p.add_argument("--weight-decay", type=float, default=0.1)
+    p.add_argument("--grad-clip", type=float, default=1.0)
+    p.add_argument("--no-hst", dest="hst", action="store_false", help="ablation: no hindsight relabelling")
+    p.add_argument("--frame-loss-weight", type=float, default=1.0)
+    p.add_argument("--pose-loss-weight", type=float, default=1.0)
+    p.add_argument("--action-loss-weight", type=float, default=1.0)
+    p.add_argument("--val-every", type=int, default=200)
+    p.add_argument("--val-windows", type=int, default=64)
+    p.add_argument("--log-every", type=int, default=10)
+    p.add_argument("--save-every", type=int, default=100, help="steps between writes of RUN/last.pt")
+    p.add_argument("--keep-every", type=int, default=1000, help="steps between kept RUN/ckpt-STEP.pt")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    p.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --steps")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from entl.train.trainer import TrainConfig, train
+
+    cfg = TrainConfig(
+        data=args.data, out=args.out, tokenizer=args.tokenizer, preset=args.preset, model=dict(args.set),
+        steps=args.steps, stop_at=args.stop_at, batch_size=args.batch_size, window=args.window,
+        seed=args.seed, data_seed=args.data_seed, precision=args.precision, lr=args.lr,
+        min_lr_ratio=args.min_lr_ratio, warmup=args.warmup, weight_decay=args.weight_decay,
+        grad_clip=args.grad_clip, hst=args.hst, frame_loss_weight=args.frame_loss_weight,
+        pose_loss_weight=args.pose_loss_weight, action_loss_weight=args.action_loss_weight,
+        val_data=args.val_data, val_every=args.val_every, val_windows=args.val_windows,
+        log_every=args.log_every, save_every=args.save_every, keep_every=args.keep_every,
+        device=args.device, quiet=args.quiet)
+    tokens = np.load(args.tokens) if args.tokens else None
+    val_tokens = np.load(args.val_tokens) if args.val_tokens else None
+    if args.val_data and tokens is not None and val_tokens is None:
+        raise ValueError("--val-data with --tokens needs --val-tokens")
+    train(cfg, resume=args.resume, tokens=tokens, val_tokens=val_tokens)
+    return 0

@@ -1,0 +1,118 @@
+"""Training windows: T consecutive frames of one episode, tokenized, with HST goals and labels.
+
+A window starting at global frame ``s`` holds image tokens, pose tokens relative to frame
+``s``, the actions taken, and (with HST) relabelled goals and action labels computed over the
+window plus ``lookahead`` later frames of the same episode (so states near the window's end
+can still point at a stop state just after it).
+
+The data order is a pure function of ``data_seed``: sample ``k`` of the stream is window
+``perm_e[k % n]`` of epoch ``e = k // n``, and its HST draws come from ``(data_seed, k)``.
+A checkpoint therefore only needs the position ``k`` to resume the exact stream, and
+data-parallel ranks split each global batch by position.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import torch
+
+from entl.errors import EntlError
+from entl.model import tokens as tk
+from entl.train.hst import hindsight_relabel
+
+
+class WindowDataset:
+    """All length-``window`` windows inside episodes of a dataset, with tokens given directly.
+
+    :param tokens: (N, S) or (N, h, w) image tokens aligned to global frame indices.
+    :param arrays: per-frame ``action`` (N,), ``pose`` (N, ≥3), ``visible`` (N, C).
+    :param episode_starts/episode_ends: global frame ranges of the episodes.
+    :param hst: relabel goals/labels (else: goal = none, labels = recorded actions).
+    """
+
+    def __init__(self, tokens: np.ndarray, arrays: dict, episode_starts, episode_ends, *, window: int,
+                 hst: bool = True, lookahead: int | None = None, pointnav_ratio: float = 1.0):
+        tokens = np.asarray(tokens)
+        self.tokens = tokens.reshape(len(tokens), -1)  # (N, S)
+        self.action = tk.check_actions(arrays["action"])
+        self.pose = np.asarray(arrays["pose"], np.float64)
+        self.visible = np.asarray(arrays["visible"], bool)
+        n = len(self.action)
+        if len(self.tokens) != n:
+            raise EntlError(f"tokens cover {len(self.tokens)} frames but the dataset has {n}; "
+                            "re-run `entl tokenizer encode` for this dataset")
+        self.window, self.hst, self.pointnav_ratio = int(window), hst, pointnav_ratio
+        self.lookahead = self.window if lookahead is None else int(lookahead)
+        starts, ends = np.asarray(episode_starts, np.int64), np.asarray(episode_ends, np.int64)
+        self.episode_of_start, win = [], []
+        for e, (a, b) in enumerate(zip(starts, ends)):
+            if b - a >= self.window:
+                win.append(np.arange(a, b - self.window + 1))
+                self.episode_of_start.append(np.full(b - a - self.window + 1, e))
+        if not win:
+            longest = int((ends - starts).max()) if len(ends) else 0
+            raise EntlError(f"no episode has {self.window} frames (longest: {longest}); use a smaller --window")
+        self.starts = np.concatenate(win)  # (W,) first global frame of each window
+        self.episode_end = ends[np.concatenate(self.episode_of_start)]  # (W,)
+
+    @classmethod
+    def from_dir(cls, root: str | os.PathLike, tokens: np.ndarray, **kw) -> "WindowDataset":
+        """Windows of an ``entl.data.Dataset`` directory with its (tokenized-view) tokens."""
+        from entl.data import Dataset
+
+        ds = Dataset(root)
+        arrays = {k: ds.array(k) for k in ("action", "pose", "visible")}
+        w = cls(tokens, arrays, ds.episode_starts, ds.episode_ends, **kw)
+        w.categories = ds.categories
+        return w
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    @property
+    def image_tokens(self) -> int:
+        return self.tokens.shape[1]
+
+    def window_at(self, i: int, rng: np.random.Generator) -> dict:
+        """Window ``i`` as numpy arrays: image (T,S), pose (T,3), action, goal (T,3), action_label."""
+        s, T = int(self.starts[i]), self.window
+        ext = min(int(self.episode_end[i]), s + T + self.lookahead)  # HST looks past the window
+        pose = tk.pose_tokens(self.pose[s:ext], origin=self.pose[s])
+        action = self.action[s:ext]
+        if self.hst:
+            goal, label = hindsight_relabel(self.visible[s:ext], pose, action, rng,
+                                            pointnav_ratio=self.pointnav_ratio)
+        else:
+            goal, label = np.zeros((ext - s, tk.GOAL_LEN), np.int64), action
+        return {"image": self.tokens[s:s + T].astype(np.int64), "pose": pose[:T], "action": action[:T],
+                "goal": goal[:T], "action_label": label[:T]}
+
+    def batch(self, positions, data_seed: int) -> dict:
+        """Samples at stream positions ``positions`` stacked into a batch of torch tensors."""
+        perms = {}
+        items = []
+        for k in positions:
+            epoch, j = divmod(int(k), len(self))
+            if epoch not in perms:
+                perms[epoch] = np.random.default_rng([data_seed, epoch]).permutation(len(self))
+            rng = np.random.default_rng([data_seed, int(k), 1])
+            items.append(self.window_at(int(perms[epoch][j]), rng))
+        return {key: torch.from_numpy(np.stack([it[key] for it in items])) for key in items[0]}
+
+    def fixed_batches(self, n_windows: int, batch_size: int, seed: int = 0):
+        """Evenly spaced windows with seeded HST, in batches: the same every call (validation)."""
+        idx = np.linspace(0, len(self) - 1, num=min(n_windows, len(self))).astype(np.int64)
+        for a in range(0, len(idx), batch_size):
+            items = [self.window_at(int(i), np.random.default_rng([seed, int(i)])) for i in idx[a:a + batch_size]]
+            yield {key: torch.from_numpy(np.stack([it[key] for it in items])) for key in items[0]}
+
+
+def load_tokens(dataset_dir: str | os.PathLike, tokenizer_path: str | os.PathLike) -> np.ndarray:
+    """The tokenized view of ``dataset_dir`` for the tokenizer at ``tokenizer_path`` (N, h, w)."""
+    from entl.tokenizer import Tokenizer
+    from entl.tokenizer.view import load_view
+
+    tok = Tokenizer.load(tokenizer_path)
+    return np.asarray(load_view(dataset_dir, tok.hash))

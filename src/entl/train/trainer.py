@@ -1,0 +1,334 @@
+"""Train ENTL on windows of a tokenized dataset: AdamW, warmup + cosine, bf16 autocast, exact resume.
+
+One process, or one per rank under ``torchrun`` (DistributedDataParallel; gloo on CPU, nccl on
+GPU). The global batch is fixed: rank r of W takes samples ``[r·B/W, (r+1)·B/W)`` of each
+global batch, and DDP averages gradients, so W processes follow the single-process run.
+Only rank 0 writes (``RUN/config.json``, ``metrics.jsonl``, TensorBoard ``tb/``, checkpoints).
+
+Reproducibility: ``seed`` fixes the initial weights, ``data_seed`` the window order and the HST
+draws; the data stream is a pure function of its position (``entl.train.data``), so a
+checkpoint holding model, optimizer, schedule, step, RNG states and data position resumes to
+exactly the weights an uninterrupted run reaches.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from entl.errors import EntlError, check_choice
+from entl.model import ENTL, ENTLConfig
+from entl.train.checkpoint import load_checkpoint, save_checkpoint
+from entl.train.data import WindowDataset, load_tokens
+
+
+@dataclass
+class TrainConfig:
+    data: str
+    """dataset directory (``entl collect``)"""
+    out: str
+    """run directory: config.json, metrics.jsonl, tb/, last.pt, ckpt-*.pt"""
+    tokenizer: str | None = None
+    """tokenizer file; its tokenized view of ``data`` gives the image tokens"""
+    preset: str = "entl-tiny"
+    model: dict = field(default_factory=dict)
+    """ENTLConfig overrides (``--set d_model=64``)"""
+    steps: int = 1000
+    """total optimizer steps (a resumed run continues up to this)"""
+    stop_at: int | None = None
+    """stop after this step while the schedule still spans ``steps`` (preemptible jobs, tests)"""
+    batch_size: int = 8
+    """global batch, split across ranks"""
+    window: int | None = None
+    """frames per window (default: the preset's)"""
+    seed: int = 0
+    """model initialisation seed"""
+    data_seed: int = 0
+    """data order and HST seed"""
+    precision: str = "bf16"
+    lr: float = 1e-4
+    min_lr_ratio: float = 0.1
+    """cosine decays to lr × this"""
+    warmup: int = 100
+    weight_decay: float = 0.1
+    grad_clip: float = 1.0
+    hst: bool = True
+    frame_loss_weight: float = 1.0
+    pose_loss_weight: float = 1.0
+    action_loss_weight: float = 1.0
+    val_data: str | None = None
+    """dataset directory of validation trajectories (same tokenizer)"""
+    val_every: int = 200
+    val_windows: int = 64
+    log_every: int = 10
+    save_every: int = 100
+    """steps between writes of last.pt"""
+    keep_every: int = 1000
+    """steps between kept periodic checkpoints ckpt-STEP.pt"""
+    device: str = "auto"
+    quiet: bool = False
+
+    def __post_init__(self):
+        check_choice("precision", self.precision, ("bf16", "fp32"))
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError("--steps and --batch-size must be ≥ 1")
+
+
+def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
+    """Linear warmup over ``warmup`` steps, then cosine from 1 to ``min_ratio`` at ``total``."""
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+def _distributed() -> tuple[int, int]:
+    """(rank, world size), initialising the process group when launched by torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+def _autocast(device: torch.device, precision: str):
+    if precision == "bf16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def _rng_state() -> dict:
+    return {"torch": torch.get_rng_state(), "python": list(random.getstate()[1]),
+            "python_version": random.getstate()[0], "python_gauss": random.getstate()[2]}
+
+
+def _set_rng_state(s: dict) -> None:
+    torch.set_rng_state(s["torch"])
+    random.setstate((s["python_version"], tuple(s["python"]), s["python_gauss"]))
+
+
+class Trainer:
+    """Holds the model, optimizer, schedule and data of one run; :meth:`fit` trains it."""
+
+    def __init__(self, cfg: TrainConfig, tokens: np.ndarray | None = None, val_tokens: np.ndarray | None = None):
+        self.rank, self.world = _distributed()
+        self.out = Path(cfg.out)
+        self.cfg = cfg
+        if cfg.batch_size % self.world:
+            raise ValueError(f"--batch-size {cfg.batch_size} must be divisible by the {self.world} ranks")
+        dev = cfg.device if cfg.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu")
+        if dev == "cuda" and self.world > 1:
+            dev = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
+        self.device = torch.device(dev)
+        if tokens is None:
+            if not cfg.tokenizer:
+                raise ValueError("give --tokenizer FILE (or --tokens FILE.npy) for the image tokens")
+            tokens = load_tokens(cfg.data, cfg.tokenizer)
+        self.data = WindowDataset.from_dir(cfg.data, tokens, window=self.window_for(cfg), hst=cfg.hst)
+        self.val = None
+        if cfg.val_data:
+            if val_tokens is None:
+                val_tokens = load_tokens(cfg.val_data, cfg.tokenizer)
+            self.val = WindowDataset.from_dir(cfg.val_data, val_tokens, window=self.window_for(cfg), hst=cfg.hst)
+        self.model_config = self.resolve_model_config(cfg, self.data)
+        torch.manual_seed(cfg.seed)
+        random.seed(cfg.seed)
+        self.model = ENTL(self.model_config).to(self.device)
+        self.opt = self.model.configure_optimizer(cfg.lr, cfg.weight_decay)
+        self.sched = torch.optim.lr_scheduler.LambdaLR(
+            self.opt, lambda s: lr_factor(s, cfg.warmup, cfg.steps, cfg.min_lr_ratio))
+        self.step = 0
+        self.ddp = self.model
+        if self.world > 1:
+            self.ddp = torch.nn.parallel.DistributedDataParallel(self.model)
+
+    @staticmethod
+    def window_for(cfg: TrainConfig) -> int:
+        return cfg.window or ENTLConfig.preset(cfg.preset, **cfg.model).window
+
+    @staticmethod
+    def resolve_model_config(cfg: TrainConfig, data: WindowDataset) -> ENTLConfig:
+        vocab = int(data.tokens.max()) + 1
+        over = {"image_tokens": data.image_tokens, "window": Trainer.window_for(cfg),
+                "num_categories": max(1, len(getattr(data, "categories", [])) or data.visible.shape[1]),
+                "frame_loss_weight": cfg.frame_loss_weight, "pose_loss_weight": cfg.pose_loss_weight,
+                "action_loss_weight": cfg.action_loss_weight}
+        if cfg.tokenizer:
+            from entl.model.config import tokenizer_overrides
+
+            over.update(tokenizer_overrides(cfg.tokenizer))
+        over.update(cfg.model)
+        mcfg = ENTLConfig.preset(cfg.preset, **over)
+        if vocab > mcfg.vocab_size:
+            raise EntlError(f"image tokens go up to {vocab - 1} but the model vocabulary is {mcfg.vocab_size}")
+        return mcfg
+
+    # ---- checkpoints ----------------------------------------------------------------------
+
+    def state(self) -> dict:
+        return {"model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
+                "scheduler": self.sched.state_dict(), "step": self.step,
+                "config": self.model_config.to_dict(), "train_config": dataclasses.asdict(self.cfg),
+                "rng": _rng_state(), "data_position": self.step * self.cfg.batch_size}
+
+    def load_state(self, s: dict) -> None:
+        if s["config"] != self.model_config.to_dict():
+            diff = {k: (v, self.model_config.to_dict().get(k)) for k, v in s["config"].items()
+                    if self.model_config.to_dict().get(k) != v}
+            raise EntlError(f"checkpoint model config differs from this run's (checkpoint, now): {diff}")
+        self.model.load_state_dict(s["model"])
+        self.opt.load_state_dict(s["optimizer"])
+        self.sched.load_state_dict(s["scheduler"])
+        self.step = int(s["step"])
+        _set_rng_state(s["rng"])
+
+    def save(self) -> None:
+        if self.rank == 0:
+            save_checkpoint(self.state(), self.out / "last.pt")
+            if self.step % self.cfg.keep_every == 0 or self.step == self.cfg.steps:
+                save_checkpoint(self.state(), self.out / f"ckpt-{self.step:07d}.pt")
+
+    # ---- loop -----------------------------------------------------------------------------
+
+    def local_batch(self, step: int) -> dict:
+        gb, lb = self.cfg.batch_size, self.cfg.batch_size // self.world
+        first = step * gb + self.rank * lb
+        batch = self.data.batch(range(first, first + lb), self.cfg.data_seed)
+        return {k: v.to(self.device) for k, v in batch.items()}
+
+    def train_step(self) -> dict:
+        self.ddp.train()
+        batch = self.local_batch(self.step)
+        with _autocast(self.device, self.cfg.precision):
+            out = self.ddp(batch)
+        out.loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
+        lr = self.opt.param_groups[0]["lr"]
+        self.opt.step()
+        self.sched.step()
+        self.opt.zero_grad(set_to_none=True)
+        self.step += 1
+        vals = torch.stack([out.loss.detach()] + [out.losses[k].detach() for k in ("pose", "action", "frame")]).float()
+        if self.world > 1:  # report the global-batch mean
+            dist.all_reduce(vals)
+            vals /= self.world
+        loss, pose, action, frame = vals.tolist()
+        return {"loss": loss, "pose": pose, "action": action, "frame": frame, "lr": lr,
+                "grad_norm": float(grad_norm)}
+
+    @torch.no_grad()
+    def validate(self) -> dict:
+        self.model.eval()
+        sums, n = {"loss": 0.0, "pose": 0.0, "action": 0.0, "frame": 0.0}, 0
+        for batch in self.val.fixed_batches(self.cfg.val_windows, self.cfg.batch_size):
+            batch = {k: v.to(self.device) for k, v in batch.items()}
+            with _autocast(self.device, self.cfg.precision):
+                out = self.model(batch)
+            b = len(batch["action"])
+            sums["loss"] += float(out.loss) * b
+            for k in ("pose", "action", "frame"):
+                sums[k] += float(out.losses[k]) * b
+            n += b
+        return {k: v / n for k, v in sums.items()}
+
+
+def _prepare_run_dir(cfg: TrainConfig, resume: bool) -> Path:
+    out = Path(cfg.out)
+    last = out / "last.pt"
+    if not resume and last.exists():
+        raise FileExistsError(f"{out} already holds a run ({last}); pass --resume to continue it "
+                              "or choose another --out")
+    if resume and not last.exists():
+        raise EntlError(f"--resume: {last} does not exist; start the run without --resume")
+    return out
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    """Drop log lines past ``step`` (written after the checkpoint a killed run resumes from)."""
+    if path.exists():
+        keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
+        path.write_text("".join(ln + "\n" for ln in keep))
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None = None,
+          val_tokens: np.ndarray | None = None) -> dict:
+    """Train (or with ``resume`` continue ``cfg.out/last.pt``) up to ``cfg.steps``; return the last metrics.
+
+    ``tokens``/``val_tokens`` give image tokens (N, S) directly instead of a tokenizer's view.
+    """
+    out = _prepare_run_dir(cfg, resume)
+    state = None
+    if resume:
+        state = load_checkpoint(out / "last.pt")  # raises on damage, before anything is written
+        saved = TrainConfig(**state["train_config"])
+        # the run's settings come from the checkpoint; only the length and I/O may change
+        keep = {"steps", "stop_at", "out", "device", "quiet", "val_every", "log_every", "save_every",
+                "keep_every", "data", "val_data", "tokenizer", "val_windows"}
+        cfg = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in keep})
+    tr = Trainer(cfg, tokens, val_tokens)
+    if state is not None:
+        tr.load_state(state)
+    rank0 = tr.rank == 0
+    writer = None
+    if rank0:
+        out.mkdir(parents=True, exist_ok=True)
+        resolved = {"train": dataclasses.asdict(cfg), "model": tr.model_config.to_dict(), "world_size": tr.world,
+                    "windows": len(tr.data), "params": tr.model.param_counts()["params"]}
+        (out / "config.json").write_text(json.dumps(resolved, indent=2))
+        _truncate_metrics(out / "metrics.jsonl", tr.step)
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tb"), purge_step=tr.step if resume else None)
+    end = min(cfg.steps, cfg.stop_at or cfg.steps)
+    from tqdm import tqdm
+
+    bar = tqdm(total=cfg.steps, initial=tr.step, disable=not rank0 or cfg.quiet, desc="train", unit="step",
+               dynamic_ncols=True)
+    metrics, frames, t0 = {}, 0, time.perf_counter()
+    log = open(out / "metrics.jsonl", "a") if rank0 else None
+    try:
+        while tr.step < end:
+            m = tr.train_step()
+            frames += cfg.batch_size * tr.data.window
+            bar.update(1)
+            bar.set_postfix(loss=f"{m['loss']:.3f}")
+            metrics = {"step": tr.step, "split": "train", **m}
+            if rank0 and (tr.step % cfg.log_every == 0 or tr.step == end):
+                metrics["frames_per_s"] = frames / (time.perf_counter() - t0)
+                frames, t0 = 0, time.perf_counter()
+                _log(log, writer, metrics)
+            if tr.val is not None and (tr.step % cfg.val_every == 0 or tr.step == end):
+                if rank0:
+                    _log(log, writer, {"step": tr.step, "split": "val", **tr.validate()})
+                if tr.world > 1:
+                    dist.barrier()
+            if tr.step % cfg.save_every == 0 or tr.step == end:
+                tr.save()
+    finally:
+        bar.close()
+        if log:
+            log.close()
+        if writer:
+            writer.close()
+    if tr.world > 1:
+        dist.barrier()
+    return metrics
+
+
+def _log(f, writer, metrics: dict) -> None:
+    f.write(json.dumps(metrics) + "\n")
+    f.flush()
+    split = metrics["split"]
+    for k, v in metrics.items():
+        if k not in ("step", "split"):
+            writer.add_scalar(f"{split}/{k}", v, metrics["step"])

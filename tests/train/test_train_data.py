@@ -1,0 +1,43 @@
+"""Window dataset: shapes, relative poses, HST on/off, deterministic order per data seed."""
+
+import numpy as np
+import pytest
+import torch
+
+from entl.errors import EntlError
+from entl.model import tokens as tk
+from entl.train.data import WindowDataset
+
+
+def test_windows_and_batch(tiny_data):
+    ds = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8)
+    assert len(ds) == (30 - 7) + (31 - 7) + (32 - 7)
+    b = ds.batch(range(5), data_seed=0)
+    assert b["image"].shape == (5, 8, 4) and b["pose"].shape == (5, 8, 3) and b["goal"].shape == (5, 8, 3)
+    assert (b["pose"][:, 0] == torch.tensor([tk.ORIGIN_BIN, tk.ORIGIN_BIN, 0])).all()
+    assert b["image"].dtype == torch.int64 and b["action_label"].shape == (5, 8)
+    # only labels and goals differ from the recorded data
+    changed = b["action_label"] != b["action"]
+    assert (b["action_label"][changed] == tk.STOP).all()
+
+
+def test_no_hst_keeps_labels(tiny_data):
+    ds = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8, hst=False)
+    b = ds.batch(range(10), data_seed=0)
+    assert torch.equal(b["action_label"], b["action"]) and (b["goal"] == 0).all()
+
+
+def test_order_depends_on_data_seed_only(tiny_data):
+    ds = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8)
+    a, b, c = (ds.batch(range(8), data_seed=s) for s in (0, 0, 1))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not torch.equal(a["image"], c["image"])
+    # a position is the same sample whatever batch it is read in
+    assert torch.equal(ds.batch(range(3, 5), 0)["goal"], a["goal"][3:5])
+
+
+def test_errors(tiny_data):
+    with pytest.raises(EntlError, match="smaller --window"):
+        WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=100)
+    with pytest.raises(EntlError, match="tokens cover"):
+        WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"][:5], window=8)

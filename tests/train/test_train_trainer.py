@@ -1,0 +1,108 @@
+"""Training runs on a tiny model: exact resume, determinism, atomic/damaged checkpoints, logs."""
+
+import json
+
+import pytest
+import torch
+
+from entl.cli import main
+from entl.errors import EntlError
+from entl.train.checkpoint import load_checkpoint
+from entl.train.trainer import TrainConfig, lr_factor, train
+
+TINY_MODEL = {"d_model": 32, "n_heads": 2, "n_spatial": 1, "n_temporal": 1, "n_head_layers": 1, "vocab_size": 16}
+
+
+def cfg(tiny_data, out, **kw):
+    base = dict(data=str(tiny_data["data"]), out=str(out), preset="entl-tiny", model=dict(TINY_MODEL),
+                steps=20, batch_size=4, window=6, warmup=3, lr=3e-3, log_every=1, save_every=5,
+                keep_every=10, quiet=True, precision="fp32")
+    return TrainConfig(**{**base, **kw})
+
+
+def losses(run):
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    return [(m["step"], m["loss"], m["pose"], m["action"], m["frame"]) for m in lines if m["split"] == "train"]
+
+
+def weights(run):
+    return torch.load(run / "last.pt", weights_only=True)["model"]
+
+
+@pytest.fixture(scope="module")
+def straight(tiny_data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "straight"
+    train(cfg(tiny_data, out, val_data=str(tiny_data["val_data"]), val_every=10),
+          tokens=tiny_data["tokens"], val_tokens=tiny_data["val_tokens"])
+    return out
+
+
+def test_lr_schedule():
+    assert lr_factor(0, 10, 100, 0.1) == pytest.approx(0.1)
+    assert lr_factor(9, 10, 100, 0.1) == pytest.approx(1.0)
+    assert lr_factor(10, 10, 100, 0.1) == pytest.approx(1.0)
+    assert lr_factor(55, 10, 100, 0.1) == pytest.approx(0.55)
+    assert lr_factor(100, 10, 100, 0.1) == pytest.approx(0.1)
+
+
+def test_run_writes_config_metrics_tensorboard_checkpoints(straight):
+    resolved = json.loads((straight / "config.json").read_text())
+    assert resolved["model"]["d_model"] == 32 and resolved["train"]["seed"] == 0
+    assert [s for s, *_ in losses(straight)] == list(range(1, 21))
+    val = [json.loads(x) for x in (straight / "metrics.jsonl").read_text().splitlines() if '"val"' in x]
+    assert [v["step"] for v in val] == [10, 20] and {"pose", "action", "frame"} <= set(val[0])
+    assert list((straight / "tb").glob("events.out.tfevents.*"))
+    ck = load_checkpoint(straight / "last.pt")
+    assert ck["step"] == 20 and ck["data_position"] == 80 and ck["config"]["d_model"] == 32
+    assert (straight / "ckpt-0000010.pt").exists() and (straight / "ckpt-0000020.pt").exists()
+    first, last = losses(straight)[0], losses(straight)[-1]
+    assert last[1] < first[1]  # it learns
+
+
+def test_resume_is_exact(tiny_data, straight, tmp_path):
+    out = tmp_path / "resumed"
+    c = cfg(tiny_data, out, val_data=str(tiny_data["val_data"]), val_every=10)
+    train(TrainConfig(**{**c.__dict__, "stop_at": 10}), tokens=tiny_data["tokens"], val_tokens=tiny_data["val_tokens"])
+    assert load_checkpoint(out / "last.pt")["step"] == 10
+    (out / "last.pt.tmp").write_bytes(b"torn write of a killed run")  # must be ignored
+    train(c, resume=True, tokens=tiny_data["tokens"], val_tokens=tiny_data["val_tokens"])
+    a, b = weights(straight), weights(out)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert losses(out) == losses(straight)
+
+
+def test_same_seeds_same_curve_other_data_seed_other_order(tiny_data, straight, tmp_path):
+    train(cfg(tiny_data, tmp_path / "again", steps=5), tokens=tiny_data["tokens"])
+    train(cfg(tiny_data, tmp_path / "other", steps=5, data_seed=1), tokens=tiny_data["tokens"])
+    again, other = losses(tmp_path / "again"), losses(tmp_path / "other")
+    assert again[0] == losses(straight)[0]  # same seeds: same first step (the schedule differs later)
+    assert other[0][1] != again[0][1]
+
+
+def test_existing_run_and_damaged_checkpoint(tiny_data, tmp_path):
+    out = tmp_path / "run"
+    train(cfg(tiny_data, out, steps=2), tokens=tiny_data["tokens"])
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(cfg(tiny_data, out, steps=2), tokens=tiny_data["tokens"])
+    (out / "last.pt").write_bytes(b"\x00garbage")
+    with pytest.raises(EntlError, match="damaged"):
+        train(cfg(tiny_data, out, steps=4), resume=True, tokens=tiny_data["tokens"])
+    assert (out / "last.pt").read_bytes() == b"\x00garbage"  # never overwritten
+    with pytest.raises(EntlError, match="does not exist"):
+        train(cfg(tiny_data, tmp_path / "new", steps=2), resume=True, tokens=tiny_data["tokens"])
+
+
+def test_cli_bf16_loss_weights_no_hst(tiny_data, tmp_path, capsys):
+    out = tmp_path / "cli"
+    args = ["train", "--data", str(tiny_data["data"]), "--tokens", str(tiny_data["tokens_npy"]), "--out", str(out),
+            "--steps", "3", "--batch-size", "2", "--window", "5", "--precision", "bf16", "--no-hst",
+            "--frame-loss-weight", "0", "--quiet", "--log-every", "1"]
+    for k, v in TINY_MODEL.items():
+        args += ["--set", f"{k}={v}"]
+    assert main(args) == 0
+    resolved = json.loads((out / "config.json").read_text())
+    assert resolved["model"]["frame_loss_weight"] == 0 and resolved["train"]["hst"] is False
+    m = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
+    assert m["loss"] == pytest.approx(m["pose"] + m["action"], rel=1e-5)
+    assert main(args) == 2  # existing run without --resume: one-line error
+    assert "--resume" in capsys.readouterr().err
