@@ -68,6 +68,7 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
     from entl.expert.tour import run_tour
 
     world = world or _WORLD
+    started = time.time()
     buf = EpisodeBuffer()
     j = 0
     attempt = 0
@@ -87,7 +88,8 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
         elif _PROGRESS is not None:
             _PROGRESS.put(len(ep["action"]))
     attrs = {k: settings[k] for k in KEYS} | {"categories": settings["categories"], "shard": shard}
-    return publish_shard(root, shard, buf, attrs)
+    entry = publish_shard(root, shard, buf, attrs, extra={"started": started, "seconds": time.time() - started})
+    return entry
 
 
 def _worker_shard(root: str, settings: dict, shard: int) -> dict:
@@ -117,7 +119,7 @@ def _write_json(path: Path, obj) -> None:
 
 def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = "train", resolution: int = 64,
             noise: str = "none", seed: int = 0, episodes_per_shard: int = EPISODES_PER_SHARD,
-            progress: bool = True) -> dict:
+            progress: bool = True, max_shards: int | None = None) -> dict:
     """Collect expert tours into ``out`` until it holds at least ``frames`` frames.
 
     :returns: the manifest (``shards``, ``frames``, ``episodes``, ``min_episode_len``).
@@ -140,10 +142,12 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
         entries[k] = e
         k += 1
 
+    limit = max_shards if max_shards is not None else 2**31
+
     def prefix() -> tuple[int, int]:
         """(number of leading shards present, their frames) up to the first that reaches ``frames``."""
         total, n = 0, 0
-        while n in entries and total < frames:
+        while n in entries and total < frames and n < limit:
             total += entries[n]["frames"]
             n += 1
         return n, total
@@ -154,19 +158,24 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     bar = tqdm(total=frames, initial=min(have, frames), unit="frame", desc=f"collect {split}",
                disable=not progress, dynamic_ncols=True)
     started = time.time()
-    if have < frames:
+
+    def satisfied() -> bool:
+        n, total = prefix()
+        return total >= frames or n >= limit
+
+    if not satisfied():
         if workers == 1:
             from entl.envs.world import HouseWorld
 
             world = HouseWorld(resolution)
             nxt = n0
-            while prefix()[1] < frames:
+            while not satisfied():
                 while nxt in entries:
                     nxt += 1
                 entries[nxt] = make_shard(str(root), settings, nxt, world=world,
                                          on_episode=lambda n: bar.update(min(n, max(0, bar.total - bar.n))))
         else:
-            _collect_parallel(root, settings, frames, workers, resolution, entries, prefix, bar)
+            _collect_parallel(root, settings, frames, workers, resolution, entries, satisfied, limit, bar)
     bar.close()
     n, total = prefix()
     shards = [entries[i] for i in range(n)]
@@ -181,14 +190,14 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     return manifest
 
 
-def _collect_parallel(root, settings, frames, workers, resolution, entries, prefix, bar) -> None:
+def _collect_parallel(root, settings, frames, workers, resolution, entries, satisfied, limit, bar) -> None:
     # ``spawn``: a forked process that inherits a MiniWorld/GL context hangs.
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     inflight: dict = {}  # future -> shard index
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
                              initargs=(resolution, queue)) as pool:
-        while prefix()[1] < frames or inflight:
+        while not satisfied() or inflight:
             # Submit shards in order while the expected frames (known shards + the average for
             # those in flight) fall short; at most one shard per worker is ever surplus.
             avg = np.mean([e["frames"] for e in entries.values()]) if entries else 250 * settings["episodes_per_shard"]
@@ -197,7 +206,7 @@ def _collect_parallel(root, settings, frames, workers, resolution, entries, pref
                 while nxt in entries or nxt in inflight.values():
                     nxt += 1
                 expected = sum(e["frames"] for i, e in entries.items() if i < nxt) + avg * len(inflight)
-                if expected >= frames:
+                if expected >= frames or nxt >= limit or satisfied():
                     break
                 inflight[pool.submit(_worker_shard, str(root), settings, nxt)] = nxt
             done, _ = wait(list(inflight), timeout=0.2, return_when=FIRST_COMPLETED)

@@ -81,8 +81,10 @@ def _tree_checksum(path: Path, skip: tuple[str, ...] = ()) -> str:
     return h.hexdigest()
 
 
-def publish_shard(root: str | os.PathLike, index: int, buf: EpisodeBuffer, attrs: dict) -> dict:
-    """Write ``buf`` as shard ``index`` of ``root`` atomically; return its manifest entry."""
+def publish_shard(root: str | os.PathLike, index: int, buf: EpisodeBuffer, attrs: dict,
+                  extra: dict | None = None) -> dict:
+    """Write ``buf`` as shard ``index`` of ``root`` atomically; return its manifest entry
+    (``extra``, e.g. timings, is added to the entry but not to the checksum)."""
     import zarr
 
     root = Path(root)
@@ -107,6 +109,7 @@ def publish_shard(root: str | os.PathLike, index: int, buf: EpisodeBuffer, attrs
         "episodes": len(buf.episode_ends),
         "min_episode_len": int(np.diff([0] + buf.episode_ends).min()),
         "checksum": _tree_checksum(tmp),
+        **(extra or {}),
     }
     (tmp / "entl-shard.json").write_text(json.dumps(entry))  # lets resume trust a published shard
     if final.exists():

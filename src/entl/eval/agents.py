@@ -1,0 +1,56 @@
+"""Agents the harness can run: ``expert`` (privileged planner), ``random``, or a trained RUN.
+
+An agent has ``reset(env, obs, info)`` and ``act(obs, info) -> action``. Only the expert and
+diagnostic options may read privileged state (``env`` internals, ``info["pose"]``); a learned
+agent sees ``obs`` only.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+BUILTIN = ("expert", "random")
+
+
+class ExpertAgent:
+    """The closed-loop shortest-path planner with the true map and pose (an upper bound)."""
+
+    name = "expert"
+
+    def reset(self, env, obs, info) -> None:
+        self.env = env.unwrapped
+
+    def act(self, obs, info) -> int:
+        from entl.expert.planner import expert_action
+
+        return expert_action(self.env.world, self.env.expert_goal)
+
+
+class RandomAgent:
+    """Uniform over the 7 actions, Stop included (the chance baseline)."""
+
+    name = "random"
+
+    def __init__(self, seed: int = 0):
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, env, obs, info) -> None:
+        pass
+
+    def act(self, obs, info) -> int:
+        return int(self.rng.integers(7))
+
+
+def make_agent(spec: str, task: str, seed: int = 0, **options):
+    """``expert``, ``random``, or the path of a training run directory."""
+    if spec == "expert":
+        return ExpertAgent()
+    if spec == "random":
+        return RandomAgent(seed)
+    if Path(spec).exists():
+        from entl.agent import Agent
+
+        return Agent.from_checkpoint(spec, **options).as_eval_agent(task)
+    raise ValueError(f"unknown agent {spec!r}; valid: {', '.join(BUILTIN)}, or the directory of a training run")

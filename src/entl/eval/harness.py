@@ -1,0 +1,70 @@
+"""Run an agent on a fixed, seeded episode set and score it.
+
+Episode ``i`` of the set ``(split, seed)`` always resets the env with the same seed
+(``entl.envs.tasks.episode_seed``), so every agent, run and machine sees the same houses,
+starts and goals.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from entl.envs.tasks import TASKS, episode_seed, make_env
+from entl.errors import check_choice
+from entl.eval.metrics import mean_ci, spl_terms
+
+
+def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int = 0, noise: str = "none",
+             resolution: int = 64, progress: bool = True, max_steps: int | None = None) -> dict:
+    """Success, SPL and distance to goal at stop of ``agent`` on ``episodes`` episodes."""
+    check_choice("task", task, TASKS)
+    from tqdm import tqdm
+
+    env = make_env(task, split=split, seed=None, resolution=resolution, noise=noise,
+                   **({"max_steps": max_steps} if max_steps else {}))
+    rows = []
+    started = time.time()
+    for i in tqdm(range(episodes), desc=f"eval {getattr(agent, 'name', 'agent')} {task}/{split}",
+                  unit="ep", disable=not progress, dynamic_ncols=True):
+        obs, info = env.reset(seed=episode_seed(split, seed, i))
+        agent.reset(env, obs, info)
+        steps = 0
+        while True:
+            obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+            steps += 1
+            if terminated or truncated:
+                break
+        rows.append({"episode": i, "house": int(env.house), "success": bool(info["success"]),
+                     "shortest_path_length": float(info["shortest_path_length"]),
+                     "path_length": float(info["path_length"]),
+                     "distance_to_goal": float(info["geodesic_distance"]), "steps": steps})
+    env.close()
+    s = np.array([r["success"] for r in rows], float)
+    terms = spl_terms(s, [r["shortest_path_length"] for r in rows], [r["path_length"] for r in rows])
+    for r, t in zip(rows, terms):
+        r["spl"] = float(t)
+    sr, sr_ci = mean_ci(s)
+    sp, sp_ci = mean_ci(terms)
+    dist, dist_ci = mean_ci([r["distance_to_goal"] for r in rows])
+    return {
+        "task": task, "split": split, "agent": getattr(agent, "name", str(agent)), "noise": noise,
+        "seed": seed, "episodes": len(rows),
+        "success": sr, "success_ci95": sr_ci, "spl": sp, "spl_ci95": sp_ci,
+        "distance_to_goal": dist, "distance_to_goal_ci95": dist_ci,
+        "mean_steps": float(np.mean([r["steps"] for r in rows])),
+        "seconds": round(time.time() - started, 2),
+        "per_episode": rows,
+    }
+
+
+def format_table(result: dict) -> str:
+    """A short human-readable table of one result."""
+    def cell(k):
+        v, ci = result[k], result.get(k + "_ci95")
+        return f"{v:.3f} ± {ci:.3f}" if ci == ci and ci is not None else f"{v:.3f}"
+    head = f"{'agent':<12} {'task':<10} {'split':<6} {'noise':<10} {'eps':>4}  {'success':<15} {'spl':<15} dist@stop (m)"
+    row = (f"{result['agent']:<12} {result['task']:<10} {result['split']:<6} {result['noise']:<10} "
+           f"{result['episodes']:>4}  {cell('success'):<15} {cell('spl'):<15} {cell('distance_to_goal')}")
+    return head + "\n" + row

@@ -1,0 +1,49 @@
+"""Navigation metrics with exact semantics, as pure functions.
+
+SPL (Anderson et al. 2018): the mean over episodes of ``S_i · l_i / max(p_i, l_i)``, where
+``S_i`` is success, ``l_i`` the geodesic shortest-path length from start to goal and ``p_i``
+the length of the path the agent actually travelled. Intervals are 95% Student-t intervals of
+the mean over episodes (or over seeds, when a study aggregates runs).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import stats
+
+
+def spl_terms(success, shortest, path) -> np.ndarray:
+    """Per-episode ``S · l / max(p, l)``; an episode with ``l == 0`` counts its success."""
+    s = np.asarray(success, float)
+    l = np.asarray(shortest, float)
+    p = np.asarray(path, float)
+    denom = np.maximum(p, l)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(denom > 0, l / np.where(denom > 0, denom, 1.0), 1.0)
+    return s * ratio
+
+
+def spl(success, shortest, path) -> float:
+    """Success weighted by (normalised inverse) path length, averaged over episodes."""
+    terms = spl_terms(success, shortest, path)
+    return float(terms.mean()) if len(terms) else float("nan")
+
+
+def success_rate(success) -> float:
+    s = np.asarray(success, float)
+    return float(s.mean()) if len(s) else float("nan")
+
+
+def mean_ci(values, confidence: float = 0.95) -> tuple[float, float]:
+    """(mean, half-width of the ``confidence`` t-interval); half-width is nan for n < 2."""
+    v = np.asarray(values, float)
+    n = len(v)
+    if n == 0:
+        return float("nan"), float("nan")
+    m = float(v.mean())
+    if n < 2:
+        return m, float("nan")
+    half = float(stats.t.ppf(0.5 + confidence / 2, n - 1) * v.std(ddof=1) / math.sqrt(n))
+    return m, half

@@ -1,0 +1,96 @@
+"""Collection: frames and episode lengths, idempotent re-runs, resume after kill -9, verify."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from entl.data import Dataset
+from entl.data.collect import collect
+from entl.data.verify import info, verify
+from entl.errors import EntlError
+
+KW = dict(split="train", episodes_per_shard=1, progress=False, seed=3)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted collection of 3 shards."""
+    root = tmp_path_factory.mktemp("ref")
+    collect(root, frames=10**6, max_shards=3, **KW)
+    return root
+
+
+def checksums(root):
+    return [s["checksum"] for s in json.loads((Path(root) / "manifest.json").read_text())["shards"]]
+
+
+def test_dataset_contents(reference):
+    ds = Dataset(reference)
+    assert ds.num_episodes == 3 and (ds.episode_lengths() >= 100).all()
+    ep = ds.episode(1)
+    assert ep["rgb"].shape == (len(ep["action"]), 64, 64, 3) and ep["rgb"].dtype == np.uint8
+    assert ep["action"][-1] == 6 and (ep["action"][:-1] != 6).all()  # Stop ends the tour
+    assert ep["visible"][-1].any()                                    # ... in view of its last target
+    assert ep["pose"].shape[1] == 4
+    out = info(reference)
+    assert out["frames"] == ds.frames and out["episodes"] == 3 and out["shards"] == 3
+    assert out["min_episode_len"] >= 100
+
+
+def test_rerun_adds_nothing_and_other_settings_refused(reference):
+    before = (Path(reference) / "manifest.json").read_text()
+    m = collect(reference, frames=10**6, max_shards=3, **KW)
+    assert checksums(reference) == [s["checksum"] for s in m["shards"]]
+    assert json.loads(before)["frames"] == m["frames"]
+    with pytest.raises(EntlError, match="noise"):
+        collect(reference, frames=10, noise="stochastic", **{k: v for k, v in KW.items()})
+
+
+def test_resume_from_partial_gives_identical_shards(reference, tmp_path):
+    collect(tmp_path, frames=10**6, max_shards=1, **KW)
+    (tmp_path / "shard-00001.zarr.tmp").mkdir()          # debris of a killed worker
+    (tmp_path / "shard-00001.zarr.tmp" / "junk").write_text("partial")
+    collect(tmp_path, frames=10**6, max_shards=3, **KW)
+    assert checksums(tmp_path) == checksums(reference)
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_resume_after_kill_9(reference, tmp_path):
+    cmd = [sys.executable, "-m", "entl", "collect", "--frames", "1000000", "--out", str(tmp_path), "--seed", "3",
+           "--episodes-per-shard", "1", "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 120
+    while not (tmp_path / "shard-00001.zarr").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert (tmp_path / "shard-00000.zarr").exists()
+    collect(tmp_path, frames=10**6, max_shards=3, **KW)
+    assert checksums(tmp_path) == checksums(reference)
+
+
+def test_two_workers_match_one(reference, tmp_path):
+    collect(tmp_path, frames=10**6, max_shards=3, workers=2, **KW)
+    assert checksums(tmp_path) == checksums(reference)
+
+
+def test_verify_names_damaged_shard(reference, tmp_path):
+    import shutil
+
+    root = tmp_path / "copy"
+    shutil.copytree(reference, root)
+    assert verify(root) == []
+    chunk = max((root / "shard-00001.zarr" / "rgb").rglob("*"), key=lambda p: p.stat().st_size if p.is_file() else 0)
+    data = chunk.read_bytes()
+    chunk.write_bytes(data[: len(data) // 2])               # truncate
+    problems = verify(root)
+    assert len(problems) == 1 and problems[0].startswith("shard-00001.zarr")
+    r = subprocess.run([sys.executable, "-m", "entl", "data", "verify", str(root)], capture_output=True, text=True)
+    assert r.returncode == 1 and "shard-00001.zarr" in r.stderr

@@ -1,0 +1,89 @@
+"""PointNav and ObjectNav envs: both checkers, seeding, registration, clear errors."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import entl.envs  # noqa: F401  (registers the env ids)
+from entl.envs import make_env
+from entl.envs.world import ACTIONS
+
+TASKS = ["pointnav", "objectnav"]
+
+
+@pytest.fixture(scope="module", params=TASKS)
+def env(request):
+    e = make_env(request.param, split="val", seed=0)
+    yield e
+    e.close()
+
+
+def test_paper_action_order():
+    assert ACTIONS == ("MoveAhead", "MoveBack", "RotateLeft", "RotateRight", "LookUp", "LookDown", "Stop")
+
+
+def test_gymnasium_checker(env):
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(env, skip_render_check=True)
+
+
+def test_sb3_checker(env):
+    from stable_baselines3.common.env_checker import check_env
+
+    check_env(env, warn=False)
+
+
+def test_same_seed_same_first_frame_and_pose(env):
+    obs1, info1 = env.reset(seed=123)
+    obs2, info2 = env.reset(seed=123)
+    np.testing.assert_array_equal(obs1["rgb"], obs2["rgb"])
+    np.testing.assert_array_equal(info1["pose"], info2["pose"])
+    obs3, info3 = env.reset(seed=124)
+    assert not np.array_equal(info1["pose"], info3["pose"])
+
+
+def test_info_fields_and_truncation(env):
+    obs, info = env.reset(seed=5)
+    assert obs["rgb"].shape == (64, 64, 3) and obs["rgb"].dtype == np.uint8
+    assert set(info) >= {"pose", "visible", "geodesic_distance", "success"}
+    assert info["pose"].shape == (4,) and info["visible"].dtype == bool
+    assert info["geodesic_distance"] > 0
+
+
+def test_stochastic_moves_differ_from_nominal():
+    e = make_env("pointnav", split="val", seed=0, noise="stochastic")
+    e.reset(seed=9)
+    start = e.unwrapped.world.pose().copy()
+    e.step(2)  # RotateLeft
+    turned = (e.unwrapped.world.pose()[2] - start[2]) % 360
+    assert 20 < turned < 40 and abs(turned - 30) > 1e-6
+    e.close()
+
+
+def test_registered_ids():
+    e = gym.make("entl/PointNav-v0", split="val")
+    obs, info = e.reset(seed=0)
+    assert obs["goal"].shape == (2,)
+    e.close()
+
+
+@pytest.mark.parametrize("kwargs,word", [({"task": "flynav"}, "pointnav"), ({"task": "pointnav", "split": "test"}, "shift"),
+                                         ({"task": "pointnav", "noise": "wild"}, "stochastic")])
+def test_unknown_values_list_the_valid_ones(kwargs, word):
+    with pytest.raises(ValueError, match=word):
+        make_env(**kwargs)
+
+
+def test_missing_gl_names_debian_packages(monkeypatch):
+    import importlib
+
+    from entl.envs import render
+    from entl.errors import EntlError
+
+    def fail(name):
+        raise OSError("libEGL.so.1: cannot open shared object file")
+
+    monkeypatch.setattr(importlib, "import_module", fail)
+    with pytest.raises(EntlError, match="libegl1 libgl1-mesa-dri"):
+        render.import_miniworld()

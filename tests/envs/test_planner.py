@@ -1,0 +1,75 @@
+"""The expert planner on hand-made layouts, with an exact stand-in for the simulator's motion."""
+
+import math
+
+import numpy as np
+import pytest
+
+from entl.envs.occupancy import Occupancy
+from entl.envs.world import MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, STEP, STOP, TURN
+from entl.expert.planner import PointGoal, expert_action
+
+
+class GridWorld:
+    """The parts of ``HouseWorld`` the planner reads, moving exactly (no GL needed)."""
+
+    def __init__(self, walls, rooms, start, heading=0.0):
+        self.occupancy = Occupancy.build(np.asarray(walls, float), rooms, np.zeros((0, 3)), 0.2, margin=0.08)
+        self.xz = np.asarray(start, float)
+        self.agent = type("A", (), {"dir": heading})()
+        self.path = 0.0
+
+    def agent_xz(self):
+        return self.xz
+
+    def apply(self, action):
+        if action == MOVE_AHEAD:
+            nxt = self.xz + STEP * np.array([math.cos(self.agent.dir), -math.sin(self.agent.dir)])
+            assert self.occupancy.is_free(nxt), "the planner walked into a wall"
+            self.path += STEP
+            self.xz = nxt
+        elif action in (ROTATE_LEFT, ROTATE_RIGHT):
+            self.agent.dir += math.radians(TURN) * (1 if action == ROTATE_LEFT else -1)
+
+
+def box(x0, x1, z0, z1):
+    return [[[x0, z0], [x1, z0]], [[x1, z0], [x1, z1]], [[x1, z1], [x0, z1]], [[x0, z1], [x0, z0]]]
+
+
+def drive(world, goal, limit=500):
+    for _ in range(limit):
+        a = expert_action(world, goal)
+        if a == STOP:
+            return True
+        world.apply(a)
+    return False
+
+
+@pytest.mark.parametrize("start,goal", [((1, 1), (8, 8)), ((8, 2), (1.5, 7)), ((5, 5), (5.1, 5.1))])
+def test_open_room_reaches_goal_on_a_near_straight_path(start, goal):
+    w = GridWorld(box(0, 10, 0, 10), [(0, 10, 0, 10)], start, heading=1.0)
+    g = PointGoal(w, goal)
+    assert drive(w, g)
+    assert np.linalg.norm(w.xz - goal) < 0.2
+    straight = np.linalg.norm(np.subtract(goal, start))
+    assert w.path <= straight * 1.05 + STEP
+
+
+def test_wall_with_gap_goes_through_the_gap():
+    # wall at x=5 with a 1 m doorway at z in [4.5, 5.5]
+    walls = box(0, 10, 0, 10) + [[[5, 0], [5, 4.5]], [[5, 5.5], [5, 10]]]
+    w = GridWorld(walls, [(0, 10, 0, 10)], (2, 1), heading=0.0)
+    g = PointGoal(w, (8, 1))
+    assert drive(w, g)
+    geodesic = float(w.occupancy.lookup(g.field, np.array([2.0, 1.0])))
+    assert geodesic > 8  # had to go through the door
+    assert w.path <= geodesic * 1.06 + STEP
+
+
+def test_u_shaped_corridor():
+    walls = box(0, 6, 0, 6) + [[[2, 0], [2, 4]], [[4, 2], [4, 6]]]
+    w = GridWorld(walls, [(0, 6, 0, 6)], (1, 1), heading=math.pi)
+    g = PointGoal(w, (5, 1))
+    assert drive(w, g)
+    geodesic = float(w.occupancy.lookup(g.field, np.array([1.0, 1.0])))
+    assert w.path <= geodesic * 1.08 + STEP

@@ -1,0 +1,26 @@
+"""SPL and intervals on hand-computed cases."""
+
+import math
+
+import numpy as np
+import pytest
+
+from entl.eval.metrics import mean_ci, spl, spl_terms
+
+
+def test_spl_hand_computed():
+    # success with p = 2l -> 0.5; success with p = l -> 1; failure -> 0; p < l counts as l -> 1
+    assert spl_terms([1, 1, 0, 1], [4, 3, 5, 2], [8, 3, 5, 1.5]).tolist() == [0.5, 1.0, 0.0, 1.0]
+    assert spl([1, 1, 0, 1], [4, 3, 5, 2], [8, 3, 5, 1.5]) == pytest.approx(0.625)
+
+
+def test_spl_zero_length_success():
+    assert spl([1], [0.0], [0.0]) == 1.0
+
+
+def test_mean_ci_matches_t_interval():
+    m, h = mean_ci([1.0, 2.0, 3.0])
+    assert m == 2.0
+    assert h == pytest.approx(4.302652729911275 * 1.0 / math.sqrt(3))
+    assert math.isnan(mean_ci([1.0])[1])
+    assert mean_ci(np.ones(10))[1] == 0.0

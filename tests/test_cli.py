@@ -1,0 +1,27 @@
+"""CLI: one-line errors that list valid values; ``python -m entl`` is the same program."""
+
+import subprocess
+import sys
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "entl", *args], capture_output=True, text=True)
+
+
+def test_unknown_task_is_one_line_listing_valid():
+    r = run("eval", "--agent", "random", "--task", "bogus")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "pointnav" in lines[0] and "objectnav" in lines[0]
+
+
+def test_unknown_split_and_missing_dataset():
+    r = run("eval", "--agent", "random", "--task", "pointnav", "--split", "train")
+    assert r.returncode == 2 and "val, shift" in r.stderr
+    r = run("data", "info", "/nonexistent/ds")
+    assert r.returncode == 2 and "entl collect" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_help_lists_stages():
+    r = run("--help")
+    assert r.returncode == 0 and "collect" in r.stdout and "eval" in r.stdout
