@@ -54,8 +54,19 @@ def make_dataset(root: Path, *, episodes: int = 4, length: int = 20, res: int = 
 
 
 # 32x32 -> 4x4 tokens, 64 codes: a few steps take well under a second.
-TINY = TokenizerConfig(resolution=32, grid=4, channels=(8, 16, 16, 32), res_blocks=1, latent_dim=16,
+TINY = TokenizerConfig(resolution=32, grid=4, patch=2, channels=(16, 16, 32), res_blocks=1, latent_dim=16,
                        codebook_size=64, codebook_dim=8, batch_size=8, steps=30, lr=3e-3, warmup=5)
+
+
+@pytest.fixture
+def tiny() -> TokenizerConfig:
+    return TINY
+
+
+@pytest.fixture
+def make_ds():
+    """``make_dataset`` as a fixture: test modules cannot import conftest under importlib mode."""
+    return make_dataset
 
 
 @pytest.fixture(autouse=True)

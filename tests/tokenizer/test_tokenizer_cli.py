@@ -4,11 +4,9 @@ import json
 
 from entl.cli import main
 
-from conftest import make_dataset
 
-
-def test_train_eval_encode_recon(tmp_path, capsys):
-    data = make_dataset(tmp_path / "ds", episodes=3, length=10, res=64)
+def test_train_eval_encode_recon(tmp_path, capsys, make_ds):
+    data = make_ds(tmp_path / "ds", episodes=3, length=10, res=64)
     tok = tmp_path / "tok.pt"
     assert main(["tokenizer", "train", "--data", str(data), "--out", str(tok), "--preset", "quick",
                  "--steps", "2", "--batch-size", "4", "--no-progress"]) == 0
@@ -36,8 +34,8 @@ def test_train_eval_encode_recon(tmp_path, capsys):
     assert img.shape == ((2 * 64 + 3 * 2) * 2, (4 * 64 + 5 * 2) * 2, 3)  # 64px tiles, 2px gutters, upscaled 2x
 
 
-def test_bad_checkpoint_is_one_line_error(tmp_path, capsys):
-    data = make_dataset(tmp_path / "ds", episodes=2, length=4, res=64)
+def test_bad_checkpoint_is_one_line_error(tmp_path, capsys, make_ds):
+    data = make_ds(tmp_path / "ds", episodes=2, length=4, res=64)
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"\x00" * 100)
     assert main(["tokenizer", "eval", "--tokenizer", str(bad), "--data", str(data)]) == 2

@@ -18,7 +18,8 @@ def test_presets_have_the_promised_shapes():
 @pytest.mark.parametrize("kw, msg", [
     ({"grid": 3}, "multiple"),
     ({"grid": 8, "resolution": 48}, "power of two"),
-    ({"channels": (16, 32)}, "channels needs 5"),
+    ({"channels": (16, 32)}, "channels needs 3"),
+    ({"patch": 32}, "patch 32 must be a power of two dividing"),
     ({"quantizer": "rvq"}, "valid: vq, fsq"),
 ])
 def test_bad_config_says_what_to_change(kw, msg):

@@ -10,19 +10,17 @@ from entl.errors import EntlError
 from entl.tokenizer.tokenizer import Tokenizer
 from entl.tokenizer.trainer import ckpt_path, log_dir, lr_at, train
 
-from conftest import TINY
 
-
-def test_loss_falls(trained):
+def test_loss_falls(trained, tiny):
     logs = [json.loads(line) for line in (log_dir(trained) / "metrics.jsonl").read_text().splitlines()]
-    assert [r["step"] for r in logs] == list(range(1, TINY.steps + 1))
+    assert [r["step"] for r in logs] == list(range(1, tiny.steps + 1))
     first, last = np.mean([r["rec"] for r in logs[:5]]), np.mean([r["rec"] for r in logs[-5:]])
     assert last < 0.7 * first
     assert any(p.name.startswith("events.out.tfevents") for p in log_dir(trained).iterdir())
 
 
-def test_resume_ends_where_an_uninterrupted_run_ends(dataset, tmp_path):
-    cfg = replace(TINY, steps=8)
+def test_resume_ends_where_an_uninterrupted_run_ends(dataset, tmp_path, tiny):
+    cfg = replace(tiny, steps=8)
     straight = train(dataset, tmp_path / "a.pt", cfg, progress=False)
     train(dataset, tmp_path / "b.pt", replace(cfg, steps=4), progress=False)
     resumed = train(dataset, tmp_path / "b.pt", cfg, progress=False)  # continues from step 4
@@ -31,24 +29,24 @@ def test_resume_ends_where_an_uninterrupted_run_ends(dataset, tmp_path):
     assert again["hash"] == straight["hash"]
 
 
-def test_resume_refuses_another_config_or_seed(trained, dataset):
+def test_resume_refuses_another_config_or_seed(trained, dataset, tiny):
     with pytest.raises(EntlError, match="differs in codebook_size"):
-        train(dataset, trained, replace(TINY, codebook_size=32), progress=False)
+        train(dataset, trained, replace(tiny, codebook_size=32), progress=False)
     with pytest.raises(EntlError, match="--seed 0, not 1"):
-        train(dataset, trained, TINY, seed=1, progress=False)
+        train(dataset, trained, tiny, seed=1, progress=False)
 
 
-def test_truncated_training_checkpoint(dataset, trained, tmp_path):
+def test_truncated_training_checkpoint(dataset, trained, tmp_path, tiny):
     out = tmp_path / "t.pt"
     ckpt_path(out).write_bytes(ckpt_path(trained).read_bytes()[:1000])
     with pytest.raises(EntlError, match="truncated"):
-        train(dataset, out, TINY, progress=False)
+        train(dataset, out, tiny, progress=False)
 
 
 @pytest.mark.parametrize("kw", [{"quantizer": "fsq", "fsq_levels": (4, 4, 4)}, {"adv_weight": 0.1, "adv_start": 2},
                                 {"rec_loss": "l1+l2"}])
-def test_variants_train_and_round_trip(dataset, tmp_path, kw):
-    cfg = replace(TINY, steps=4, **kw)
+def test_variants_train_and_round_trip(dataset, tmp_path, kw, tiny):
+    cfg = replace(tiny, steps=4, **kw)
     train(dataset, tmp_path / "v.pt", cfg, progress=False)
     tok = Tokenizer.load(tmp_path / "v.pt")
     tokens = tok.encode(tok_frames(dataset))
@@ -62,8 +60,8 @@ def tok_frames(dataset):
     return Dataset(dataset).rgb(0, 3)
 
 
-def test_lr_schedule_warms_up_then_decays():
-    cfg = replace(TINY, lr=1.0, warmup=10, steps=110, lr_min_ratio=0.1)
+def test_lr_schedule_warms_up_then_decays(tiny):
+    cfg = replace(tiny, lr=1.0, warmup=10, steps=110, lr_min_ratio=0.1)
     assert lr_at(cfg, 0) == pytest.approx(0.1)
     assert lr_at(cfg, 10) == pytest.approx(1.0)
     assert lr_at(cfg, 60) == pytest.approx(0.55)

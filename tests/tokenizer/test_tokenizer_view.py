@@ -11,8 +11,6 @@ from entl.errors import EntlError
 from entl.tokenizer.tokenizer import Tokenizer
 from entl.tokenizer.view import load_view, view_dir, write_view
 
-from conftest import make_dataset
-
 
 @pytest.fixture
 def ds_copy(dataset, tmp_path):
@@ -67,7 +65,7 @@ def test_view_is_stale_when_the_dataset_changes(ds_copy, tok):
     assert load_view(ds_copy, tok.hash).shape[0] == 80
 
 
-def test_view_needs_matching_resolution(tmp_path, tok):
-    other = make_dataset(tmp_path / "big", episodes=1, length=3, res=64)
+def test_view_needs_matching_resolution(tmp_path, tok, make_ds):
+    other = make_ds(tmp_path / "big", episodes=1, length=3, res=64)
     with pytest.raises(EntlError, match="64x64 frames but the tokenizer takes 32x32"):
         write_view(other, tok)

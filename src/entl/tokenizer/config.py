@@ -13,6 +13,7 @@ from entl.errors import check_choice
 
 QUANTIZERS = ("vq", "fsq")
 REC_LOSSES = ("l1", "l2", "l1+l2")
+NORMS = ("group", "none")
 
 
 @dataclass(frozen=True)
@@ -23,10 +24,15 @@ class TokenizerConfig:
     """input frames are ``resolution x resolution`` RGB"""
     grid: int = 4
     """tokens per side: ``resolution / grid`` must be a power of two (the downsampling)"""
-    channels: tuple[int, ...] = (16, 32, 64, 128, 256)
-    """encoder width per resolution level, finest first; one more level than downsamplings"""
+    patch: int = 4
+    """space-to-depth factor at the input (pixel unshuffle), part of the downsampling: on a CPU,
+    fewer pixels with more channels run far faster than full-resolution thin layers"""
+    channels: tuple[int, ...] = (64, 128, 256)
+    """encoder width per level, finest first: one more level than the stride-2 downsamplings"""
     res_blocks: int = 1
     """residual blocks per level (the decoder gets one more, as in VQGAN)"""
+    norm: str = "group"
+    """``group`` (GroupNorm, 8 groups) or ``none`` (EDSR-style blocks: cheaper on CPU)"""
     latent_dim: int = 64
     """channels of the encoder output the quantizer sees"""
     quantizer: str = "vq"
@@ -71,6 +77,9 @@ class TokenizerConfig:
         down = self.resolution // self.grid
         if down < 1 or down & (down - 1):
             raise ValueError(f"resolution/grid = {down} must be a power of two; change grid or resolution")
+        if self.patch < 1 or down % self.patch or self.patch & (self.patch - 1):
+            raise ValueError(f"patch {self.patch} must be a power of two dividing resolution/grid = {down}")
+        check_choice("norm", self.norm, NORMS)
         if len(self.channels) != self.num_down + 1:
             raise ValueError(f"channels needs {self.num_down + 1} entries for {self.resolution}->{self.grid} "
                              f"({self.num_down} downsamplings), got {len(self.channels)}")
@@ -81,7 +90,7 @@ class TokenizerConfig:
 
     @property
     def num_down(self) -> int:
-        return int(math.log2(self.resolution // self.grid))
+        return int(math.log2(self.resolution // self.grid // self.patch))
 
     @property
     def vocab_size(self) -> int:
@@ -108,9 +117,9 @@ PRESETS: dict[str, TokenizerConfig] = {
     "quick": TokenizerConfig(),
     # Quality: 64x64 -> 16x16 tokens (the paper's 256 tokens per frame, downsampling 4), so the
     # reconstruction SSIM clears the repeat-last-frame baseline (~0.8) with a margin.
-    "base": TokenizerConfig(grid=16, channels=(64, 128, 256), res_blocks=2, steps=6000, lr=5e-4),
+    "base": TokenizerConfig(grid=16, patch=2, channels=(64, 128), res_blocks=2, steps=6000, lr=5e-4),
     # The paper's shape: 256x256 -> 16x16, 16384 codes; trains on a GPU, adversarial loss on.
-    "paper": TokenizerConfig(resolution=256, grid=16, channels=(64, 128, 128, 256, 256), res_blocks=2,
+    "paper": TokenizerConfig(resolution=256, grid=16, patch=2, channels=(128, 128, 256, 256), res_blocks=2,
                              latent_dim=256, codebook_size=16384, codebook_dim=32, steps=100_000,
                              lr=2e-4, batch_size=16, adv_weight=0.1, adv_start=20_000),
 }

@@ -1,8 +1,10 @@
 """The VQ autoencoder: a convolutional encoder and decoder (VQGAN's, without attention) around
 the quantizer.
 
-Images enter as float in [-1, 1], channels first. The encoder halves the resolution
-``cfg.num_down`` times; the decoder mirrors it with nearest-neighbour upsampling.
+Images enter as float in [-1, 1], channels first. The encoder folds ``patch x patch`` pixels
+into channels (pixel unshuffle), then halves the resolution ``cfg.num_down`` times with
+strided convolutions; the decoder mirrors it with nearest-neighbour upsampling and a final
+pixel shuffle.
 """
 
 from __future__ import annotations
@@ -15,15 +17,15 @@ from entl.tokenizer.config import TokenizerConfig
 from entl.tokenizer.quantizer import Quantizer
 
 
-def norm(c: int) -> nn.GroupNorm:
-    return nn.GroupNorm(8, c, eps=1e-6)
+def norm(kind: str, c: int) -> nn.Module:
+    return nn.GroupNorm(8, c, eps=1e-6) if kind == "group" else nn.Identity()
 
 
 class ResBlock(nn.Module):
-    def __init__(self, cin: int, cout: int):
+    def __init__(self, cin: int, cout: int, kind: str = "group"):
         super().__init__()
-        self.body = nn.Sequential(norm(cin), nn.SiLU(), nn.Conv2d(cin, cout, 3, padding=1),
-                                  norm(cout), nn.SiLU(), nn.Conv2d(cout, cout, 3, padding=1))
+        self.body = nn.Sequential(norm(kind, cin), nn.SiLU(), nn.Conv2d(cin, cout, 3, padding=1),
+                                  norm(kind, cout), nn.SiLU(), nn.Conv2d(cout, cout, 3, padding=1))
         self.skip = nn.Conv2d(cin, cout, 1) if cin != cout else nn.Identity()
 
     def forward(self, x):
@@ -33,16 +35,16 @@ class ResBlock(nn.Module):
 class Encoder(nn.Module):
     def __init__(self, cfg: TokenizerConfig):
         super().__init__()
-        ch = cfg.channels
-        layers: list[nn.Module] = [nn.Conv2d(3, ch[0], 3, padding=1)]
+        ch, p, kind = cfg.channels, cfg.patch, cfg.norm
+        layers: list[nn.Module] = [nn.PixelUnshuffle(p), nn.Conv2d(3 * p * p, ch[0], 3, padding=1)]
         prev = ch[0]
         for i, c in enumerate(ch):
             for _ in range(cfg.res_blocks):
-                layers.append(ResBlock(prev, c))
+                layers.append(ResBlock(prev, c, kind))
                 prev = c
             if i < cfg.num_down:
                 layers.append(nn.Conv2d(c, c, 4, stride=2, padding=1))  # halve resolution
-        layers += [ResBlock(prev, prev), norm(prev), nn.SiLU(), nn.Conv2d(prev, cfg.latent_dim, 1)]
+        layers += [ResBlock(prev, prev, kind), norm(kind, prev), nn.SiLU(), nn.Conv2d(prev, cfg.latent_dim, 1)]
         self.net = nn.Sequential(*layers)
 
     def forward(self, x):  # (B, 3, H, W) -> (B, latent, h, w)
@@ -61,16 +63,16 @@ class Upsample(nn.Module):
 class Decoder(nn.Module):
     def __init__(self, cfg: TokenizerConfig):
         super().__init__()
-        ch = cfg.channels[::-1]  # coarsest first
+        ch, p, kind = cfg.channels[::-1], cfg.patch, cfg.norm  # coarsest first
         prev = ch[0]
-        layers: list[nn.Module] = [nn.Conv2d(cfg.latent_dim, prev, 3, padding=1), ResBlock(prev, prev)]
+        layers: list[nn.Module] = [nn.Conv2d(cfg.latent_dim, prev, 3, padding=1), ResBlock(prev, prev, kind)]
         for i, c in enumerate(ch):
             for _ in range(cfg.res_blocks + 1):
-                layers.append(ResBlock(prev, c))
+                layers.append(ResBlock(prev, c, kind))
                 prev = c
             if i < cfg.num_down:
                 layers.append(Upsample(c))
-        layers += [norm(prev), nn.SiLU(), nn.Conv2d(prev, 3, 3, padding=1)]
+        layers += [norm(kind, prev), nn.SiLU(), nn.Conv2d(prev, 3 * p * p, 3, padding=1), nn.PixelShuffle(p)]
         self.net = nn.Sequential(*layers)
 
     def forward(self, z):  # (B, latent, h, w) -> (B, 3, H, W)
