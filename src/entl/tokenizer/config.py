@@ -117,7 +117,7 @@ PRESETS: dict[str, TokenizerConfig] = {
     "quick": TokenizerConfig(),
     # Quality: 64x64 -> 16x16 tokens (the paper's 256 tokens per frame, downsampling 4), so the
     # reconstruction SSIM clears the repeat-last-frame baseline (~0.8) with a margin.
-    "base": TokenizerConfig(grid=16, patch=2, channels=(64, 128), res_blocks=2, steps=6000, lr=5e-4),
+    "base": TokenizerConfig(grid=16, patch=4, channels=(128,), res_blocks=3, steps=4000),
     # The paper's shape: 256x256 -> 16x16, 16384 codes; trains on a GPU, adversarial loss on.
     "paper": TokenizerConfig(resolution=256, grid=16, patch=2, channels=(128, 128, 256, 256), res_blocks=2,
                              latent_dim=256, codebook_size=16384, codebook_dim=32, steps=100_000,
