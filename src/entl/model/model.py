@@ -30,12 +30,14 @@ rotary positions keep cached keys valid when the cache slides past the trained w
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from einops import rearrange
+from torch.nn.attention import SDPBackend, sdpa_kernel
 
 from entl.model import tokens as tk
 from entl.model.config import ENTLConfig
@@ -97,8 +99,12 @@ class Attention(nn.Module):
 
     def attend(self, q, k, v, *, mask=None, causal=False) -> torch.Tensor:
         """q (B', h, Lq, hd), k/v (B', h, Lk, hd) → (B', Lq, D) after the output projection."""
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal,
-                                           dropout_p=self.dropout if self.training else 0.0)
+        # On CPU the math kernel beats the flash kernel at frame and window lengths (several
+        # times in bf16 backward; `entl bench train`); GPUs keep PyTorch's own choice.
+        ctx = sdpa_kernel(SDPBackend.MATH) if q.device.type == "cpu" else contextlib.nullcontext()
+        with ctx:
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal,
+                                               dropout_p=self.dropout if self.training else 0.0)
         return self.proj(rearrange(y, "b h l e -> b l (h e)"))
 
     def forward(self, x, *, mask=None) -> torch.Tensor:

@@ -8,7 +8,8 @@ Only rank 0 writes (``RUN/config.json``, ``metrics.jsonl``, TensorBoard ``tb/``,
 Reproducibility: ``seed`` fixes the initial weights, ``data_seed`` the window order and the HST
 draws; the data stream is a pure function of its position (``entl.train.data``), so a
 checkpoint holding model, optimizer, schedule, step, RNG states and data position resumes to
-exactly the weights an uninterrupted run reaches.
+exactly the weights an uninterrupted run reaches — on the same machine with the same number
+of torch threads (CPU reductions split by thread; ``config.json`` records the count).
 """
 
 from __future__ import annotations
@@ -283,6 +284,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
     if rank0:
         out.mkdir(parents=True, exist_ok=True)
         resolved = {"train": dataclasses.asdict(cfg), "model": tr.model_config.to_dict(), "world_size": tr.world,
+                    "threads": torch.get_num_threads(),
                     "windows": len(tr.data), "params": tr.model.param_counts()["params"]}
         (out / "config.json").write_text(json.dumps(resolved, indent=2))
         _truncate_metrics(out / "metrics.jsonl", tr.step)
