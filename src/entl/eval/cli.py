@@ -6,16 +6,20 @@ import json
 from pathlib import Path
 
 NAV_TASKS = ("pointnav", "objectnav")
+TASKS = NAV_TASKS + ("localization", "frames")
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("eval", help="evaluate an agent on a fixed, seeded episode set")
     p.add_argument("--agent", required=True, help="expert, random, or a training run directory")
-    p.add_argument("--task", required=True, help="pointnav or objectnav")
+    p.add_argument("--task", required=True, help="pointnav, objectnav, localization or frames")
     p.add_argument("--split", default="val", help="val or shift (train houses are for training)")
     p.add_argument("--episodes", type=int, default=30, help="number of episodes of the fixed set")
     p.add_argument("--seed", type=int, default=0, help="which fixed episode set")
-    p.add_argument("--noise", default="none", help="motion noise profile: none or stochastic")
+    p.add_argument("--noise", default=None,
+                   help="motion noise profile: none or stochastic (default: none; stochastic for localization)")
+    p.add_argument("--pose-sensor", default="none", help="learned agents: none (own predicted pose) or gt")
+    p.add_argument("--temperature", type=float, default=0.0, help="learned agents: 0 = greedy actions")
     p.add_argument("--resolution", type=int, default=64, help="frame size: 64, 128 or 256")
     p.add_argument("--json", dest="json_out", default=None, help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -25,18 +29,60 @@ def add_parser(sub) -> None:
 def _eval(args) -> int:
     from entl.errors import check_choice
 
-    check_choice("task", args.task, NAV_TASKS)
+    check_choice("task", args.task, TASKS)
     check_choice("split", args.split, ("val", "shift"))
     if args.episodes <= 0:
         raise ValueError(f"--episodes must be positive, got {args.episodes}")
-    from entl.eval.agents import make_agent
-    from entl.eval.harness import evaluate, format_table
-
-    agent = make_agent(args.agent, args.task, seed=args.seed)
-    result = evaluate(agent, args.task, split=args.split, episodes=args.episodes, seed=args.seed,
-                      noise=args.noise, resolution=args.resolution, progress=not args.quiet)
-    print(format_table(result))
+    result = run_eval(args.agent, args.task, split=args.split, episodes=args.episodes, seed=args.seed,
+                      noise=args.noise, resolution=args.resolution, progress=not args.quiet,
+                      pose_sensor=args.pose_sensor, temperature=args.temperature)
+    print(format_result(result))
     if args.json_out:
-        Path(args.json_out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json_out).write_text(json.dumps(result, indent=2))
+        write_result(result, args.json_out)
     return 0
+
+
+def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, noise=None, resolution=64,
+             progress=True, pose_sensor="none", temperature=0.0) -> dict:
+    """The Python API behind ``entl eval``: one task's result dict."""
+    from entl.eval.agents import make_agent
+
+    if task in NAV_TASKS:
+        from entl.eval.harness import evaluate
+
+        opts = {"pose_sensor": pose_sensor, "temperature": temperature} if agent_spec not in ("expert", "random") else {}
+        agent = make_agent(agent_spec, task, seed=seed, **opts)
+        return evaluate(agent, task, split=split, episodes=episodes, seed=seed, noise=noise or "none",
+                        resolution=resolution, progress=progress)
+    if agent_spec in ("expert", "random"):
+        raise ValueError(f"--task {task} needs a trained ENTL run as --agent (it reads the model's pose/frame heads)")
+    from entl.agent import Agent
+
+    if task == "localization":
+        from entl.eval.localization import evaluate_localization
+
+        return evaluate_localization(Agent.from_checkpoint(agent_spec), split=split, episodes=episodes, seed=seed,
+                                     noise=noise or "stochastic", progress=progress)
+    from entl.eval.frames import evaluate_frames
+
+    return evaluate_frames(Agent.from_checkpoint(agent_spec, pose_sensor="gt"), split=split, episodes=episodes,
+                           seed=seed, progress=progress)
+
+
+def write_result(result: dict, path) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps({k: v for k, v in result.items() if k != "examples"}, indent=2))
+
+
+def format_result(result: dict) -> str:
+    from entl.eval.harness import format_table
+
+    if result["task"] in NAV_TASKS:
+        return format_table(result)
+    if result["task"] == "localization":
+        return (f"localization ({result['split']}, {result['noise']} motion, {result['episodes']} x {result['steps']} steps): "
+                f"error {result['error_mean']:.3f} ± {result['error_ci95']:.3f} m (std {result['error_std']:.3f}); "
+                f"dead reckoning {result['dead_reckoning_error_mean']:.3f} m")
+    keys = ("ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim",
+            "repeat_last_tokenized_ssim", "tokenizer_ssim", "token_accuracy_1step", "copy_last_token_accuracy")
+    return "\n".join(f"{k:<28} {result[k]:.3f} ± {result[k + '_ci95']:.3f}" for k in keys)

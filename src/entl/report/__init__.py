@@ -1,1 +1,1 @@
-"""report stage (see DESIGN.md)."""
+"""Reports: the paper's tables filled from a run, training curves, rollouts, frames, a video."""

@@ -1,0 +1,92 @@
+"""Future-frame prediction: SSIM of decoded predictions against the frames that came next.
+
+On held-out expert trajectories the agent (true pose, expert actions) watches ``context``
+frames, then predicts the next frame's tokens for the action taken:
+
+* ``ssim_1step``: the frame right after the context;
+* ``ssim_5step_reseed``: mean over 5 steps, each predicted from true frames (reseeded);
+* ``ssim_5step_noreseed``: mean over 5 steps, each predicted from the model's own previous
+  predictions (an open-loop rollout).
+
+Beside them, on the same frames: ``repeat_last_ssim`` (the last true frame, raw, as the paper
+reports), ``repeat_last_tokenized_ssim`` (decode(encode(last frame)): what copying scores
+after the tokenizer, the fair baseline), ``tokenizer_ssim`` (decode(encode(true next frame)):
+the ceiling), and token accuracy of the prediction vs copying the last frame's tokens.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from entl.tokenizer.metrics import ssim_per_image
+
+HORIZON = 5
+
+
+def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0, context: int = 8,
+                    progress: bool = True, keep_examples: int = 4) -> dict:
+    from tqdm import tqdm
+
+    from entl.eval.metrics import mean_ci
+    from entl.eval.trajectories import expert_trajectories
+    from entl.model import tokens as tk
+
+    tok = agent.tokenizer
+    policy = agent.policy
+    rows = {k: [] for k in ("pred1", "rep1", "rep1_tok", "ceil1", "acc1", "copy_acc1",
+                            "reseed", "noreseed", "rep5", "rep5_tok", "ceil5")}
+    examples = []
+    trajs = expert_trajectories("frames", split, episodes, context + HORIZON, seed=seed)
+    for traj in tqdm(trajs, total=episodes, desc=f"eval frames/{split}", unit="traj", disable=not progress):
+        rgb, act = traj["rgb"], traj["action"]
+        true_tokens = tok.encode(rgb).reshape(len(rgb), -1)                 # (T, S)
+        recon = tok.decode(true_tokens.view(len(rgb), *tok.grid))           # (T, H, W, 3)
+        pose = tk.pose_tokens(traj["pose"])
+        policy.reset(tk.no_goal())
+        for t in range(context):
+            policy.step(true_tokens[t], pose[t], int(act[t]))
+        c = context - 1                                                     # last context frame
+        snapshot = policy.snapshot()
+        # reseeded: true frames every step
+        pred_reseed = []
+        for k in range(HORIZON):
+            if k:
+                policy.step(true_tokens[c + k], pose[c + k], int(act[c + k]))
+            pred_reseed.append(policy.next_frame_tokens())
+        # open loop: own predictions as the next frames' tokens
+        policy.restore(snapshot)
+        pred_open = [pred_reseed[0]]
+        for k in range(1, HORIZON):
+            policy.step(pred_open[-1], pose[c + k], int(act[c + k]))
+            pred_open.append(policy.next_frame_tokens())
+        grid = tok.grid
+        dec_reseed = tok.decode(np.stack([p.numpy() for p in pred_reseed]).reshape(HORIZON, *grid))
+        dec_open = tok.decode(np.stack([p.numpy() for p in pred_open]).reshape(HORIZON, *grid))
+        target = rgb[c + 1:c + 1 + HORIZON]
+        last = np.repeat(rgb[c][None], HORIZON, 0)
+        last_tok = np.repeat(recon[c][None], HORIZON, 0)
+        s_re = ssim_per_image(dec_reseed, target)
+        rows["pred1"].append(s_re[0])
+        rows["reseed"].append(s_re.mean())
+        rows["noreseed"].append(ssim_per_image(dec_open, target).mean())
+        rep = ssim_per_image(last, target)
+        rep_tok = ssim_per_image(last_tok, target)
+        ceil = ssim_per_image(recon[c + 1:c + 1 + HORIZON], target)
+        rows["rep1"].append(rep[0]); rows["rep5"].append(rep.mean())
+        rows["rep1_tok"].append(rep_tok[0]); rows["rep5_tok"].append(rep_tok.mean())
+        rows["ceil1"].append(ceil[0]); rows["ceil5"].append(ceil.mean())
+        rows["acc1"].append(float((pred_reseed[0] == true_tokens[c + 1]).float().mean()))
+        rows["copy_acc1"].append(float((true_tokens[c] == true_tokens[c + 1]).float().mean()))
+        if len(examples) < keep_examples:
+            examples.append({"context": rgb[c], "truth": target, "pred_reseed": dec_reseed, "pred_noreseed": dec_open})
+    out = {"task": "frames", "split": split, "episodes": len(rows["pred1"]), "context": context, "horizon": HORIZON,
+           "agent": getattr(agent, "name", "agent")}
+    names = {"pred1": "ssim_1step", "reseed": "ssim_5step_reseed", "noreseed": "ssim_5step_noreseed",
+             "rep1": "repeat_last_ssim", "rep1_tok": "repeat_last_tokenized_ssim", "ceil1": "tokenizer_ssim",
+             "rep5": "repeat_last_ssim_5step", "rep5_tok": "repeat_last_tokenized_ssim_5step",
+             "ceil5": "tokenizer_ssim_5step", "acc1": "token_accuracy_1step", "copy_acc1": "copy_last_token_accuracy"}
+    for k, name in names.items():
+        m, ci = mean_ci(rows[k])
+        out[name], out[name + "_ci95"] = float(m), float(ci)
+    out["examples"] = examples  # arrays, for the report; dropped from JSON
+    return out

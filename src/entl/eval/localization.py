@@ -1,0 +1,63 @@
+"""Localization: how far the agent's own pose estimate is from the truth after 50 steps.
+
+The agent watches an expert trajectory (its frames and the expert's actions) with no pose
+sensor, feeding back its own predicted pose, as it does when navigating. The error is the
+distance between predicted and true positions at the last step, in the start frame. The
+baseline integrates the commanded actions with their nominal sizes (0.25 m, 30°): dead
+reckoning, blind to the motion noise and to blocked moves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from entl.model import tokens as tk
+
+STEPS = 50
+
+
+def dead_reckoning(actions: np.ndarray) -> np.ndarray:
+    """Poses (T, 3) (forward, left m, θ°) in the start frame from commanded actions (T-1 used)."""
+    from entl.envs.world import MOVE_AHEAD, MOVE_BACK, ROTATE_LEFT, ROTATE_RIGHT, STEP, TURN
+
+    x = y = th = 0.0
+    out = [(x, y, th)]
+    for a in actions[:-1]:
+        if a in (MOVE_AHEAD, MOVE_BACK):
+            s = STEP if a == MOVE_AHEAD else -STEP
+            x += s * np.cos(np.radians(th))
+            y += s * np.sin(np.radians(th))
+        elif a == ROTATE_LEFT:
+            th += TURN
+        elif a == ROTATE_RIGHT:
+            th -= TURN
+        out.append((x, y, th % 360.0))
+    return np.array(out)
+
+
+def evaluate_localization(agent, split: str = "val", episodes: int = 20, seed: int = 0,
+                          noise: str = "stochastic", steps: int = STEPS, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    from entl.eval.metrics import mean_ci
+    from entl.eval.trajectories import expert_trajectories
+
+    errs, dr_errs = [], []
+    trajs = expert_trajectories("localization", split, episodes, steps, seed=seed, noise=noise)
+    for traj in tqdm(trajs, total=episodes, desc=f"eval localization/{split}", unit="traj", disable=not progress):
+        truth = tk.relative_pose(traj["pose"])               # (T, 3) in the start frame
+        agent.reset(None, start_pose=traj["pose"][0])
+        for t in range(len(traj["action"])):
+            agent.act(traj["rgb"][t], pose=traj["pose"][t], action=int(traj["action"][t]))
+        est = agent.pose()
+        errs.append(float(np.hypot(*(est[:2] - truth[-1, :2]))))
+        dr = dead_reckoning(traj["action"])
+        dr_errs.append(float(np.hypot(*(dr[-1, :2] - truth[-1, :2]))))
+    m, ci = mean_ci(errs)
+    dm, dci = mean_ci(dr_errs)
+    return {"task": "localization", "split": split, "noise": noise, "episodes": len(errs), "steps": steps,
+            "agent": getattr(agent, "name", "agent"),
+            "error_mean": m, "error_ci95": ci, "error_std": float(np.std(errs)),
+            "dead_reckoning_error_mean": dm, "dead_reckoning_error_ci95": dci,
+            "dead_reckoning_error_std": float(np.std(dr_errs)),
+            "per_episode": [{"error": e, "dead_reckoning_error": d} for e, d in zip(errs, dr_errs)]}

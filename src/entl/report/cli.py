@@ -1,0 +1,38 @@
+"""CLI of the report stage: ``entl report RUN --out DIR`` and ``entl demo``."""
+
+from __future__ import annotations
+
+
+def add_parser(sub) -> None:
+    r = sub.add_parser("report", help="evaluate a trained run and write report.md with tables and pictures")
+    r.add_argument("run", help="training run directory (entl train --out)")
+    r.add_argument("--out", required=True, help="report directory")
+    r.add_argument("--episodes", type=int, default=30, help="navigation episodes per task (half for localization/frames)")
+    r.add_argument("--seed", type=int, default=0, help="which fixed evaluation episode set")
+    r.add_argument("--quiet", action="store_true", help="no progress bars")
+    r.set_defaults(func=_report)
+
+    from entl.report.demo import DemoConfig
+
+    d = sub.add_parser("demo", help="the whole pipeline on the quick preset (≤ 20 min on 2 CPU cores)")
+    defaults = DemoConfig()
+    d.add_argument("--out", default=defaults.out, help="directory for every stage's output (re-run to resume)")
+    for name in ("train_frames", "val_frames", "workers", "tokenizer_steps", "train_steps", "batch_size", "episodes", "seed"):
+        d.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(defaults, name))
+    d.set_defaults(func=_demo)
+
+
+def _report(args) -> int:
+    from entl.report.report import report
+
+    path = report(args.run, args.out, episodes=args.episodes, seed=args.seed, progress=not args.quiet)
+    print(f"report: {path}")
+    return 0
+
+
+def _demo(args) -> int:
+    from entl.report.demo import DemoConfig, run_demo
+
+    cfg = DemoConfig(**{k: getattr(args, k) for k in DemoConfig.__dataclass_fields__})
+    run_demo(cfg)
+    return 0

@@ -1,0 +1,84 @@
+"""``entl demo``: the whole pipeline on the quick preset, ending in a report.
+
+collect (train + val houses) → tokenizer (quick) → tokenized views → ENTL (entl-tiny) →
+evaluation on ``val`` → ``report.md``. Each stage leaves its output in ``--out`` and is skipped
+(or resumed) when the demo runs again, so an interrupted demo loses at most one stage's
+unfinished part. Sized to finish within 20 minutes on a 2-core CPU machine.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass
+class DemoConfig:
+    out: str = "entl-demo"
+    train_frames: int = 20000
+    val_frames: int = 3000
+    workers: int = 2
+    tokenizer_steps: int = 1500
+    train_steps: int = 2000
+    batch_size: int = 16
+    episodes: int = 30
+    seed: int = 0
+
+
+def _stage(name: str, log: list, fn):
+    print(f"\n== {name} ==", flush=True)
+    t = time.time()
+    fn()
+    log.append({"stage": name, "seconds": round(time.time() - t, 1)})
+    print(f"== {name}: {log[-1]['seconds']} s", flush=True)
+
+
+def run_demo(cfg: DemoConfig) -> Path:
+    from entl.cli import main as entl
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    train_dir, val_dir = out / "data" / "train", out / "data" / "val"
+    tok, run, rep = out / "tokenizer.pt", out / "run", out / "report"
+    log: list = []
+    started = time.time()
+
+    def ok(code):
+        if code:
+            raise RuntimeError(f"demo stage failed (exit {code}); see the message above, fix it and re-run `entl demo`")
+
+    w = str(cfg.workers)
+    _stage("collect train", log, lambda: ok(entl(["collect", "--split", "train", "--frames", str(cfg.train_frames),
+                                                 "--workers", w, "--out", str(train_dir), "--seed", str(cfg.seed)])))
+    _stage("collect val", log, lambda: ok(entl(["collect", "--split", "val", "--frames", str(cfg.val_frames),
+                                               "--workers", w, "--out", str(val_dir), "--seed", str(cfg.seed)])))
+    if not tok.exists():
+        _stage("tokenizer", log, lambda: ok(entl(["tokenizer", "train", "--data", str(train_dir), "--out", str(tok),
+                                                 "--preset", "quick", "--steps", str(cfg.tokenizer_steps),
+                                                 "--seed", str(cfg.seed)])))
+    _stage("tokenize", log, lambda: (ok(entl(["tokenizer", "encode", "--tokenizer", str(tok), "--data", str(train_dir)])),
+                                     ok(entl(["tokenizer", "encode", "--tokenizer", str(tok), "--data", str(val_dir)]))))
+    _stage("tokenizer eval", log, lambda: ok(entl(["tokenizer", "eval", "--tokenizer", str(tok), "--data", str(val_dir),
+                                                   "--json", str(out / "tokenizer_eval.json")])))
+    if not _finished(run, cfg.train_steps):
+        resume = ["--resume"] if (run / "last.pt").exists() else []
+        _stage("train ENTL", log, lambda: ok(entl(["train", "--data", str(train_dir), "--val-data", str(val_dir),
+                                                   "--tokenizer", str(tok), "--preset", "entl-tiny", "--out", str(run),
+                                                   "--steps", str(cfg.train_steps), "--batch-size", str(cfg.batch_size),
+                                                   "--seed", str(cfg.seed), "--data-seed", str(cfg.seed), *resume])))
+    _stage("evaluate + report", log, lambda: ok(entl(["report", str(run), "--out", str(rep),
+                                                      "--episodes", str(cfg.episodes), "--seed", str(cfg.seed)])))
+    total = round(time.time() - started, 1)
+    (out / "demo_timings.json").write_text(json.dumps({"stages": log, "total_seconds": total}, indent=2))
+    print(f"\nentl demo: done in {total} s; report: {rep / 'report.md'}")
+    return rep / "report.md"
+
+
+def _finished(run: Path, steps: int) -> bool:
+    log = run / "metrics.jsonl"
+    if not (run / "last.pt").exists() or not log.exists():
+        return False
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    return any(r.get("step", 0) >= steps for r in rows)

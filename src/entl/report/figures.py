@@ -1,0 +1,110 @@
+"""Pictures for the report: training curves, a rollout map, a future-frame grid, a video."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def training_curves(run: Path, path: Path) -> Path | None:
+    """Per-head train and validation loss against step, from ``RUN/metrics.jsonl``."""
+    log = Path(run) / "metrics.jsonl"
+    if not log.exists():
+        return None
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    plt = _plt()
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.4))
+    for ax, key in zip(axes, ("loss", "pose", "action", "frame")):
+        for split, style in (("train", "-"), ("val", "o-")):
+            pts = [(r["step"], r[key]) for r in rows if r.get("split") == split and key in r]
+            if pts:
+                s, v = zip(*pts)
+                ax.plot(s, v, style, label=split, markersize=3)
+        ax.set_title("total loss" if key == "loss" else f"{key} head")
+        ax.set_xlabel("step")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def rollout_figure(top: np.ndarray, scale: dict, path_xz: np.ndarray, goal_xz, frames: list, path: Path,
+                   title: str = "") -> Path:
+    """Top-down map with the agent's path (left) beside first-person frames along it (right)."""
+    plt = _plt()
+    fig = plt.figure(figsize=(12, 5))
+    ax = fig.add_axes([0.0, 0.0, 0.42, 0.92])
+    ax.imshow(top)
+    px = path_xz[:, 0] * scale["x_scale"] + scale["x_offset"]
+    pz = path_xz[:, 1] * scale["z_scale"] + scale["z_offset"]
+    ax.plot(px, pz, "-", color="orange", lw=2)
+    ax.plot(px[0], pz[0], "o", color="lime", ms=8, label="start")
+    ax.plot(px[-1], pz[-1], "s", color="red", ms=7, label="stop")
+    if goal_xz is not None:
+        ax.plot(goal_xz[0] * scale["x_scale"] + scale["x_offset"], goal_xz[1] * scale["z_scale"] + scale["z_offset"],
+                "*", color="magenta", ms=14, label="goal")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(title, fontsize=10)
+    ax.axis("off")
+    k = min(8, len(frames))
+    idx = np.linspace(0, len(frames) - 1, k).astype(int)
+    for j, i in enumerate(idx):
+        a = fig.add_axes([0.44 + (j % 4) * 0.14, 0.48 - (j // 4) * 0.46, 0.13, 0.42])
+        a.imshow(frames[i])
+        a.set_title(f"t={i}", fontsize=8)
+        a.axis("off")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def frame_grid(examples: list[dict], path: Path) -> Path | None:
+    """Per example: ground truth / predicted (reseeded) / predicted (open loop) over 5 steps."""
+    if not examples:
+        return None
+    plt = _plt()
+    h = len(examples[0]["truth"])
+    rows = 3 * len(examples)
+    fig, axes = plt.subplots(rows, h + 1, figsize=(1.6 * (h + 1), 1.6 * rows))
+    for e, ex in enumerate(examples):
+        for r, (name, imgs) in enumerate((("truth", ex["truth"]), ("pred", ex["pred_reseed"]),
+                                          ("open loop", ex["pred_noreseed"]))):
+            row = axes[3 * e + r]
+            row[0].imshow(ex["context"] if r == 0 else np.zeros_like(ex["context"]))
+            row[0].set_ylabel(name, fontsize=8)
+            if r == 0:
+                row[0].set_title("last seen", fontsize=8)
+            for k in range(h):
+                row[k + 1].imshow(imgs[k])
+                if e == 0 and r == 0:
+                    row[k + 1].set_title(f"t+{k + 1}", fontsize=8)
+            for a in row:
+                a.set_xticks([])
+                a.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def video(frames: list[np.ndarray], path: Path, fps: int = 8, scale: int = 4) -> Path:
+    """An animated GIF of first-person frames (upscaled so a person can see them)."""
+    import imageio.v2 as imageio
+
+    big = [np.repeat(np.repeat(f, scale, 0), scale, 1) for f in frames]
+    imageio.mimsave(path, big, duration=1.0 / fps, loop=0)
+    return path

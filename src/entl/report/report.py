@@ -1,0 +1,163 @@
+"""``entl report RUN --out DIR``: evaluate a trained run the paper's way and write report.md.
+
+Every figure comes from ``entl eval`` on fixed episode sets (re-used from ``DIR/eval/*.json``
+when a previous report already computed it with the same settings), beside its baselines:
+the random agent and the expert for navigation, dead reckoning for localization, and
+repeat-last-frame (raw and tokenized) and the tokenizer's ceiling for frame prediction.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from entl.report import figures
+
+
+def _cached(out: Path, name: str, settings: dict, compute):
+    """A result saved by an earlier report with the same settings, or a fresh one (saved)."""
+    path, arrays = out / "eval" / f"{name}.json", out / "eval" / f"{name}_examples.npz"
+    if path.exists():
+        saved = json.loads(path.read_text())
+        if saved.get("_settings") == settings:
+            if arrays.exists():
+                z = np.load(arrays)
+                n = len({k.split("/")[0] for k in z.files})
+                saved["examples"] = [{k: z[f"{i}/{k}"] for k in ("context", "truth", "pred_reseed", "pred_noreseed")}
+                                     for i in range(n)]
+            return saved
+    result = compute()
+    examples = result.pop("examples", None)
+    result["_settings"] = settings
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2))
+    if examples:
+        np.savez_compressed(arrays, **{f"{i}/{k}": v for i, ex in enumerate(examples) for k, v in ex.items()})
+        result["examples"] = examples
+    return result
+
+
+def evaluate_run(run: Path, out: Path, episodes: int = 30, seed: int = 0, progress: bool = True) -> dict:
+    """All evaluations of the report, one entry per task (as ``entl eval`` writes them)."""
+    from entl.eval.cli import run_eval
+
+    kw = {"split": "val", "seed": seed, "progress": progress}
+    loc_eps = max(5, episodes // 2)
+    plan = {
+        "pointnav": ("pointnav", str(run), episodes, {}),
+        "objectnav": ("objectnav", str(run), episodes, {}),
+        "random_pointnav": ("pointnav", "random", episodes, {}),
+        "expert_pointnav": ("pointnav", "expert", episodes, {}),
+        "expert_objectnav": ("objectnav", "expert", episodes, {}),
+        "localization": ("localization", str(run), loc_eps, {"noise": "stochastic"}),
+        "frames": ("frames", str(run), loc_eps, {}),
+    }
+    mtime = (run / "last.pt").stat().st_mtime if (run / "last.pt").exists() else 0
+    results = {}
+    for name, (task, agent, n, extra) in plan.items():
+        settings = {"task": task, "agent": agent, "episodes": n, "seed": seed, "run_mtime": mtime, **extra}
+        results[name] = _cached(out, name, settings,
+                                lambda task=task, agent=agent, n=n, extra=extra: run_eval(agent, task, episodes=n, **kw, **extra))
+    return results
+
+
+def _f(x, ci=None, digits=3):
+    if x is None or (isinstance(x, float) and np.isnan(x)):
+        return "–"
+    s = f"{x:.{digits}f}"
+    if ci is not None and ci == ci:
+        s += f" ± {ci:.{digits}f}"
+    return s
+
+
+def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None = None) -> Path:
+    run, out = Path(run), Path(out)
+    cfg = json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else {}
+    train = cfg.get("train", {})
+    seen = train.get("steps", 0) * train.get("batch_size", 0) * (train.get("window") or cfg.get("model", {}).get("window", 0))
+    data_frames = None
+    if train.get("data") and (Path(train["data"]) / "manifest.json").exists():
+        data_frames = json.loads((Path(train["data"]) / "manifest.json").read_text())["frames"]
+    fig = {"curves": figures.training_curves(run, out / "training_curves.png")}
+    fig.update(extra_figures or {})
+    if results.get("frames", {}).get("examples"):
+        fig["frames"] = figures.frame_grid(results["frames"]["examples"], out / "future_frames.png")
+    r = results
+    lines = [f"# ENTL report: `{run}`", "",
+             f"Model preset `{train.get('preset', '?')}` ({cfg.get('params', 0) / 1e6:.2f}M parameters), "
+             f"{train.get('steps', '?')} steps of batch {train.get('batch_size', '?')}; "
+             f"training data {data_frames or '?'} frames of expert tours (`train` houses), {seen} window frames seen. "
+             "Evaluation on unseen `val` houses; every figure is a mean ± 95% interval over episodes. "
+             f"Written {time.strftime('%Y-%m-%d %H:%M')}.", ""]
+    lines += ["## Navigation (paper Tables 1–2)", "",
+              "| agent | task | episodes | success | SPL | distance to goal at stop (m) |", "|---|---|---|---|---|---|"]
+    for key, label in (("pointnav", "ENTL (ours)"), ("random_pointnav", "random"), ("expert_pointnav", "expert (privileged map, upper bound)"),
+                       ("objectnav", "ENTL (ours)"), ("expert_objectnav", "expert (privileged map, upper bound)")):
+        if key in r:
+            x = r[key]
+            lines.append(f"| {label} | {x['task']} | {x['episodes']} | {_f(x['success'], x.get('success_ci95'))} | "
+                         f"{_f(x['spl'], x.get('spl_ci95'))} | {_f(x['distance_to_goal'], x.get('distance_to_goal_ci95'), 2)} |")
+    if "localization" in r:
+        x = r["localization"]
+        lines += ["", f"## Localization ({x['steps']}-step trajectories, `{x['noise']}` motion, no pose sensor)", "",
+                  "| method | final position error mean (m) | std (m) |", "|---|---|---|",
+                  f"| ENTL (ours) | {_f(x['error_mean'], x['error_ci95'])} | {_f(x['error_std'])} |",
+                  f"| dead reckoning from commanded actions | {_f(x['dead_reckoning_error_mean'], x['dead_reckoning_error_ci95'])} | "
+                  f"{_f(x['dead_reckoning_error_std'])} |"]
+    if "frames" in r:
+        x = r["frames"]
+        lines += ["", f"## Future-frame prediction (SSIM, {x['episodes']} trajectories, context {x['context']} frames)", "",
+                  "| prediction | 1 step | 5 steps (mean) |", "|---|---|---|",
+                  f"| ENTL, reseeded with true frames | {_f(x['ssim_1step'], x['ssim_1step_ci95'])} | {_f(x['ssim_5step_reseed'], x['ssim_5step_reseed_ci95'])} |",
+                  f"| ENTL, open loop (no reseeding) | {_f(x['ssim_1step'], x['ssim_1step_ci95'])} | {_f(x['ssim_5step_noreseed'], x['ssim_5step_noreseed_ci95'])} |",
+                  f"| repeat last frame (raw) | {_f(x['repeat_last_ssim'], x['repeat_last_ssim_ci95'])} | {_f(x['repeat_last_ssim_5step'])} |",
+                  f"| repeat last frame, tokenized (fair baseline) | {_f(x['repeat_last_tokenized_ssim'], x['repeat_last_tokenized_ssim_ci95'])} | {_f(x['repeat_last_tokenized_ssim_5step'])} |",
+                  f"| tokenizer reconstruction of the true frame (ceiling) | {_f(x['tokenizer_ssim'], x['tokenizer_ssim_ci95'])} | {_f(x['tokenizer_ssim_5step'])} |",
+                  "", f"Token accuracy, 1 step: ENTL {_f(x['token_accuracy_1step'])} vs copying the last frame's tokens "
+                  f"{_f(x['copy_last_token_accuracy'])}."]
+    lines += ["", "## Pictures", ""]
+    captions = {"curves": "Training curves: per-head loss, train and validation", "rollout": "PointNav rollout: top-down path and first-person frames",
+                "frames": "Future frames: truth / predicted (reseeded) / predicted (open loop)", "video": "Agent video (first-person, PointNav)"}
+    for key, caption in captions.items():
+        if fig.get(key):
+            lines += [f"**{caption}**", "", f"![{caption}]({Path(fig[key]).name})", ""]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    clean = {k: {kk: vv for kk, vv in v.items() if kk not in ("examples", "per_episode", "_settings")} for k, v in r.items()}
+    (out / "results.json").write_text(json.dumps(clean, indent=2))
+    return out / "report.md"
+
+
+def rollout_media(run: Path, out: Path, seed: int = 0) -> dict:
+    """One PointNav val episode of the agent: the map figure and a GIF."""
+    from entl.agent import Agent
+    from entl.envs.tasks import episode_seed, make_env
+
+    agent = Agent.from_checkpoint(run)
+    env = make_env("pointnav", "val", seed=None)
+    obs, info = env.reset(seed=episode_seed("val", seed, 0))
+    agent.reset(obs["goal"], "pointnav")
+    frames, path = [obs["rgb"]], [env.world.agent_xz()]
+    while True:
+        obs, _, term, trunc, info = env.step(agent.act(obs))
+        frames.append(obs["rgb"])
+        path.append(env.world.agent_xz())
+        if term or trunc:
+            break
+    top, scale = env.world.render_top_view(env.world.vis_fb, render_agent=True, return_scale=True)
+    title = f"PointNav val episode 0: {'success' if info['success'] else 'failure'}, {len(frames) - 1} steps, SPL " \
+            f"{info['success'] * info['shortest_path_length'] / max(info['path_length'], info['shortest_path_length']):.2f}"
+    fig = figures.rollout_figure(top, scale, np.array(path), env.goal_xz, frames, out / "rollout.png", title)
+    vid = figures.video(frames, out / "agent.gif")
+    env.close()
+    return {"rollout": fig, "video": vid}
+
+
+def report(run: str | Path, out: str | Path, episodes: int = 30, seed: int = 0, progress: bool = True) -> Path:
+    run, out = Path(run), Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = evaluate_run(run, out, episodes=episodes, seed=seed, progress=progress)
+    media = rollout_media(run, out, seed=seed)
+    return write_report(run, out, results, media)
