@@ -90,6 +90,28 @@ def test_streaming_embed_with_explicit_previous(make_model):
         assert torch.equal(model.embed(step), full[:, 2:3])
 
 
+def test_streaming_steps_match_full_forward(make_model):
+    """The agent's protocol: pose from a step with placeholders, action after filling the pose."""
+    model = make_model()
+    batch = ENTL.example_batch(model.config, B=2, T=6, seed=4)
+    full = model(batch, compute_loss=False).logits
+    cache = KVCache()
+    for t in range(6):
+        frame = {k: v[:, t:t + 1] for k, v in batch.items()}
+        if t:
+            frame["prev_pose"], frame["prev_action"] = batch["pose"][:, t - 1:t], batch["action"][:, t - 1:t]
+        blind = {**frame, "pose": torch.zeros_like(frame["pose"]), "action": torch.zeros_like(frame["action"])}
+        pose = model.step(blind, cache, commit=False)["pose"]
+        assert torch.allclose(pose, full["pose"][:, t:t + 1], atol=1e-5)
+        action = model.step({**blind, "pose": frame["pose"]}, cache, commit=False)["action"]
+        assert torch.allclose(action, full["action"][:, t:t + 1], atol=1e-5)
+        out = model.step(frame, cache)
+        assert torch.allclose(out["frame"], full["frame"][:, t:t + 1], atol=1e-5)
+    assert cache.frames == 6
+    with pytest.raises(ValueError, match="prev_pose"):
+        model.step({k: v[:, :1] for k, v in batch.items()}, cache)
+
+
 def test_backward_reaches_every_parameter(make_model):
     model = make_model()
     model.train()
