@@ -66,3 +66,18 @@ def test_decode_rejects_out_of_range_tokens(tok):
 def test_empty_batches(tok):
     assert tok.encode(np.zeros((0, 32, 32, 3), np.uint8)).shape == (0, 4, 4)
     assert tok.decode(np.zeros((0, 4, 4), np.int64)).shape == (0, 32, 32, 3)
+
+
+def test_auto_precision_encodes_in_fp32(trained, frames):
+    auto = Tokenizer.load(trained, precision="auto")
+    fp32 = Tokenizer.load(trained, precision="fp32")
+    assert auto.encode_precision == "fp32"  # tokens never depend on the machine's bf16 support
+    assert torch.equal(auto.encode(frames), fp32.encode(frames))
+
+
+def test_bf16_decode_is_close_to_fp32(trained, frames):
+    fp32 = Tokenizer.load(trained, precision="fp32")
+    bf16 = Tokenizer.load(trained, precision="bf16")
+    tokens = fp32.encode(frames)
+    diff = np.abs(fp32.decode(tokens).astype(int) - bf16.decode(tokens).astype(int))
+    assert diff.mean() < 3  # of 255

@@ -71,9 +71,12 @@ def quality(tok_path: str, data: str, device: str) -> dict:
     index = episode_frames(ds, eval_episodes(ds, toks["fp32"].cfg.holdout_fraction), 500)
     frames = read_frames(ds, index)
     codes = {p: t.encode(frames) for p, t in toks.items()}
+    out["quality_frames"] = len(frames)
     out["bf16_token_agreement"] = float((codes["fp32"] == codes["bf16"]).float().mean())
-    for p, t in toks.items():
-        out[f"{p}_ssim"] = metrics.ssim(frames, t.decode(codes["fp32"]))
+    # SSIM of the reconstruction with fp32 throughout, bf16 decode only, bf16 throughout
+    out["fp32_ssim"] = metrics.ssim(frames, toks["fp32"].decode(codes["fp32"]))
+    out["bf16_decode_ssim"] = metrics.ssim(frames, toks["bf16"].decode(codes["fp32"]))
+    out["bf16_ssim"] = metrics.ssim(frames, toks["bf16"].decode(codes["bf16"]))
     return out
 
 

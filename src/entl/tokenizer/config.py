@@ -63,7 +63,7 @@ class TokenizerConfig:
     warmup: int = 100
     weight_decay: float = 0.0
     batch_size: int = 32
-    steps: int = 2000
+    steps: int = 1000
     holdout_fraction: float = 0.05
     """last episodes of a ``train`` dataset kept out of training, used by ``eval``"""
     hflip: bool = True

@@ -52,6 +52,6 @@ def evaluate(tokenizer, data_dir: str | os.PathLike, *, split: str = "auto", max
         "tokenizer_hash": tokenizer.hash,
         "vocab_size": tokenizer.vocab_size,
         "grid": list(tokenizer.grid),
-        "precision": tokenizer.precision,
+        "precision": {"encode": tokenizer.encode_precision, "decode": tokenizer.precision},
     }
     return out

@@ -39,14 +39,18 @@ class Tokenizer:
 
     :param model: the trained ``VQModel`` (put in eval mode, gradients off).
     :param device: where encode/decode run.
-    :param precision: ``fp32``, ``bf16`` or ``auto`` (see ``entl.tokenizer.precision``).
+    :param precision: ``fp32``, ``bf16`` or ``auto``. ``auto`` decodes in bf16 where that is
+        fast (AMX CPUs, bf16 GPUs: 4x on decode, same SSIM) but always encodes in fp32: bf16
+        flips ~1% of tokens at near-ties, and tokens must not depend on the machine that made
+        them (a view and a streaming agent must agree). ``bf16`` uses it for both.
     """
 
     def __init__(self, model: VQModel, *, device: str | torch.device = "cpu", precision: str = "auto"):
         self.cfg: TokenizerConfig = model.cfg
         self.device = torch.device(device)
         self.model = model.to(self.device).eval().requires_grad_(False)
-        self.precision = resolve_precision(precision, self.device)
+        self.precision = resolve_precision(precision, self.device)  # decoder
+        self.encode_precision = "fp32" if precision == "auto" else self.precision
         self._hash: str | None = None
         self.meta: dict = {}
 
@@ -82,7 +86,7 @@ class Tokenizer:
                              f"{tuple(frames.shape)}")
         bs = batch_size or self.default_batch_size()
         out = []
-        with torch.inference_mode(), self._autocast():
+        with torch.inference_mode(), self._autocast(self.encode_precision):
             for i in range(0, len(frames), bs):
                 x = to_model_input(frames[i:i + bs].to(self.device))
                 out.append(self.model.encode(x).cpu())
@@ -101,7 +105,7 @@ class Tokenizer:
                              f"{int(tokens.max())}]")
         bs = batch_size or self.default_batch_size()
         out = []
-        with torch.inference_mode(), self._autocast():
+        with torch.inference_mode(), self._autocast(self.precision):
             for i in range(0, len(tokens), bs):
                 x = self.model.decode(tokens[i:i + bs].to(self.device, torch.int64))
                 out.append(to_uint8(x).cpu().numpy())
@@ -111,8 +115,8 @@ class Tokenizer:
     def reconstruct(self, frames, batch_size: int | None = None) -> np.ndarray:
         return self.decode(self.encode(frames, batch_size), batch_size)
 
-    def _autocast(self):
-        return autocast(self.device, self.precision) if self.precision == "bf16" else nullcontext()
+    def _autocast(self, precision: str):
+        return autocast(self.device, precision) if precision == "bf16" else nullcontext()
 
     # -- files ------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike, meta: dict | None = None) -> None:
