@@ -50,7 +50,7 @@ def test_run_writes_config_metrics_tensorboard_checkpoints(straight):
     assert resolved["model"]["d_model"] == 32 and resolved["train"]["seed"] == 0
     assert [s for s, *_ in losses(straight)] == list(range(1, 21))
     val = [json.loads(x) for x in (straight / "metrics.jsonl").read_text().splitlines() if '"val"' in x]
-    assert [v["step"] for v in val] == [10, 20] and {"pose", "action", "frame"} <= set(val[0])
+    assert [v["step"] for v in val] == [0, 10, 20] and {"pose", "action", "frame"} <= set(val[0])
     assert list((straight / "tb").glob("events.out.tfevents.*"))
     ck = load_checkpoint(straight / "last.pt")
     assert ck["step"] == 20 and ck["data_position"] == 80 and ck["config"]["d_model"] == 32

@@ -9,7 +9,8 @@
 * ``joint_over_divided_time`` / ``_memory``: one bf16 training step at ``--joint-window``
   frames with every encoder layer attending jointly over all T·N tokens of the window
   (a block-causal mask, rotary time positions) vs the divided model, each measured in a
-  fresh child process: median step time and peak resident memory growth during the steps.
+  fresh child process: median step time, and peak resident memory above the resident set
+  before the timed steps (after a first step has allocated optimizer state).
 """
 
 from __future__ import annotations
@@ -106,6 +107,16 @@ def _rss_bytes() -> int:
         return int(f.read().split()[1]) * resource.getpagesize()
 
 
+def _peak_rss_bytes() -> int:
+    with open("/proc/self/status") as f:
+        return next(int(ln.split()[1]) * 1024 for ln in f if ln.startswith("VmHWM:"))
+
+
+def _reset_peak_rss() -> None:
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")  # Linux: reset VmHWM to the current RSS
+
+
 def attention_child(preset: str, T: int, B: int, joint: bool, steps: int, threads: int | None) -> dict:
     """Run in a fresh process: median bf16 step time and peak RSS growth of divided/joint steps."""
     if threads:
@@ -114,10 +125,11 @@ def attention_child(preset: str, T: int, B: int, joint: bool, steps: int, thread
     model = ENTL(ENTLConfig.preset(preset, window=T))
     batch = ENTL.example_batch(model.config, B, T)
     step = _stepper(model, batch, "bf16", joint=joint)
+    step()  # first step: optimizer state, kernel JIT buffers — not per-step memory
     before = _rss_bytes()
+    _reset_peak_rss()
     seconds = time_steps(step, steps)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    return {"seconds": seconds, "peak_bytes": max(0, peak - before)}
+    return {"seconds": seconds, "peak_bytes": max(0, _peak_rss_bytes() - before)}
 
 
 def _child(preset, T, B, joint, steps, threads) -> dict:

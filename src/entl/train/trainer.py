@@ -299,6 +299,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
     metrics, frames, t0 = {}, 0, time.perf_counter()
     log = open(out / "metrics.jsonl", "a") if rank0 else None
     try:
+        if tr.val is not None and tr.step == 0 and rank0:  # the start of every validation curve
+            _log(log, writer, {"step": 0, "split": "val", **tr.validate()})
         while tr.step < end:
             m = tr.train_step()
             frames += cfg.batch_size * tr.data.window
