@@ -56,6 +56,7 @@ def add_parser(sub) -> None:
 
 def _device_args(p) -> None:
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 on a busy machine)")
     p.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"),
                    help="auto: bf16 on AMX CPUs and bf16 GPUs, else fp32")
 
@@ -66,9 +67,19 @@ def _tok_data_args(p) -> None:
     _device_args(p)
 
 
+def _threads(args) -> None:
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError("--threads must be at least 1")
+        import torch
+
+        torch.set_num_threads(args.threads)
+
+
 def _load(args):
     from entl.tokenizer.tokenizer import Tokenizer
 
+    _threads(args)
     return Tokenizer.load(args.tokenizer, device=args.device, precision=args.precision)
 
 
@@ -79,6 +90,7 @@ def cmd_train(args) -> int:
     for name in ("steps", "batch_size"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
+    _threads(args)
     cfg = preset(args.preset).with_overrides(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                                              quantizer=args.quantizer)
     summary = train(args.data, args.out, cfg, seed=args.seed, device=args.device, precision=args.precision,

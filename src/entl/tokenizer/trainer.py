@@ -99,7 +99,8 @@ class Trainer:
             "model": self.model.state_dict(), "opt": self.opt.state_dict(),
             "disc": self.disc.state_dict() if self.disc else None,
             "disc_opt": self.disc_opt.state_dict() if self.disc_opt else None,
-            "rng": {"torch": torch.get_rng_state(), "batches": self.gen.get_state()},
+            "rng": {"torch": torch.get_rng_state(), "batches": self.gen.get_state(),
+                    "cuda": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else None},
         }
 
     def save_checkpoint(self) -> None:
@@ -131,6 +132,8 @@ class Trainer:
         except (KeyError, ValueError, RuntimeError, TypeError) as exc:
             raise EntlError(f"{path}: checkpoint does not fit the model ({type(exc).__name__}); {hint}") from None
         torch.set_rng_state(st["rng"]["torch"])
+        if self.device.type == "cuda" and st["rng"].get("cuda") is not None:
+            torch.cuda.set_rng_state_all(st["rng"]["cuda"])
         self.gen.set_state(st["rng"]["batches"])
         self.step = int(st["step"])
 
