@@ -1,12 +1,34 @@
 """ENTL model (DESIGN §4–5): pose/action/goal tokens, ``ENTLConfig`` presets, the ``ENTL`` network.
 
+Training-style use::
+
     from entl.model import ENTL, ENTLConfig
     model = ENTL(ENTLConfig.preset("entl-tiny"))
     out = model(ENTL.example_batch(model.config, B=2, T=6))
     out.loss, out.losses["frame"], out.logits["action"]        # (B, T, 7)
+
+Streaming (one frame per step, temporal keys/values cached)::
+
+    from entl.model import KVCache, tokens as tk
+    origin = first_world_pose                                   # (x, y, θ°) of the episode start
+    goal = tk.pointnav_goal(offset_xy)   # or tk.objectnav_goal(category)
+    cache = KVCache()
+    frame = {"image": img_tokens[None, None],                  # (1, 1, S)
+             "pose": placeholder, "action": placeholder, "goal": goal[None, None],
+             "prev_pose": last_pose_tokens, "prev_action": last_action}   # omit both at t = 0
+    pose_logits = model.step(frame, cache, commit=False)["pose"]          # p_t (localization)
+    frame["pose"] = predicted_or_sensed_pose_tokens
+    action_logits = model.step(frame, cache, commit=False)["action"]      # a_t
+    frame["action"] = chosen_action
+    next_frame_logits = model.step(frame, cache)["frame"]   # I_{t+1} given a_t; frame now cached
+    cache.trim(model.config.window)                         # optional sliding window
+
+World poses become tokens with ``tk.pose_tokens(poses, origin)`` and back with
+``tk.tokens_to_pose`` / ``tk.to_world``.
 """
 
+from entl.model import tokens
 from entl.model.config import PRESETS, ENTLConfig
 from entl.model.model import ENTL, ENTLOutput, KVCache, Layout
 
-__all__ = ["ENTL", "ENTLConfig", "ENTLOutput", "KVCache", "Layout", "PRESETS"]
+__all__ = ["ENTL", "ENTLConfig", "ENTLOutput", "KVCache", "Layout", "PRESETS", "tokens"]
