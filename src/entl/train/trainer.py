@@ -151,7 +151,8 @@ class Trainer:
         self.step = 0
         self.ddp = self.model
         if self.world > 1:
-            self.ddp = torch.nn.parallel.DistributedDataParallel(self.model)
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.ddp = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
 
     @staticmethod
     def window_for(cfg: TrainConfig) -> int:
