@@ -106,3 +106,13 @@ def test_cli_bf16_loss_weights_no_hst(tiny_data, tmp_path, capsys):
     assert m["loss"] == pytest.approx(m["pose"] + m["action"], rel=1e-5)
     assert main(args) == 2  # existing run without --resume: one-line error
     assert "--resume" in capsys.readouterr().err
+
+
+def test_resume_is_exact_in_bf16(tiny_data, tmp_path):
+    c = cfg(tiny_data, tmp_path / "a", steps=8, precision="bf16")
+    train(c, tokens=tiny_data["tokens"])
+    r = cfg(tiny_data, tmp_path / "b", steps=8, precision="bf16")
+    train(TrainConfig(**{**r.__dict__, "stop_at": 4}), tokens=tiny_data["tokens"])
+    train(r, resume=True, tokens=tiny_data["tokens"])
+    a, b = weights(tmp_path / "a"), weights(tmp_path / "b")
+    assert all(torch.equal(a[k], b[k]) for k in a)
