@@ -58,7 +58,8 @@ def _device_args(p) -> None:
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 on a busy machine)")
     p.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"),
-                   help="auto: bf16 on AMX CPUs and bf16 GPUs, else fp32")
+                   help="auto: bf16 where fast (AMX CPUs, bf16 GPUs) for training and decoding; "
+                        "encoding stays fp32 so tokens do not depend on the machine")
 
 
 def _tok_data_args(p) -> None:
