@@ -79,6 +79,22 @@ def test_streaming_encoder_equals_full_recompute(make_model):
         assert cache.frames == 3 and cache.next_pos == 5
 
 
+@pytest.mark.parametrize("W", [1, 3, 5])
+def test_sliding_context_streaming_equals_banded_full_recompute(make_model, W):
+    """Past the window, a sliding cache equals a full recompute in which each frame sees W frames."""
+    model = make_model()
+    batch = ENTL.example_batch(model.config, B=2, T=12, seed=5)
+    with torch.no_grad():
+        x = model.embed(batch)
+        full = model.encode(x, max_context=W)
+        cache = KVCache()
+        steps = torch.cat([model.encode(x[:, t:t + 1], cache, max_context=W) for t in range(12)], 1)
+        assert cache.frames == W - 1
+        assert torch.allclose(steps, full, atol=1e-5, rtol=1e-5)
+        assert not torch.allclose(full, model.encode(x), atol=1e-3)  # the band matters past W
+        assert torch.equal(model.encode(x[:, :W], max_context=W), model.encode(x[:, :W]))  # windows ≤ W: no change
+
+
 def test_streaming_embed_with_explicit_previous(make_model):
     """One frame at a time with prev_pose/prev_action equals the shifted full-sequence embedding."""
     model = make_model()

@@ -127,20 +127,27 @@ class TemporalAttention(Attention):
         q, k, v = super().qkv_heads(x)
         return rotary(q, pos, self.rope_base), rotary(k, pos, self.rope_base), v
 
-    def forward(self, x, *, pos, past=None):
+    def forward(self, x, *, pos, past=None, max_context=None):
         """x (B', L, D) new frames at times ``pos`` (L,); ``past`` = cached (k, v) of earlier frames.
 
+        Frame i sees the frames ≤ i, at most ``max_context`` of them (itself included) when
+        given — a sliding window that a trimmed cache reproduces exactly.
         Returns (output (B', L, D), (k, v) of past + new frames).
         """
         q, k, v = self.qkv_heads(x, pos)
-        if past is None:
+        if past is not None:
+            k = torch.cat([past[0], k], dim=2)
+            v = torch.cat([past[1], v], dim=2)
+        L, P = q.shape[2], k.shape[2] - q.shape[2]
+        if past is None and (max_context is None or max_context >= L):
             return self.attend(q, k, v, causal=True), (k, v)
-        k = torch.cat([past[0], k], dim=2)
-        v = torch.cat([past[1], v], dim=2)
-        L, P = q.shape[2], past[0].shape[2]
-        # new frame i (absolute index P+i in the cache) sees cached frames and new frames ≤ i
-        mask = None if L == 1 else torch.ones(L, P + L, dtype=torch.bool, device=x.device).tril(P)
-        return self.attend(q, k, v, mask=mask), (k, v)
+        # query i is frame P+i of the keys: it sees keys j with P+i-max_context < j ≤ P+i
+        i = torch.arange(L, device=x.device)[:, None] + P
+        j = torch.arange(P + L, device=x.device)[None, :]
+        mask = j <= i
+        if max_context is not None:
+            mask &= j > i - max_context
+        return self.attend(q, k, v, mask=None if bool(mask.all()) else mask), (k, v)
 
 
 class MLP(nn.Module):
@@ -169,8 +176,8 @@ class Block(nn.Module):
         x = x + self.attn(self.ln1(x), mask=mask)
         return x + self.mlp(self.ln2(x))
 
-    def forward_temporal(self, x, *, pos, past=None):
-        a, kv = self.attn(self.ln1(x), pos=pos, past=past)
+    def forward_temporal(self, x, *, pos, past=None, max_context=None):
+        a, kv = self.attn(self.ln1(x), pos=pos, past=past, max_context=max_context)
         x = x + a
         return x + self.mlp(self.ln2(x)), kv
 
@@ -192,7 +199,8 @@ class KVCache:
         return 0 if not self.kv else self.kv[0][0].shape[2]
 
     def trim(self, max_frames: int) -> None:
-        self.kv = [(k[:, :, -max_frames:], v[:, :, -max_frames:]) for k, v in self.kv]
+        self.kv = [(k[:, :, max(0, k.shape[2] - max_frames):], v[:, :, max(0, v.shape[2] - max_frames):])
+                   for k, v in self.kv]
 
 
 class Head(nn.Module):
@@ -317,13 +325,18 @@ class ENTL(nn.Module):
 
     # ---- encoder --------------------------------------------------------------------------
 
-    def encode(self, x: torch.Tensor, cache: KVCache | None = None) -> torch.Tensor:
+    def encode(self, x: torch.Tensor, cache: KVCache | None = None, *, max_context: int | None = None) -> torch.Tensor:
         """Frame tokens (B, T, N, D) → encoder outputs (B, T, N, D).
 
         Without ``cache`` the T frames are a whole sequence starting at time 0. With one, they
         follow the cached frames: their keys/values are appended and ``cache.next_pos``
         advances. To evaluate a frame without keeping it (e.g. before its action is known),
         encode it against a copy: ``model.encode(x, KVCache(list(c.kv), c.next_pos))``.
+
+        ``max_context``: each frame's temporal layers see at most this many frames (itself
+        included). With a cache, only the frames a later frame can still see are kept, so
+        per-frame cost stays flat, and streaming equals ``encode(whole_history, max_context=W)``.
+        Training windows no longer than ``max_context`` are unaffected by it.
         """
         B, T, N, D = x.shape
         start = cache.next_pos if cache is not None else 0
@@ -333,7 +346,7 @@ class ENTL(nn.Module):
             if block.temporal:
                 h = rearrange(x, "b t n d -> (b n) t d")
                 past = cache.kv[li] if cache is not None and cache.kv else None
-                h, kv = block.forward_temporal(h, pos=pos, past=past)
+                h, kv = block.forward_temporal(h, pos=pos, past=past, max_context=max_context)
                 new_kv.append(kv)
                 li += 1
                 x = rearrange(h, "(b n) t d -> b t n d", b=B)
@@ -341,6 +354,8 @@ class ENTL(nn.Module):
                 x = block(x.reshape(B * T, N, D), mask=self.spatial_mask).view(B, T, N, D)
         if cache is not None:
             cache.kv, cache.next_pos = new_kv, start + T
+            if max_context is not None:
+                cache.trim(max_context - 1)  # the next frame sees these plus itself
         return self.ln_enc(x)
 
     # ---- heads ----------------------------------------------------------------------------
@@ -364,7 +379,7 @@ class ENTL(nn.Module):
         return {"pose": pose, "action": action, "frame": frame.view(B, T, L.S, cfg.vocab_size)}
 
     @torch.no_grad()
-    def step(self, frame: dict, cache: KVCache, *, commit: bool = True) -> dict:
+    def step(self, frame: dict, cache: KVCache, *, commit: bool = True, max_context: int | None = None) -> dict:
         """Streaming inference: logits of new frame(s) ``frame`` (B, 1, ...) after the cached ones.
 
         ``frame`` holds ``image`` (or ``features``), ``pose``, ``action``, ``goal`` of the new
@@ -374,11 +389,12 @@ class ENTL(nn.Module):
         action logits not on its ``action`` — so an agent calls ``step(..., commit=False)``
         with placeholders for the pose, again with the predicted pose for the action, and
         ``commit=True`` once the action is chosen (appending the frame to ``cache``).
+        ``max_context`` slides the temporal context (see :meth:`encode`).
         """
         if cache.frames and ("prev_pose" not in frame or "prev_action" not in frame):
             raise ValueError("after the first frame, step() needs prev_pose and prev_action of the previous frame")
         c = cache if commit else KVCache(list(cache.kv), cache.next_pos)
-        return self.heads(self.encode(self.embed(frame), c))
+        return self.heads(self.encode(self.embed(frame), c, max_context=max_context))
 
     def forward(self, batch: dict, *, compute_loss: bool = True) -> ENTLOutput:
         logits = self.heads(self.encode(self.embed(batch)))
