@@ -66,3 +66,26 @@ def test_lr_schedule_warms_up_then_decays(tiny):
     assert lr_at(cfg, 10) == pytest.approx(1.0)
     assert lr_at(cfg, 60) == pytest.approx(0.55)
     assert lr_at(cfg, 110) == pytest.approx(0.1)
+
+
+def test_ctrl_c_saves_a_whole_step_and_resumes_exactly(dataset, tmp_path, tiny, monkeypatch):
+    import os
+    import signal
+
+    from entl.tokenizer.trainer import Trainer
+
+    cfg = replace(tiny, steps=6)
+    straight = train(dataset, tmp_path / "a.pt", cfg, progress=False)
+    real_step = Trainer.train_step
+
+    def step_then_interrupt(self, x):
+        if self.step == 2:
+            os.kill(os.getpid(), signal.SIGINT)  # arrives mid-step; must wait for the step's end
+        return real_step(self, x)
+
+    monkeypatch.setattr(Trainer, "train_step", step_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        train(dataset, tmp_path / "b.pt", cfg, progress=False)
+    monkeypatch.setattr(Trainer, "train_step", real_step)
+    assert Trainer(dataset, tmp_path / "b.pt", cfg, progress=False).step == 3
+    assert train(dataset, tmp_path / "b.pt", cfg, progress=False)["hash"] == straight["hash"]

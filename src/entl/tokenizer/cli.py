@@ -114,7 +114,7 @@ def cmd_eval(args) -> int:
 
 
 def cmd_encode(args) -> int:
-    from entl.tokenizer.view import view_dir, view_problem, write_view
+    from entl.tokenizer.view import view_problem, write_view
 
     tok = _load(args)
     problem = view_problem(args.data, tok.hash)

@@ -8,13 +8,15 @@ Logs go to ``<out>.logs/`` (TensorBoard events and ``metrics.jsonl``).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import signal
+import threading
 from dataclasses import fields, replace
 from pathlib import Path
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -57,6 +59,22 @@ def reconstruction_loss(kind: str, recon: torch.Tensor, x: torch.Tensor) -> torc
     if "l2" in kind:
         loss = loss + F.mse_loss(recon, x)
     return loss
+
+
+@contextlib.contextmanager
+def deferred_interrupt():
+    """Hold Ctrl-C until the current step is done, so the checkpoint written on interrupt
+    holds a whole step (a step cut in half would make the resumed run diverge). Yields a
+    list that is non-empty once Ctrl-C was pressed."""
+    pressed: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield pressed
+        return
+    old = signal.signal(signal.SIGINT, lambda signum, frame: pressed.append(signum))
+    try:
+        yield pressed
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 class Trainer:
@@ -214,7 +232,7 @@ class Trainer:
             bar = tqdm(total=cfg.steps, initial=self.step, desc="tokenizer", unit="step",
                        disable=not self.progress, dynamic_ncols=True)
             try:
-                with open(logd / "metrics.jsonl", "a") as jsonl:
+                with open(logd / "metrics.jsonl", "a") as jsonl, deferred_interrupt() as pressed:
                     while self.step < cfg.steps:
                         logs = self.train_step(self._batch(frames, cfg.batch_size))
                         bar.update(1)
@@ -225,11 +243,11 @@ class Trainer:
                             jsonl.flush()
                             bar.set_postfix(rec=f"{logs['rec']:.4f}", psnr=f"{logs['psnr']:.1f}",
                                             use=f"{logs['batch_usage']:.2f}")
+                        if pressed:  # Ctrl-C loses nothing: re-running resumes from here
+                            self.save_checkpoint()
+                            raise KeyboardInterrupt
                         if self.step % self.ckpt_every == 0:
                             self.save_checkpoint()
-            except KeyboardInterrupt:
-                self.save_checkpoint()  # Ctrl-C loses nothing: re-running resumes here
-                raise
             finally:
                 bar.close()
                 writer.close()
