@@ -288,10 +288,13 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
                     "threads": torch.get_num_threads(),
                     "windows": len(tr.data), "params": tr.model.param_counts()["params"]}
         (out / "config.json").write_text(json.dumps(resolved, indent=2))
-        _truncate_metrics(out / "metrics.jsonl", tr.step)
+        if resume:
+            _truncate_metrics(out / "metrics.jsonl", tr.step)
+        else:  # a fresh run in a directory left by a run that never reached a checkpoint
+            (out / "metrics.jsonl").unlink(missing_ok=True)
         from torch.utils.tensorboard import SummaryWriter
 
-        writer = SummaryWriter(str(out / "tb"), purge_step=tr.step if resume else None)
+        writer = SummaryWriter(str(out / "tb"), purge_step=tr.step)  # hides events past the checkpoint
     end = min(cfg.steps, cfg.stop_at or cfg.steps)
     from tqdm import tqdm
 
