@@ -69,3 +69,10 @@ def test_view_needs_matching_resolution(tmp_path, tok, make_ds):
     other = make_ds(tmp_path / "big", episodes=1, length=3, res=64)
     with pytest.raises(EntlError, match="64x64 frames but the tokenizer takes 32x32"):
         write_view(other, tok)
+
+
+def test_token_dtype_widens_for_large_vocabularies():
+    from entl.tokenizer.view import token_dtype
+
+    assert token_dtype(1024) == np.int16 and token_dtype(32767) == np.int16
+    assert token_dtype(32768) == np.int32
