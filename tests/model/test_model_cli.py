@@ -17,3 +17,9 @@ def test_model_info_json(capsys):
 def test_model_info_bad_preset(capsys):
     assert main(["model", "info", "--preset", "entl-7b"]) == 2
     assert "valid: entl-tiny" in capsys.readouterr().err
+
+
+def test_model_info_overrides(capsys):
+    assert main(["model", "info", "--preset", "entl-100m", "--image-tokens", "16", "--vocab-size", "1024", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["config"]["image_tokens"] == 16 and info["tokens_per_frame"] == 27

@@ -25,9 +25,10 @@ def info(preset: str, tokenizer: str | None = None, **overrides) -> dict:
     from entl.model import ENTL, ENTLConfig
     from entl.model.config import tokenizer_overrides
 
+    overrides = {k: v for k, v in overrides.items() if v is not None}
     if tokenizer:
         overrides = {**tokenizer_overrides(tokenizer), **overrides}
-    cfg = ENTLConfig.preset(preset, **{k: v for k, v in overrides.items() if v is not None})
+    cfg = ENTLConfig.preset(preset, **overrides)
     with torch.device("meta"):  # shapes only: entl-100m costs no memory to inspect
         model = ENTL(cfg)
     counts = model.param_counts()

@@ -360,26 +360,30 @@ class ENTL(nn.Module):
 
     # ---- heads ----------------------------------------------------------------------------
 
-    def heads(self, h: torch.Tensor) -> dict:
-        """Encoder outputs (B, T, N, D) → logits of the three heads."""
+    def heads(self, h: torch.Tensor, which=("pose", "action", "frame")) -> dict:
+        """Encoder outputs (B, T, N, D) → logits of the heads in ``which`` (default: all three;
+        a streaming agent asks for one head per pass)."""
         L, cfg = self.layout, self.config
         B, T, N, D = h.shape
-        hp = self.pose_head(h[:, :, :L.pose].reshape(B * T, L.pose, D))
-        r = hp[:, L.prev_pose:L.prev_pose + 3]  # read p_t out of the p_{t-1} slots  (B·T, 3, D)
-        px, py, pt = (out(r[:, i]) for i, out in enumerate(self.pose_out))
-        pt = F.pad(pt, (0, tk.POS_BINS - tk.HEADING_BINS), value=float("-inf"))
-        pose = torch.stack([px, py, pt], 1).view(B, T, 3, tk.POS_BINS)
-        ha = self.action_head(h[:, :, :L.action].reshape(B * T, L.action, D))
-        action = self.action_out(ha[:, L.action_readout]).view(B, T, tk.NUM_ACTIONS)
-        hf = self.frame_head(h.index_select(2, self.frame_inputs).view(B * T, -1, D))[:, :L.S]
-        if self.tied:
-            frame = F.linear(hf, self.image_embed.weight, self.frame_bias)
-        else:
-            frame = self.frame_out(hf)
-        return {"pose": pose, "action": action, "frame": frame.view(B, T, L.S, cfg.vocab_size)}
+        out = {}
+        if "pose" in which:
+            hp = self.pose_head(h[:, :, :L.pose].reshape(B * T, L.pose, D))
+            r = hp[:, L.prev_pose:L.prev_pose + 3]  # read p_t out of the p_{t-1} slots  (B·T, 3, D)
+            px, py, pt = (o(r[:, i]) for i, o in enumerate(self.pose_out))
+            pt = F.pad(pt, (0, tk.POS_BINS - tk.HEADING_BINS), value=float("-inf"))
+            out["pose"] = torch.stack([px, py, pt], 1).view(B, T, 3, tk.POS_BINS)
+        if "action" in which:
+            ha = self.action_head(h[:, :, :L.action].reshape(B * T, L.action, D))
+            out["action"] = self.action_out(ha[:, L.action_readout]).view(B, T, tk.NUM_ACTIONS)
+        if "frame" in which:
+            hf = self.frame_head(h.index_select(2, self.frame_inputs).view(B * T, -1, D))[:, :L.S]
+            frame = F.linear(hf, self.image_embed.weight, self.frame_bias) if self.tied else self.frame_out(hf)
+            out["frame"] = frame.view(B, T, L.S, cfg.vocab_size)
+        return out
 
     @torch.no_grad()
-    def step(self, frame: dict, cache: KVCache, *, commit: bool = True, max_context: int | None = None) -> dict:
+    def step(self, frame: dict, cache: KVCache, *, commit: bool = True, max_context: int | None = None,
+             which=("pose", "action", "frame")) -> dict:
         """Streaming inference: logits of new frame(s) ``frame`` (B, 1, ...) after the cached ones.
 
         ``frame`` holds ``image`` (or ``features``), ``pose``, ``action``, ``goal`` of the new
@@ -394,7 +398,7 @@ class ENTL(nn.Module):
         if cache.frames and ("prev_pose" not in frame or "prev_action" not in frame):
             raise ValueError("after the first frame, step() needs prev_pose and prev_action of the previous frame")
         c = cache if commit else KVCache(list(cache.kv), cache.next_pos)
-        return self.heads(self.encode(self.embed(frame), c, max_context=max_context))
+        return self.heads(self.encode(self.embed(frame), c, max_context=max_context), which)
 
     def forward(self, batch: dict, *, compute_loss: bool = True) -> ENTLOutput:
         logits = self.heads(self.encode(self.embed(batch)))
