@@ -1,17 +1,15 @@
 """Streaming inference with a trained ENTL model.
 
-:class:`StreamingPolicy` works on tokens. Each step it encodes only the new frame against the
-temporal layers' key/value cache, in three passes that follow the information flow of the
-heads (DESIGN §5):
+:class:`StreamingPolicy` works on tokens. Each step it encodes only new frames against the
+temporal layers' key/value cache, following the information flow of the heads (DESIGN §5):
+the pose head reads only slots that do not depend on p_t, the goal or a_t, so the pose of
+frame t is predicted before it is known; the action head reads p_t (predicted, or the true
+pose with ``pose_sensor="gt"``) but not a_t; the frame head reads a_t and predicts the next
+frame's tokens.
 
-1. the frame with its image tokens, previous pose and previous action → pose head → p̂_t
-   (the pose head reads only slots that do not depend on p_t, the goal or a_t);
-2. the frame with p_t (predicted, or the true pose with ``pose_sensor="gt"``) → action head → a_t;
-3. the frame with p_t and a_t is appended to the cache; the frame head of this pass predicts
-   the next frame's tokens.
-
-The cache keeps the last ``window`` frames (the trained window): rotary time positions keep
-cached keys valid as it slides, so a step costs the same at t = 10 and t = 500. Everything is
+Each frame's temporal layers see at most ``window`` frames (the trained window), so the cache
+keeps ``window - 1``: rotary time positions keep cached keys valid as it slides, and a step
+costs the same at t = 10 and t = 500. Everything is
 checked against :meth:`StreamingPolicy.recompute`, a full forward over the same history.
 
 :class:`Agent` adds the image tokenizer and the env-facing API (``reset``, ``act``, ``pose``,
@@ -39,8 +37,16 @@ START_ACTION = tk.NUM_ACTIONS
 class StreamingPolicy:
     """Token-level streaming ENTL: ``reset(goal_tokens)``, then ``step(image_tokens) -> action``.
 
+    A step costs two single-frame passes. The frame of step t−1 is committed to the cache only
+    at step t, in the same pass that reads the pose head for frame t (its action is known by
+    then, and the masks keep frame t's placeholder pose/action out of everything read):
+
+    * pass A: [frame t−1 with p_{t−1}, a_{t−1}; frame t with placeholders] → pose head of
+      frame t; frame t−1's keys/values join the cache;
+    * pass B: frame t with p_t → action head → a_t.
+
     :param model: a trained :class:`ENTL` (put in eval mode).
-    :param window: frames kept in the cache (default: the model's trained window).
+    :param window: frames each frame's temporal layers see (default: the model's trained window).
     :param temperature: 0 = greedy actions; > 0 samples from softmax(logits / temperature).
     """
 
@@ -48,6 +54,8 @@ class StreamingPolicy:
                  precision: str = "fp32"):
         self.model = model.eval().requires_grad_(False)
         self.window = int(window or model.config.window)
+        if self.window < 3:
+            raise ValueError("streaming needs a window of at least 3 frames")
         self.temperature = float(temperature)
         self.rng = torch.Generator().manual_seed(seed)
         self.precision = precision
@@ -56,63 +64,75 @@ class StreamingPolicy:
     # -- episode ---------------------------------------------------------------------------
     def reset(self, goal_tokens) -> None:
         self.goal = torch.as_tensor(np.asarray(goal_tokens), dtype=torch.long).view(1, 1, tk.GOAL_LEN)
-        self.cache = KVCache()
+        self.cache = KVCache()          # committed frames: all but the last stepped one
+        self.pending: dict | None = None  # the last stepped frame, committed at the next step
         self.t = 0
-        self.prev_pose = torch.tensor(START_POSE).view(1, 1, 3)
-        self.prev_action = torch.tensor([[START_ACTION]])
-        self.history: list[dict] = []   # per step: image, pose, action, goal (for recompute)
+        self.history: list[dict] = []   # per step: the frame's inputs (for recompute)
         self.last: dict = {}
 
     def snapshot(self) -> tuple:
         """The streaming state, to branch a rollout and come back (:meth:`restore`)."""
-        return (KVCache(list(self.cache.kv), self.cache.next_pos), self.t, self.prev_pose, self.prev_action,
-                list(self.history), dict(self.last))
+        return (KVCache(list(self.cache.kv), self.cache.next_pos), self.pending, self.t, list(self.history),
+                dict(self.last))
 
     def restore(self, state: tuple) -> None:
-        cache, self.t, self.prev_pose, self.prev_action, history, last = state
+        cache, self.pending, self.t, history, last = state
         self.cache, self.history, self.last = KVCache(list(cache.kv), cache.next_pos), list(history), dict(last)
 
     def _frame(self, image, pose, action) -> dict:
-        return {"image": image.view(1, 1, -1), "pose": pose.view(1, 1, 3), "action": action.view(1, 1),
-                "goal": self.goal, "prev_pose": self.prev_pose, "prev_action": self.prev_action}
+        """Inputs of one new frame (B=1, T=1), following the last stepped frame."""
+        prev = self.history[-1] if self.history else None
+        return {"image": image.view(1, 1, -1), "pose": pose.view(1, 1, 3), "action": torch.as_tensor(action).view(1, 1),
+                "goal": self.goal,
+                "prev_pose": (prev["pose"] if prev else torch.tensor(START_POSE)).view(1, 1, 3),
+                "prev_action": (prev["action"] if prev else torch.tensor(START_ACTION)).view(1, 1)}
 
-    def _pass(self, batch: dict, commit: bool) -> dict:
-        cache = self.cache if commit else KVCache(list(self.cache.kv), self.cache.next_pos)
+    def _encode(self, frames: list[dict], commit_first: bool, which: tuple) -> dict:
+        """Encode ``frames`` after the cache (on a copy); with ``commit_first`` the first of them
+        joins the cache. Returns each head's logits for every frame, (T, ...)."""
+        batch = {k: torch.cat([f[k] for f in frames], 1) for k in frames[0]}
+        copy = KVCache(list(self.cache.kv), self.cache.next_pos)
         with torch.inference_mode(), _autocast(self.precision):
-            h = self.model.encode(self.model.embed(batch), cache)
-            logits = self.model.heads(h)
-        if commit and self.cache.frames > self.window:
-            self.cache.trim(self.window)
-        return {k: v[0, -1].float() for k, v in logits.items()}
-
-    def predict_pose(self, image_tokens) -> torch.Tensor:
-        """p̂_t (3,) tokens for the current frame from I_≤t, p_<t, a_<t (no sensor)."""
-        image = torch.as_tensor(np.asarray(image_tokens), dtype=torch.long).view(-1)
-        if self.t == 0:
-            return torch.tensor([tk.ORIGIN_BIN, tk.ORIGIN_BIN, 0])  # the first frame is the origin
-        placeholder = torch.tensor([tk.ORIGIN_BIN, tk.ORIGIN_BIN, 0])
-        logits = self._pass(self._frame(image, placeholder, torch.tensor(0)), commit=False)["pose"]
-        self.last["pose_logits"] = logits
-        return torch.stack([logits[0].argmax(), logits[1].argmax(), logits[2, :tk.HEADING_BINS].argmax()])
+            h = self.model.encode(self.model.embed(batch), copy, max_context=self.window)
+            logits = self.model.heads(h, which)
+        if commit_first:
+            n_new = len(frames)  # the copy ends with the new frames (window - 1 >= 2 kept)
+            kv = []
+            for li, (k, v) in enumerate(copy.kv):
+                first = slice(k.shape[2] - n_new, k.shape[2] - n_new + 1)
+                if self.cache.kv:
+                    k = torch.cat([self.cache.kv[li][0], k[:, :, first]], 2)
+                    v = torch.cat([self.cache.kv[li][1], v[:, :, first]], 2)
+                else:
+                    k, v = k[:, :, first], v[:, :, first]
+                kv.append((k, v))
+            self.cache = KVCache(kv, self.cache.next_pos + 1)
+            self.cache.trim(self.window - 1)
+        return {k: v[0].float() for k, v in logits.items()}
 
     def step(self, image_tokens, pose_tokens=None, action: int | None = None) -> int:
-        """Consume frame t; return a_t (or take ``action`` as given, e.g. an expert's, and commit it).
+        """Consume frame t; return a_t (or take ``action`` as given, e.g. an expert's).
 
-        :param pose_tokens: the true pose tokens (ground-truth sensor); default: own prediction.
+        :param pose_tokens: the true pose tokens (ground-truth sensor); default: own prediction
+            (the first frame is the origin by definition).
         """
         image = torch.as_tensor(np.asarray(image_tokens), dtype=torch.long).view(-1)
-        pose = (torch.as_tensor(np.asarray(pose_tokens), dtype=torch.long).view(3)
-                if pose_tokens is not None else self.predict_pose(image))
-        logits = self._pass(self._frame(image, pose, torch.tensor(0)), commit=False)["action"]
+        placeholder = torch.tensor([tk.ORIGIN_BIN, tk.ORIGIN_BIN, 0])
+        if self.pending is not None:  # pass A: commit frame t-1, read the pose of frame t
+            out = self._encode([self.pending, self._frame(image, placeholder, 0)], True, ("pose",))
+            self.last["pose_logits"] = lg = out["pose"][-1]
+            predicted = torch.stack([lg[0].argmax(), lg[1].argmax(), lg[2, :tk.HEADING_BINS].argmax()])
+        else:
+            predicted = placeholder
+        pose = torch.as_tensor(np.asarray(pose_tokens), dtype=torch.long).view(3) if pose_tokens is not None else predicted
+        logits = self._encode([self._frame(image, pose, 0)], False, ("action",))["action"][-1]  # pass B
         self.last["action_logits"] = logits
         if action is None:
             action = self._choose(logits)
-        self.last["before"] = KVCache(list(self.cache.kv), self.cache.next_pos)
-        self.last["frame_logits"] = self._pass(self._frame(image, pose, torch.tensor(action)), commit=True)["frame"]
-        self.last["image"], self.last["pose"] = image, pose
-        self.history.append({"image": image, "pose": pose, "action": torch.tensor(action), "goal": self.goal.view(3),
-                             "prev_pose": self.prev_pose.view(3), "prev_action": self.prev_action.view(())})
-        self.prev_pose, self.prev_action = pose.view(1, 1, 3), torch.tensor([[action]])
+        frame = self._frame(image, pose, int(action))
+        self.history.append({k: v.reshape(v.shape[2:]) for k, v in frame.items()})
+        self.pending = frame
+        self.last["pose"] = pose
         self.t += 1
         return int(action)
 
@@ -122,29 +142,27 @@ class StreamingPolicy:
         p = torch.softmax(logits / self.temperature, -1)
         return int(torch.multinomial(p, 1, generator=self.rng))
 
-    def next_frame_tokens(self, action: int | None = None) -> torch.Tensor:
-        """Predicted tokens (S,) of I_{t+1} after the last consumed frame, for ``action``
-        (default: the action just taken)."""
-        if not self.history:
+    def next_frame_logits(self, action: int | None = None) -> torch.Tensor:
+        """Frame-head logits (S, vocab) of I_{t+1} after the last stepped frame, for ``action``
+        (default: the action taken). One extra pass, only when asked for."""
+        if self.pending is None:
             raise RuntimeError("step() a frame before predicting the next one")
-        if action is None or action == int(self.history[-1]["action"]):
-            logits = self.last["frame_logits"]
-        else:
-            saved, self.cache = self.cache, self.last["before"]
-            pp, pa = self.prev_pose, self.prev_action
-            h = self.history[-1]
-            self.prev_pose, self.prev_action = h["prev_pose"].view(1, 1, 3), h["prev_action"].view(1, 1)
-            logits = self._pass(self._frame(self.last["image"], self.last["pose"], torch.tensor(action)), commit=False)["frame"]
-            self.cache, self.prev_pose, self.prev_action = saved, pp, pa
-        return logits.argmax(-1)
+        frame = dict(self.pending)
+        if action is not None:
+            frame["action"] = torch.tensor(int(action)).view(1, 1)
+        return self._encode([frame], False, ("frame",))["frame"][-1]
+
+    def next_frame_tokens(self, action: int | None = None) -> torch.Tensor:
+        """Predicted tokens (S,) of I_{t+1} (greedy) for ``action`` (default: the action taken)."""
+        return self.next_frame_logits(action).argmax(-1)
 
     # -- reference -------------------------------------------------------------------------
     def recompute(self) -> dict:
-        """Logits at the last step from a full forward over the cached history (no cache)."""
-        hist = self.history[-self.window:]
-        batch = {k: torch.stack([h[k] for h in hist])[None] for k in hist[0]}
+        """Logits at the last step from one full forward over the whole history, no cache (the
+        same sliding temporal window, as a banded mask): the reference streaming must equal."""
+        batch = {k: torch.stack([h[k] for h in self.history])[None] for k in self.history[0]}
         with torch.inference_mode(), _autocast(self.precision):
-            logits = self.model.heads(self.model.encode(self.model.embed(batch)))
+            logits = self.model.heads(self.model.encode(self.model.embed(batch), max_context=self.window))
         return {k: v[0, -1].float() for k, v in logits.items()}
 
 

@@ -20,6 +20,8 @@ def add_parser(sub) -> None:
                    help="motion noise profile: none or stochastic (default: none; stochastic for localization)")
     p.add_argument("--pose-sensor", default="none", help="learned agents: none (own predicted pose) or gt")
     p.add_argument("--temperature", type=float, default=0.0, help="learned agents: 0 = greedy actions")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads for learned agents (one frame per step: 1 is fastest for small models)")
     p.add_argument("--resolution", type=int, default=64, help="frame size: 64, 128 or 256")
     p.add_argument("--json", dest="json_out", default=None, help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -35,7 +37,7 @@ def _eval(args) -> int:
         raise ValueError(f"--episodes must be positive, got {args.episodes}")
     result = run_eval(args.agent, args.task, split=args.split, episodes=args.episodes, seed=args.seed,
                       noise=args.noise, resolution=args.resolution, progress=not args.quiet,
-                      pose_sensor=args.pose_sensor, temperature=args.temperature)
+                      pose_sensor=args.pose_sensor, temperature=args.temperature, threads=args.threads)
     print(format_result(result))
     if args.json_out:
         write_result(result, args.json_out)
@@ -43,9 +45,14 @@ def _eval(args) -> int:
 
 
 def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, noise=None, resolution=64,
-             progress=True, pose_sensor="none", temperature=0.0) -> dict:
+             progress=True, pose_sensor="none", temperature=0.0, threads: int | None = 1) -> dict:
     """The Python API behind ``entl eval``: one task's result dict."""
     from entl.eval.agents import make_agent
+
+    if threads and agent_spec not in ("expert", "random"):
+        import torch
+
+        torch.set_num_threads(threads)
 
     if task in NAV_TASKS:
         from entl.eval.harness import evaluate

@@ -1,0 +1,71 @@
+"""``entl bench agent``: per-step latency of the streaming agent vs a full recompute.
+
+A randomly initialised model of the chosen preset (weights perturbed so temporal attention
+matters) streams ``max(ts)`` frames; at each t in ``ts`` it times the cached step (two
+passes over new frames only) and a full recompute over the same history, and records the largest
+logit difference between the two over every measured step.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--preset", default="entl-tiny")
+    parser.add_argument("--ts", default="10,50,200,500", help="steps at which to time")
+    parser.add_argument("--repeats", type=int, default=20, help="timed repeats per measurement (best is kept)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (one frame per step: 1 is fastest)")
+
+
+def _time(fn, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def run(args) -> dict:
+    from entl.agent import StreamingPolicy
+    from entl.model import ENTL, ENTLConfig
+    from entl.model import tokens as tk
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    cfg = ENTLConfig.preset(args.preset)
+    model = ENTL(cfg)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.02)
+    policy = StreamingPolicy(model)
+    policy.reset(tk.pointnav_goal(np.array([3.0, 1.0])))
+    ts = sorted(int(t) for t in args.ts.split(","))
+    rng = np.random.default_rng(0)
+    out, worst = {"preset": args.preset, "window": cfg.window, "threads": torch.get_num_threads()}, 0.0
+    for t in range(1, ts[-1] + 1):
+        img = rng.integers(0, cfg.vocab_size, cfg.image_tokens)
+        if t in ts:
+            state = policy.snapshot()
+
+            def cached():
+                policy.restore(state)
+                policy.step(img)
+
+            step_s = _time(cached, args.repeats)
+            full_s = _time(policy.recompute, max(1, args.repeats // 2))
+            ref = policy.recompute()
+            worst = max(worst, float((ref["action"] - policy.last["action_logits"]).abs().max()),
+                        float((ref["frame"] - policy.next_frame_logits()).abs().max()))
+            out[f"cached_ms_t{t}"] = round(step_s * 1e3, 3)
+            out[f"recompute_ms_t{t}"] = round(full_s * 1e3, 3)
+            out[f"speedup_t{t}"] = round(full_s / step_s, 2)
+        else:
+            policy.step(img)
+    out["latency_ratio_t%d_t%d" % (ts[-1], ts[0])] = round(out[f"cached_ms_t{ts[-1]}"] / out[f"cached_ms_t{ts[0]}"], 3)
+    out["max_abs_diff"] = worst
+    return out

@@ -1,0 +1,75 @@
+"""Streaming agent: cached steps equal a full recompute, the cache slides, clear load errors."""
+
+import numpy as np
+import pytest
+import torch
+
+from entl.agent import Agent, StreamingPolicy
+from entl.errors import EntlError
+from entl.model import ENTL, ENTLConfig
+from entl.model import tokens as tk
+
+
+def random_model(window=8, seed=0):
+    torch.manual_seed(seed)
+    cfg = ENTLConfig.preset("entl-tiny", window=window, d_model=64, n_heads=4, image_tokens=16, vocab_size=64)
+    model = ENTL(cfg)
+    with torch.no_grad():  # leave the zero-initialised temporal projections behind: time must matter
+        for p in model.parameters():
+            p.normal_(0, 0.1)
+    return model.eval()
+
+
+def test_cached_steps_equal_recompute_over_100_steps():
+    policy = StreamingPolicy(random_model(window=8))
+    policy.reset(tk.pointnav_goal(np.array([2.0, -1.0])))
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for t in range(100):
+        action = policy.step(rng.integers(0, 64, 16))
+        ref = policy.recompute()
+        assert action == int(ref["action"].argmax())
+        worst = max(worst, float((ref["action"] - policy.last["action_logits"]).abs().max()),
+                    float((ref["frame"] - policy.next_frame_logits()).abs().max()))
+        if t > 0:
+            worst = max(worst, float((ref["pose"][:2] - policy.last["pose_logits"][:2]).abs().max()))
+    assert worst <= 1e-4
+    assert policy.cache.frames == 7  # slid: the next frame sees these 7 and itself (window 8)
+
+
+def test_predicted_pose_is_fed_back_and_first_pose_is_origin():
+    policy = StreamingPolicy(random_model())
+    policy.reset(tk.no_goal())
+    policy.step(np.zeros(16, int))
+    assert policy.history[0]["pose"].tolist() == [tk.ORIGIN_BIN, tk.ORIGIN_BIN, 0]
+    policy.step(np.ones(16, int))
+    lg = policy.last["pose_logits"]
+    assert policy.history[1]["pose"].tolist() == [int(lg[0].argmax()), int(lg[1].argmax()),
+                                                  int(lg[2, :tk.HEADING_BINS].argmax())]
+
+
+def test_next_frame_depends_on_the_action():
+    policy = StreamingPolicy(random_model())
+    policy.reset(tk.no_goal())
+    for _ in range(3):
+        policy.step(np.arange(16) % 64, action=0)
+    ahead, left = policy.next_frame_logits(0), policy.next_frame_logits(2)
+    assert ahead.shape == (16, 64) and (ahead - left).abs().max() > 1e-5
+    assert torch.equal(policy.next_frame_tokens(), ahead.argmax(-1))  # default: the action taken
+
+
+def test_sampling_with_temperature_is_seeded():
+    acts = []
+    for _ in range(2):
+        policy = StreamingPolicy(random_model(), temperature=1.0, seed=3)
+        policy.reset(tk.objectnav_goal(2))
+        acts.append([policy.step(np.full(16, t % 64)) for t in range(20)])
+    assert acts[0] == acts[1]
+
+
+def test_missing_or_incompatible_run_is_a_clear_error(tmp_path):
+    with pytest.raises(EntlError, match="entl train"):
+        Agent.from_checkpoint(tmp_path / "nope")
+    (tmp_path / "last.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(EntlError, match="damaged"):
+        Agent.from_checkpoint(tmp_path)
