@@ -50,13 +50,19 @@ def add_parser(sub) -> None:
     p.add_argument("--save-every", type=int, default=100, help="steps between writes of RUN/last.pt")
     p.add_argument("--keep-every", type=int, default=1000, help="steps between kept RUN/ckpt-STEP.pt")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    p.add_argument("--threads", type=int, help="torch CPU threads (on a shared machine 1 avoids spin-waiting)")
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --steps")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    import torch
+
     from entl.train.trainer import TrainConfig, train
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
 
     cfg = TrainConfig(
         data=args.data, out=args.out, tokenizer=args.tokenizer, preset=args.preset, model=dict(args.set),
