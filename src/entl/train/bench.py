@@ -11,6 +11,9 @@
   (a block-causal mask, rotary time positions) vs the divided model, each measured in a
   fresh child process: median step time, and peak resident memory above the resident set
   before the timed steps (after a first step has allocated optimizer state).
+
+On a CPU shared with other jobs, pass ``--threads 1``: OpenMP threads that spin-wait for a
+descheduled sibling make multi-threaded steps up to 20× slower than one thread.
 """
 
 from __future__ import annotations
