@@ -119,7 +119,7 @@ def _set_rng_state(s: dict) -> None:
 
 
 class Trainer:
-    """Holds the model, optimizer, schedule and data of one run; :meth:`fit` trains it."""
+    """Holds the model, optimizer, schedule and data of one run; :func:`train` drives it."""
 
     def __init__(self, cfg: TrainConfig, tokens: np.ndarray | None = None, val_tokens: np.ndarray | None = None):
         self.rank, self.world = _distributed()
