@@ -10,15 +10,32 @@ from entl.train.data import WindowDataset
 
 
 def test_windows_and_batch(tiny_data):
-    ds = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8)
+    ds = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8, random_origin=False)
     assert len(ds) == (30 - 7) + (31 - 7) + (32 - 7)
     b = ds.batch(range(5), data_seed=0)
     assert b["image"].shape == (5, 8, 4) and b["pose"].shape == (5, 8, 3) and b["goal"].shape == (5, 8, 3)
     assert (b["pose"][:, 0] == torch.tensor([tk.ORIGIN_BIN, tk.ORIGIN_BIN, 0])).all()
+    # previous pose/action inputs are the one-step shift, with the real frame before the window
+    assert torch.equal(b["prev_pose"][:, 1:], b["pose"][:, :-1])
+    assert torch.equal(b["prev_action"][:, 1:], b["action"][:, :-1])
     assert b["image"].dtype == torch.int64 and b["action_label"].shape == (5, 8)
     # only labels and goals differ from the recorded data
     changed = b["action_label"] != b["action"]
     assert (b["action_label"][changed] == tk.STOP).all()
+
+
+def test_random_origin_is_an_earlier_frame_of_the_episode(tiny_data):
+    ds = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8)
+    pose = ds.pose
+    for i in (0, 5, 20, 30):
+        w = ds.window_at(i, np.random.default_rng(i))
+        s, a = int(ds.starts[i]), int(ds.episode_start[i])
+        origins = [o for o in range(a, s + 1) if np.array_equal(tk.pose_tokens(pose[s:s + 8], origin=pose[o]), w["pose"])]
+        assert origins, "poses must be relative to a frame between the episode start and the window start"
+        if s == a:
+            assert w["prev_action"][0] == tk.NUM_ACTIONS
+        else:
+            assert w["prev_action"][0] == ds.action[s - 1]
 
 
 def test_no_hst_keeps_labels(tiny_data):

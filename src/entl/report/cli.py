@@ -19,6 +19,7 @@ def add_parser(sub) -> None:
     d.add_argument("--out", default=defaults.out, help="directory for every stage's output (re-run to resume)")
     for name in ("train_frames", "val_frames", "workers", "tokenizer_steps", "train_steps", "batch_size", "episodes", "seed"):
         d.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(defaults, name))
+    d.add_argument("--lr", type=float, default=defaults.lr, help="ENTL learning rate")
     d.set_defaults(func=_demo)
 
 

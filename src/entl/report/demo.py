@@ -23,6 +23,8 @@ class DemoConfig:
     tokenizer_steps: int = 1500
     train_steps: int = 2000
     batch_size: int = 16
+    lr: float = 1e-3
+    """entl-tiny trains well at 10x the paper's 1e-4 (which is for the 96M model)"""
     episodes: int = 30
     seed: int = 0
 
@@ -67,6 +69,7 @@ def run_demo(cfg: DemoConfig) -> Path:
         _stage("train ENTL", log, lambda: ok(entl(["train", "--data", str(train_dir), "--val-data", str(val_dir),
                                                    "--tokenizer", str(tok), "--preset", "entl-tiny", "--out", str(run),
                                                    "--steps", str(cfg.train_steps), "--batch-size", str(cfg.batch_size),
+                                                   "--lr", str(cfg.lr),
                                                    "--seed", str(cfg.seed), "--data-seed", str(cfg.seed), *resume])))
     _stage("evaluate + report", log, lambda: ok(entl(["report", str(run), "--out", str(rep),
                                                       "--episodes", str(cfg.episodes), "--seed", str(cfg.seed)])))

@@ -57,7 +57,7 @@ def rollout_figure(top: np.ndarray, scale: dict, path_xz: np.ndarray, goal_xz, f
     if goal_xz is not None:
         ax.plot(goal_xz[0] * scale["x_scale"] + scale["x_offset"], goal_xz[1] * scale["z_scale"] + scale["z_offset"],
                 "*", color="magenta", ms=14, label="goal")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3, fontsize=8)
     ax.set_title(title, fontsize=10)
     ax.axis("off")
     k = min(8, len(frames))

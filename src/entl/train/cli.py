@@ -41,6 +41,8 @@ def add_parser(sub) -> None:
     p.add_argument("--weight-decay", type=float, default=0.1)
     p.add_argument("--grad-clip", type=float, default=1.0)
     p.add_argument("--no-hst", dest="hst", action="store_false", help="ablation: no hindsight relabelling")
+    p.add_argument("--no-random-origin", dest="random_origin", action="store_false",
+                   help="poses relative to each window's first frame (default: a random earlier frame)")
     p.add_argument("--frame-loss-weight", type=float, default=1.0)
     p.add_argument("--pose-loss-weight", type=float, default=1.0)
     p.add_argument("--action-loss-weight", type=float, default=1.0)
@@ -69,7 +71,7 @@ def run(args) -> int:
         steps=args.steps, stop_at=args.stop_at, batch_size=args.batch_size, window=args.window,
         seed=args.seed, data_seed=args.data_seed, precision=args.precision, lr=args.lr,
         min_lr_ratio=args.min_lr_ratio, warmup=args.warmup, weight_decay=args.weight_decay,
-        grad_clip=args.grad_clip, hst=args.hst, frame_loss_weight=args.frame_loss_weight,
+        grad_clip=args.grad_clip, hst=args.hst, random_origin=args.random_origin, frame_loss_weight=args.frame_loss_weight,
         pose_loss_weight=args.pose_loss_weight, action_loss_weight=args.action_loss_weight,
         val_data=args.val_data, val_every=args.val_every, val_windows=args.val_windows,
         log_every=args.log_every, save_every=args.save_every, keep_every=args.keep_every,

@@ -1,9 +1,16 @@
 """Training windows: T consecutive frames of one episode, tokenized, with HST goals and labels.
 
-A window starting at global frame ``s`` holds image tokens, pose tokens relative to frame
-``s``, the actions taken, and (with HST) relabelled goals and action labels computed over the
-window plus ``lookahead`` later frames of the same episode (so states near the window's end
-can still point at a stop state just after it).
+A window starting at global frame ``s`` holds image tokens, pose tokens, the actions taken,
+and (with HST) relabelled goals and action labels computed over the window plus ``lookahead``
+later frames of the same episode (so states near the window's end can still point at a stop
+state just after it).
+
+Poses (and PointNav goals) are relative to an *origin* frame: with ``random_origin`` (the
+default) a frame drawn uniformly from the episode's start up to ``s``, else ``s`` itself. A
+streaming agent's context slides along an episode whose origin is its first frame, so its
+windows rarely start at the origin; training on the same kind of windows keeps every position
+bin in use and the window's first frame carries its real previous pose and action
+(``prev_pose``/``prev_action``) instead of "none", as it does for the agent.
 
 The data order is a pure function of ``data_seed``: sample ``k`` of the stream is window
 ``perm_e[k % n]`` of epoch ``e = k // n``, and its HST draws come from ``(data_seed, k)``.
@@ -33,7 +40,8 @@ class WindowDataset:
     """
 
     def __init__(self, tokens: np.ndarray, arrays: dict, episode_starts, episode_ends, *, window: int,
-                 hst: bool = True, lookahead: int | None = None, pointnav_ratio: float = 1.0):
+                 hst: bool = True, lookahead: int | None = None, pointnav_ratio: float = 1.0,
+                 random_origin: bool = True):
         tokens = np.asarray(tokens)
         self.tokens = tokens.reshape(len(tokens), -1)  # (N, S)
         self.action = tk.check_actions(arrays["action"])
@@ -44,6 +52,7 @@ class WindowDataset:
             raise EntlError(f"tokens cover {len(self.tokens)} frames but the dataset has {n}; "
                             "re-run `entl tokenizer encode` for this dataset")
         self.window, self.hst, self.pointnav_ratio = int(window), hst, pointnav_ratio
+        self.random_origin = random_origin
         self.lookahead = self.window if lookahead is None else int(lookahead)
         starts, ends = np.asarray(episode_starts, np.int64), np.asarray(episode_ends, np.int64)
         self.episode_of_start, win = [], []
@@ -56,6 +65,7 @@ class WindowDataset:
             raise EntlError(f"no episode has {self.window} frames (longest: {longest}); use a smaller --window")
         self.starts = np.concatenate(win)  # (W,) first global frame of each window
         self.episode_end = ends[np.concatenate(self.episode_of_start)]  # (W,)
+        self.episode_start = starts[np.concatenate(self.episode_of_start)]  # (W,)
 
     @classmethod
     def from_dir(cls, root: str | os.PathLike, tokens: np.ndarray, **kw) -> "WindowDataset":
@@ -78,16 +88,25 @@ class WindowDataset:
     def window_at(self, i: int, rng: np.random.Generator) -> dict:
         """Window ``i`` as numpy arrays: image (T,S), pose (T,3), action, goal (T,3), action_label."""
         s, T = int(self.starts[i]), self.window
+        a = int(self.episode_start[i])
         ext = min(int(self.episode_end[i]), s + T + self.lookahead)  # HST looks past the window
-        pose = tk.pose_tokens(self.pose[s:ext], origin=self.pose[s])
+        o = int(rng.integers(a, s + 1)) if self.random_origin else s  # origin frame
+        pose = tk.pose_tokens(self.pose[s:ext], origin=self.pose[o])
         action = self.action[s:ext]
         if self.hst:
             goal, label = hindsight_relabel(self.visible[s:ext], pose, action, rng,
                                             pointnav_ratio=self.pointnav_ratio)
         else:
             goal, label = np.zeros((ext - s, tk.GOAL_LEN), np.int64), action
+        if s > a:  # the frame before the window exists: its pose and action are known inputs
+            prev_pose = np.concatenate([tk.pose_tokens(self.pose[s - 1:s], origin=self.pose[o]), pose[:T - 1]])
+            prev_action = np.concatenate([self.action[s - 1:s], action[:T - 1]])
+        else:
+            prev_pose = np.concatenate([[[tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS]], pose[:T - 1]])
+            prev_action = np.concatenate([[tk.NUM_ACTIONS], action[:T - 1]])
         return {"image": self.tokens[s:s + T].astype(np.int64), "pose": pose[:T], "action": action[:T],
-                "goal": goal[:T], "action_label": label[:T]}
+                "goal": goal[:T], "action_label": label[:T],
+                "prev_pose": prev_pose.astype(np.int64), "prev_action": prev_action.astype(np.int64)}
 
     def batch(self, positions, data_seed: int) -> dict:
         """Samples at stream positions ``positions`` stacked into a batch of torch tensors."""

@@ -65,6 +65,8 @@ class TrainConfig:
     weight_decay: float = 0.1
     grad_clip: float = 1.0
     hst: bool = True
+    random_origin: bool = True
+    """poses relative to a random earlier frame of the episode (as a sliding agent sees them)"""
     frame_loss_weight: float = 1.0
     pose_loss_weight: float = 1.0
     action_loss_weight: float = 1.0
@@ -135,12 +137,14 @@ class Trainer:
             if not cfg.tokenizer:
                 raise ValueError("give --tokenizer FILE (or --tokens FILE.npy) for the image tokens")
             tokens = load_tokens(cfg.data, cfg.tokenizer)
-        self.data = WindowDataset.from_dir(cfg.data, tokens, window=self.window_for(cfg), hst=cfg.hst)
+        self.data = WindowDataset.from_dir(cfg.data, tokens, window=self.window_for(cfg), hst=cfg.hst,
+                                           random_origin=cfg.random_origin)
         self.val = None
         if cfg.val_data:
             if val_tokens is None:
                 val_tokens = load_tokens(cfg.val_data, cfg.tokenizer)
-            self.val = WindowDataset.from_dir(cfg.val_data, val_tokens, window=self.window_for(cfg), hst=cfg.hst)
+            self.val = WindowDataset.from_dir(cfg.val_data, val_tokens, window=self.window_for(cfg), hst=cfg.hst,
+                                              random_origin=cfg.random_origin)
         self.model_config = self.resolve_model_config(cfg, self.data)
         torch.manual_seed(cfg.seed)
         random.seed(cfg.seed)
