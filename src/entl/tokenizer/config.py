@@ -112,11 +112,16 @@ class TokenizerConfig:
         return replace(self, **{k: v for k, v in kw.items() if v is not None})
 
 
+# Measured on MiniWorld expert tours (train: 21k frames, val: 6k frames of unseen houses, all
+# scored; `entl tokenizer eval`), repeat-last-frame baseline SSIM on the same frames 0.62:
+#   quick  SSIM 0.742, PSNR 24.6 dB, usage 100%, 1000 steps in 7 min on one busy core
+#   base   SSIM 0.937, PSNR 33.4 dB, usage 100%, 4000 steps in ~60 min on one busy core
 PRESETS: dict[str, TokenizerConfig] = {
-    # CPU demo: 16 tokens per 64x64 frame; sized to train in <= 10 minutes on 2 cores.
+    # CPU demo: 16 tokens per 64x64 frame, sized to train in <= 10 minutes on 2 cores. Small
+    # objects blur away at this size; use `base` where frames must be read back.
     "quick": TokenizerConfig(),
-    # Quality: 64x64 -> 16x16 tokens (the paper's 256 tokens per frame, downsampling 4), so the
-    # reconstruction SSIM clears the repeat-last-frame baseline (~0.8) with a margin.
+    # Quality: 64x64 -> 16x16 tokens (the paper's 256 tokens per frame, downsampling 4), all
+    # layers at 16x16 after a 4x4 pixel unshuffle, so SSIM clears the repeat-last baseline.
     "base": TokenizerConfig(grid=16, patch=4, channels=(128,), res_blocks=3, steps=4000),
     # The paper's shape: 256x256 -> 16x16, 16384 codes; trains on a GPU, adversarial loss on.
     "paper": TokenizerConfig(resolution=256, grid=16, patch=2, channels=(128, 128, 256, 256), res_blocks=2,
