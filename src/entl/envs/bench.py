@@ -1,12 +1,15 @@
 """``entl bench sim``: raw MiniWorld, our env, and collection throughput, measured in one run.
 
-* ``raw_fps``: MiniWorld's own ``step`` with random moves/turns in one of our houses (render
-  included) — the ceiling for anything built on it.
+* ``raw_fps``: MiniWorld's own ``step`` with random moves/turns (render included), in the same
+  houses the collection measurement tours — the ceiling for anything built on it. Rendering
+  cost grows with a house's rooms and objects, so both run over the same houses, after one
+  warm-up load of each (textures and meshes load once per process).
 * ``env_fps``: PointNav env steps/s with random non-Stop actions (pose, visibility, geodesic).
 * ``collect_fps``: one worker's collection frames/s: expert planning, visibility, recording and
   zstd storage of whole shards.
-* ``collect_fps_2workers``: two spawned workers collecting concurrently, frames over the span
-  from the first shard's start to the last shard's end (worker start-up excluded).
+* ``collect_fps_2workers``: two spawned workers collecting the same shards concurrently, frames
+  over the span from the first shard's start to the last shard's end (process start-up
+  excluded, first texture loads included).
 """
 
 from __future__ import annotations
@@ -19,27 +22,38 @@ import numpy as np
 
 def add_arguments(parser) -> None:
     parser.add_argument("--steps", type=int, default=1500, help="steps for the raw and env measurements")
-    parser.add_argument("--shards", type=int, default=2, help="shards per worker for the collection measurements")
+    parser.add_argument("--shards", type=int, default=4, help="shards for the collection measurements (one worker, then two)")
     parser.add_argument("--resolution", type=int, default=64)
 
 
 def run(args) -> dict:
-    from entl.data.collect import collect, collection_settings, make_shard
+    from entl.data.collect import _episode_seed, collect, collection_settings, make_shard
     from entl.envs.house import generate_house
-    from entl.envs.tasks import make_env
+    from entl.envs.tasks import HOUSE_POOL, make_env
     from entl.envs.world import HouseWorld, MiniWorldEnv
 
     res = args.resolution
+    settings = collection_settings("train", res, "none", seed=123)
     world = HouseWorld(res)
-    world.load(generate_house("train", 7))
+    houses = []
+    for k in range(args.shards):
+        for j in range(settings["episodes_per_shard"]):
+            rng = np.random.default_rng(_episode_seed(settings, k, j))
+            houses.append(generate_house("train", int(rng.integers(HOUSE_POOL["train"]))))
+    for h in houses:  # warm-up: first loads of textures and meshes
+        world.load(h)
     rng = np.random.default_rng(0)
     moves = [MiniWorldEnv.Actions.turn_left, MiniWorldEnv.Actions.turn_right,
              MiniWorldEnv.Actions.move_forward, MiniWorldEnv.Actions.move_back]
-    MiniWorldEnv.step(world, moves[0])  # warm-up
-    t = time.perf_counter()
-    for _ in range(args.steps):
-        MiniWorldEnv.step(world, moves[int(rng.integers(4))])
-    raw_fps = args.steps / (time.perf_counter() - t)
+    per_house = max(1, args.steps // len(houses))
+    elapsed = 0.0
+    for h in houses:
+        world.load(h)
+        t = time.perf_counter()
+        for _ in range(per_house):
+            MiniWorldEnv.step(world, moves[int(rng.integers(4))])
+        elapsed += time.perf_counter() - t
+    raw_fps = per_house * len(houses) / elapsed
 
     env = make_env("pointnav", "train", seed=0, resolution=res)
     env.reset()
@@ -51,13 +65,13 @@ def run(args) -> dict:
     env_fps = args.steps / (time.perf_counter() - t)
 
     with tempfile.TemporaryDirectory() as tmp:
-        settings = collection_settings("train", res, "none", seed=123)
         frames, t = 0, time.perf_counter()
         for k in range(args.shards):
             frames += make_shard(tmp, settings, k, world=world)["frames"]
         collect_fps = frames / (time.perf_counter() - t)
     with tempfile.TemporaryDirectory() as tmp:
-        m = collect(tmp, frames=10**9, workers=2, seed=456, progress=False, max_shards=2 * args.shards)
+        # the same shards (same houses) again, on two workers; their first loads are included
+        m = collect(tmp, frames=10**9, workers=2, seed=123, progress=False, max_shards=args.shards)
         span = max(s["started"] + s["seconds"] for s in m["shards"]) - min(s["started"] for s in m["shards"])
         collect_fps_2 = m["frames"] / span
     return {

@@ -62,9 +62,12 @@ def reachable(world, goal) -> bool:
     return bool(np.isfinite(world.occupancy.lookup(goal.field, world.agent_xz())))
 
 
-def expert_action(world, goal) -> int:
-    """The next action towards ``goal`` from the agent's current true pose (Stop when reached)."""
-    if goal.reached(world):
+def expert_action(world, goal, reached: bool | None = None) -> int:
+    """The next action towards ``goal`` from the agent's current true pose (Stop when reached).
+
+    :param reached: whether the goal is already reached, when the caller knows (saves a test).
+    """
+    if goal.reached(world) if reached is None else reached:
         return STOP
     if goal.in_region(world):
         b = goal.bearing(world)

@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from entl.envs.house import CATEGORIES
+from entl.envs.visibility import visible_categories
 from entl.envs.world import STOP
 from entl.expert.planner import ViewGoal, expert_action, reachable
 
@@ -47,18 +49,23 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
         if target not in goals:
             goals[target] = ViewGoal(world, [target])
             target_steps = 0
+            if not reachable(world, goals[target]):
+                queue.pop(0)
+                goals.pop(target)
+                continue
         goal = goals[target]
-        if goal.reached(world) or not reachable(world, goal) or target_steps >= MAX_STEPS_PER_TARGET:
-            if goal.reached(world):
+        seen = world.visible_instances()  # once per step: goal test and recorded mask share it
+        if seen[target] or target_steps >= MAX_STEPS_PER_TARGET:
+            if seen[target]:
                 order.append(target)
             queue.pop(0)
             goals.pop(target)
             continue
-        action = expert_action(world, goal)
+        action = expert_action(world, goal, reached=False)
         frames["rgb"].append(world.render_rgb())
         frames["action"].append(action)
         frames["pose"].append(world.pose())
-        frames["visible"].append(world.visible())
+        frames["visible"].append(visible_categories(seen, world.object_category, len(CATEGORIES)))
         frames["target"].append(int(world.object_category[target]))
         world.apply(action, noise, noise_rng)
         target_steps += 1
