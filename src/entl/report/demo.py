@@ -20,12 +20,12 @@ class DemoConfig:
     train_frames: int = 20000
     val_frames: int = 3000
     workers: int = 2
-    tokenizer_steps: int = 1500
-    train_steps: int = 2000
+    tokenizer_steps: int = 1000
+    train_steps: int = 800
     batch_size: int = 16
     lr: float = 1e-3
     """entl-tiny trains well at 10x the paper's 1e-4 (which is for the 96M model)"""
-    episodes: int = 30
+    episodes: int = 20
     seed: int = 0
 
 
