@@ -23,15 +23,3 @@ def random_model(cfg: ENTLConfig, seed: int = 0) -> ENTL:
 @pytest.fixture
 def make_model():
     return lambda **kw: random_model(small_config(**kw))
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny tensors gain nothing from threads, and on a shared machine spinning threads cost 10x.
-    Module scope: a module's runs must share a thread count to be bit-identical."""
-    import torch
-
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)

@@ -44,16 +44,3 @@ def tiny_data(tmp_path_factory):
     np.save(root / "val_tokens.npy", val_tokens)
     return {"data": train_dir, "tokens": train_tokens, "val_data": val_dir, "val_tokens": val_tokens,
             "tokens_npy": root / "train_tokens.npy", "val_tokens_npy": root / "val_tokens.npy"}
-
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny tensors gain nothing from threads, and on a shared machine spinning threads cost 10x.
-    Module scope: a module's runs must share a thread count to be bit-identical."""
-    import torch
-
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)

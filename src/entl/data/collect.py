@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from entl.data.store import MANIFEST, SETTINGS, EpisodeBuffer, publish_shard, read_shard_entry, shard_name
+from entl.data.store import MANIFEST, SETTINGS, EpisodeBuffer, publish_shard, read_shard_entry
 from entl.envs.house import CATEGORY_NAMES, SPLITS
 from entl.errors import EntlError, check_choice
+from entl.fileio import atomic_write_json
 
 FORMAT = 1
 EPISODES_PER_SHARD = 2
@@ -111,12 +112,6 @@ def check_settings(root: Path, settings: dict) -> None:
                             f"use the same settings to resume, or another --out directory")
 
 
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
-    os.replace(tmp, path)
-
-
 def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = "train", resolution: int = 64,
             noise: str = "none", seed: int = 0, episodes_per_shard: int = EPISODES_PER_SHARD,
             progress: bool = True, max_shards: int | None = None) -> dict:
@@ -132,7 +127,7 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     settings = collection_settings(split, resolution, noise, seed, episodes_per_shard)
     root.mkdir(parents=True, exist_ok=True)
     check_settings(root, settings)
-    _write_json(root / SETTINGS, settings)
+    atomic_write_json(root / SETTINGS, settings)
     for tmp in root.glob("*.tmp"):  # left by a killed run: never published, so never read
         shutil.rmtree(tmp) if tmp.is_dir() else tmp.unlink()
 
@@ -186,7 +181,7 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
         "min_episode_len": min(s["min_episode_len"] for s in shards),
         "collect_seconds": round(time.time() - started, 2),
     }
-    _write_json(root / MANIFEST, manifest)
+    atomic_write_json(root / MANIFEST, manifest)
     return manifest
 
 

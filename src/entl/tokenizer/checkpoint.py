@@ -14,21 +14,14 @@ from pathlib import Path
 import torch
 
 from entl.errors import EntlError
+from entl.fileio import atomic_torch_save
 
 TOKENIZER_FORMAT = "entl-tokenizer"
 TRAIN_FORMAT = "entl-tokenizer-train"
 VERSION = 1
 
 
-def atomic_save(obj: dict, path: str | os.PathLike) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+atomic_save = atomic_torch_save
 
 
 def load_checked(path: str | os.PathLike, fmt: str, hint: str) -> dict:

@@ -13,18 +13,13 @@ from pathlib import Path
 import torch
 
 from entl.errors import EntlError
+from entl.fileio import atomic_torch_save
 
 REQUIRED = ("model", "optimizer", "scheduler", "step", "config", "train_config", "rng", "data_position")
 
 
 def save_checkpoint(state: dict, path: str | os.PathLike) -> None:
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        torch.save(state, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_torch_save(state, path)
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
