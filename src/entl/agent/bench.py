@@ -8,10 +8,10 @@ logit difference between the two over every measured step.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import torch
+
+from entl.bench import best_time
 
 
 def add_arguments(parser) -> None:
@@ -19,15 +19,6 @@ def add_arguments(parser) -> None:
     parser.add_argument("--ts", default="10,50,200,500", help="steps at which to time")
     parser.add_argument("--repeats", type=int, default=20, help="timed repeats per measurement (best is kept)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (one frame per step: 1 is fastest)")
-
-
-def _time(fn, repeats: int) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def run(args) -> dict:
@@ -56,8 +47,8 @@ def run(args) -> dict:
                 policy.restore(state)
                 policy.step(img)
 
-            step_s = _time(cached, args.repeats)
-            full_s = _time(policy.recompute, max(1, args.repeats // 2))
+            step_s = best_time(cached, args.repeats, warmup=False)
+            full_s = best_time(policy.recompute, max(1, args.repeats // 4), warmup=False)
             ref = policy.recompute()
             worst = max(worst, float((ref["action"] - policy.last["action_logits"]).abs().max()),
                         float((ref["frame"] - policy.next_frame_logits()).abs().max()))

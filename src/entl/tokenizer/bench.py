@@ -7,10 +7,10 @@ the fraction of tokens that match the fp32 encoding, and reconstruction SSIM bot
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import torch
+
+from entl.bench import best_time
 
 DEFAULT_FRAMES = {"quick": 256, "base": 64, "paper": 4}
 
@@ -25,23 +25,13 @@ def add_arguments(p) -> None:
     p.add_argument("--data", help="dataset whose held-out frames the quality comparison uses")
 
 
-def _time(fn, repeats: int) -> float:
-    fn()  # warm-up: oneDNN picks kernels on first call
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
-
-
 def time_tokenizer(tok, n: int, repeats: int, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     r = tok.resolution
     frames = rng.integers(0, 256, (n, r, r, 3), dtype=np.uint8)
     tokens = tok.encode(frames)
-    enc = _time(lambda: tok.encode(frames, batch_size=n), repeats)
-    dec = _time(lambda: tok.decode(tokens, batch_size=n), repeats)
+    enc = best_time(lambda: tok.encode(frames, batch_size=n), repeats)
+    dec = best_time(lambda: tok.decode(tokens, batch_size=n), repeats)
     return {"encode_fps": round(n / enc, 1), "decode_fps": round(n / dec, 1)}
 
 
