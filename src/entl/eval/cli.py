@@ -20,6 +20,7 @@ def add_parser(sub) -> None:
                    help="motion noise profile: none or stochastic (default: none; stochastic for localization)")
     p.add_argument("--pose-sensor", default="none", help="learned agents: none (own predicted pose) or gt")
     p.add_argument("--temperature", type=float, default=0.0, help="learned agents: 0 = greedy actions")
+    p.add_argument("--tokenizer", default=None, help="learned agents: tokenizer file, if not where training left it")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads for learned agents (one frame per step: 1 is fastest for small models)")
     p.add_argument("--resolution", type=int, default=64, help="frame size: 64, 128 or 256")
@@ -37,7 +38,8 @@ def _eval(args) -> int:
         raise ValueError(f"--episodes must be positive, got {args.episodes}")
     result = run_eval(args.agent, args.task, split=args.split, episodes=args.episodes, seed=args.seed,
                       noise=args.noise, resolution=args.resolution, progress=not args.quiet,
-                      pose_sensor=args.pose_sensor, temperature=args.temperature, threads=args.threads)
+                      pose_sensor=args.pose_sensor, temperature=args.temperature, threads=args.threads,
+                      tokenizer=args.tokenizer)
     print(format_result(result))
     if args.json_out:
         write_result(result, args.json_out)
@@ -45,7 +47,8 @@ def _eval(args) -> int:
 
 
 def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, noise=None, resolution=64,
-             progress=True, pose_sensor="none", temperature=0.0, threads: int | None = 1) -> dict:
+             progress=True, pose_sensor="none", temperature=0.0, threads: int | None = 1,
+             tokenizer: str | None = None) -> dict:
     """The Python API behind ``entl eval``: one task's result dict."""
     from entl.eval.agents import make_agent
 
@@ -57,7 +60,8 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
     if task in NAV_TASKS:
         from entl.eval.harness import evaluate
 
-        opts = {"pose_sensor": pose_sensor, "temperature": temperature} if agent_spec not in ("expert", "random") else {}
+        opts = ({"pose_sensor": pose_sensor, "temperature": temperature, "tokenizer": tokenizer}
+                if agent_spec not in ("expert", "random") else {})
         agent = make_agent(agent_spec, task, seed=seed, **opts)
         return evaluate(agent, task, split=split, episodes=episodes, seed=seed, noise=noise or "none",
                         resolution=resolution, progress=progress)
@@ -68,11 +72,11 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
     if task == "localization":
         from entl.eval.localization import evaluate_localization
 
-        return evaluate_localization(Agent.from_checkpoint(agent_spec), split=split, episodes=episodes, seed=seed,
+        return evaluate_localization(Agent.from_checkpoint(agent_spec, tokenizer=tokenizer), split=split, episodes=episodes, seed=seed,
                                      noise=noise or "stochastic", progress=progress)
     from entl.eval.frames import evaluate_frames
 
-    return evaluate_frames(Agent.from_checkpoint(agent_spec, pose_sensor="gt"), split=split, episodes=episodes,
+    return evaluate_frames(Agent.from_checkpoint(agent_spec, pose_sensor="gt", tokenizer=tokenizer), split=split, episodes=episodes,
                            seed=seed, progress=progress)
 
 

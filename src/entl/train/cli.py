@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -66,14 +67,17 @@ def run(args) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
 
+    def absolute(path):  # a run must find its data and tokenizer from any working directory
+        return str(Path(path).resolve()) if path else None
+
     cfg = TrainConfig(
-        data=args.data, out=args.out, tokenizer=args.tokenizer, preset=args.preset, model=dict(args.set),
+        data=absolute(args.data), out=args.out, tokenizer=absolute(args.tokenizer), preset=args.preset, model=dict(args.set),
         steps=args.steps, stop_at=args.stop_at, batch_size=args.batch_size, window=args.window,
         seed=args.seed, data_seed=args.data_seed, precision=args.precision, lr=args.lr,
         min_lr_ratio=args.min_lr_ratio, warmup=args.warmup, weight_decay=args.weight_decay,
         grad_clip=args.grad_clip, hst=args.hst, random_origin=args.random_origin, frame_loss_weight=args.frame_loss_weight,
         pose_loss_weight=args.pose_loss_weight, action_loss_weight=args.action_loss_weight,
-        val_data=args.val_data, val_every=args.val_every, val_windows=args.val_windows,
+        val_data=absolute(args.val_data), val_every=args.val_every, val_windows=args.val_windows,
         log_every=args.log_every, save_every=args.save_every, keep_every=args.keep_every,
         device=args.device, quiet=args.quiet)
     tokens = np.load(args.tokens) if args.tokens else None
