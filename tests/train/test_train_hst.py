@@ -1,16 +1,19 @@
 """HST relabelling on hand-built sequences."""
 
 import numpy as np
+import pytest
 
 from entl.model import tokens as tk
 from entl.train.hst import hindsight_relabel
 
 F, L, R, STOP = 0, 2, 3, tk.STOP
 NONE = [tk.TASK_NONE, 0, 0]
+OBJ, PN = tk.TASK_OBJECTNAV, tk.TASK_POINTNAV
 
 
-def poses(T):
-    return np.stack([1000 + np.arange(T), 1000 - np.arange(T), np.zeros(T, int)], 1)
+def poses(T, step=1):
+    """A straight walk: x grows and y falls by ``step`` bins per frame."""
+    return np.stack([1000 + step * np.arange(T), 1000 - step * np.arange(T), np.zeros(T, int)], 1)
 
 
 def test_objectnav_states_and_next_stop_goals():
@@ -18,51 +21,74 @@ def test_objectnav_states_and_next_stop_goals():
     vis = np.zeros((T, 3), bool)
     vis[2, 1] = True  # category 1 visible at t=2
     act = np.array([F, F, L, F, R, F])
-    goal, label = hindsight_relabel(vis, poses(T), act, np.random.default_rng(0), pointnav_ratio=0, min_pointnav=0)
+    goal, label = hindsight_relabel(vis, poses(T), act, np.random.default_rng(0), task=OBJ)
     assert label.tolist() == [F, F, STOP, F, R, F]
-    assert goal[:3].tolist() == [[tk.TASK_OBJECTNAV, 1, 0]] * 3  # t=0,1 take the goal of the next stop
+    assert goal[:3].tolist() == [[OBJ, 1, 0]] * 3  # t=0,1 take the goal of the next stop
     assert goal[3:].tolist() == [NONE] * 3  # nothing stops after t=2
 
 
-def test_pointnav_states_get_own_position_and_count():
-    T = 10
-    vis = np.zeros((T, 2), bool)
-    vis[[3, 7], 0] = True
-    act = np.full(T, F)
-    goal, label = hindsight_relabel(vis, poses(T), act, np.random.default_rng(1))
-    stops = np.flatnonzero(label == STOP)
-    point = [t for t in stops if goal[t, 0] == tk.TASK_POINTNAV]
-    assert len(stops) == 4 and len(point) == 2  # as many PointNav as ObjectNav states
-    for t in point:
-        assert goal[t].tolist() == [tk.TASK_POINTNAV, 1000 + t, 1000 - t]
-    for t in range(T):  # every non-stop state carries the next stop state's goal
-        later = [s for s in stops if s > t]
-        if label[t] != STOP:
-            assert goal[t].tolist() == (goal[later[0]].tolist() if later else NONE)
-    # only goals and labels changed: non-stop labels are the original actions
-    assert (label[label != STOP] == F).all()
-
-
-def test_recorded_stop_becomes_pointnav_and_min_one_stop():
-    T = 5
-    vis = np.zeros((T, 2), bool)
-    act = np.array([F, F, R, F, STOP])
-    goal, label = hindsight_relabel(vis, poses(T), act, np.random.default_rng(0))
-    assert label.tolist() == [F, F, R, F, STOP]
-    assert goal.tolist() == [[tk.TASK_POINTNAV, 1004, 996]] * T
-    # no stop at all → still one PointNav stop state
-    goal, label = hindsight_relabel(vis, poses(T), np.full(T, F), np.random.default_rng(0))
-    assert (label == STOP).sum() == 1 and (goal[:, 0] != tk.TASK_NONE).sum() >= 1
-
-
-def test_several_visible_categories_deterministic_per_seed():
+def test_objectnav_several_visible_categories_deterministic_per_seed():
     T = 40
     vis = np.ones((T, 4), bool)
     act = np.full(T, F)
-    a = hindsight_relabel(vis, poses(T), act, np.random.default_rng(5))
-    b = hindsight_relabel(vis, poses(T), act, np.random.default_rng(5))
-    c = hindsight_relabel(vis, poses(T), act, np.random.default_rng(6))
+    a = hindsight_relabel(vis, poses(T), act, np.random.default_rng(5), task=OBJ)
+    b = hindsight_relabel(vis, poses(T), act, np.random.default_rng(5), task=OBJ)
+    c = hindsight_relabel(vis, poses(T), act, np.random.default_rng(6), task=OBJ)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
     assert not np.array_equal(a[0], c[0])
-    assert set(a[0][:, 1]) == {0, 1, 2, 3} and (a[0][:, 0] == tk.TASK_OBJECTNAV).all()
+    assert set(a[0][:, 1]) == {0, 1, 2, 3} and (a[0][:, 0] == OBJ).all()
     assert (a[1] == STOP).all()
+
+
+def test_pointnav_gap_one_makes_every_state_its_own_goal():
+    T = 5
+    goal, label = hindsight_relabel(np.zeros((T, 2), bool), poses(T, step=3), np.full(T, F),
+                                    np.random.default_rng(0), task=PN, max_gap=1)
+    assert (label == STOP).all()
+    assert goal.tolist() == [[PN, 1000 + 3 * t, 1000 - 3 * t] for t in range(T)]
+
+
+def test_pointnav_goals_point_at_the_next_stop_state():
+    T = 300
+    vis = np.zeros((T, 2), bool)
+    vis[10:20, 0] = True  # an ObjectNav state does not matter to a PointNav sequence
+    act = np.array([F, L, R] * 100)
+    goal, label = hindsight_relabel(vis, poses(T, step=3), act, np.random.default_rng(2), task=PN, max_gap=40)
+    stops = np.flatnonzero(label == STOP)
+    assert stops[0] < 40 and len(stops) >= T // 40 and np.diff(stops).max() <= 40  # gaps ≤ max_gap
+    assert (goal[:stops[-1] + 1, 0] == PN).all()
+    for t in range(stops[-1] + 1):
+        nxt = stops[stops >= t][0]  # every state's goal is the position of the next stop state
+        assert goal[t].tolist() == [PN, 1000 + 3 * nxt, 1000 - 3 * nxt]
+    assert goal[stops[-1] + 1:].tolist() == [NONE] * (T - 1 - stops[-1])
+    other = label != STOP  # only goals and labels changed: non-stop labels are the actions taken
+    assert np.array_equal(label[other], act[other])
+
+
+def test_pointnav_states_near_their_goal_stop_and_recorded_stop_is_kept():
+    # the agent turns on the spot for frames 2..4 (same position), then moves on; a recorded Stop
+    # at the end. With max_gap=T, stop states are the recorded Stop plus one drawn state.
+    T = 8
+    p = np.array([[1000, 1000, 0], [1001, 1000, 0], [1002, 1000, 0], [1002, 1000, 10], [1002, 1000, 20],
+                  [1003, 1000, 20], [1004, 1000, 20], [1005, 1000, 20]])
+    act = np.array([F, F, L, L, F, F, F, STOP])
+    for seed in range(20):
+        goal, label = hindsight_relabel(np.zeros((T, 1), bool), p, act, np.random.default_rng(seed),
+                                        task=PN, max_gap=T)
+        assert label[-1] == STOP and goal[-1].tolist() == [PN, 1005, 1000]
+        for t in range(T):  # Stop exactly where the state is within 1.5 bins of its own goal
+            near = np.hypot(*(p[t, :2] - goal[t, 1:3])) <= 1.5
+            assert (label[t] == STOP) == near or act[t] == STOP
+            if goal[t].tolist() == [PN, 1002, 1000]:
+                assert label[t] in (STOP, F) and (label[t] == STOP) == (t >= 1)
+
+
+def test_task_drawn_from_rng_when_not_given():
+    T = 30
+    vis = np.zeros((T, 2), bool)
+    vis[5, 1] = True
+    tasks = {int(hindsight_relabel(vis, poses(T), np.full(T, F), np.random.default_rng(s), max_gap=5)[0][0, 0])
+             for s in range(20)}
+    assert tasks == {PN, OBJ}
+    with pytest.raises(ValueError):
+        hindsight_relabel(vis, poses(T), np.full(T, F), np.random.default_rng(0), task=tk.TASK_NONE)

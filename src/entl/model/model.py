@@ -31,6 +31,7 @@ rotary positions keep cached keys valid when the cache slides past the trained w
 from __future__ import annotations
 
 import contextlib
+import math
 from dataclasses import dataclass, field
 
 import torch
@@ -228,6 +229,32 @@ class ENTLOutput:
     "frame" (B,T,S,vocab): frame[:, t] predicts image[:, t+1]"""
 
 
+# Periods (in bins) of the sin/cos features of pose and goal bins: 0.4 m to 200 m for x and y,
+# the first four harmonics of a turn for θ.
+POSITION_PERIODS = tuple(4.0 * 500.0 ** (i / 15) for i in range(16))
+HEADING_PERIODS = tuple(tk.HEADING_BINS / k for k in (1, 2, 3, 4))
+
+
+class BinEmbedding(nn.Module):
+    """Embedding of an ordinal bin: a learned row per bin plus a linear map of sin/cos features
+    of the bin's value. The rows alone know nothing of order, and with 2000 position bins most
+    are rarely seen; the features make nearby bins alike and offsets (goal − pose, a turn) a
+    smooth function the spatial layers can compute. Bin ``bins`` is the "none" row, no features.
+    """
+
+    def __init__(self, bins: int, d: int, periods: tuple[float, ...], center: int = 0):
+        super().__init__()
+        self.bins, self.center = bins, center
+        self.table = nn.Embedding(bins + 1, d)
+        self.register_buffer("freq", 2 * math.pi / torch.tensor(periods), persistent=False)
+        self.proj = nn.Linear(2 * len(periods), d, bias=False)
+
+    def forward(self, b: torch.Tensor) -> torch.Tensor:
+        ang = (b - self.center).to(self.freq.dtype)[..., None] * self.freq
+        feat = torch.cat([ang.sin(), ang.cos()], -1) * (b != self.bins)[..., None]
+        return self.table(b) + self.proj(feat)
+
+
 class ENTL(nn.Module):
     """The ENTL model. ``model(batch) -> ENTLOutput``; see the module docstring for the layout.
 
@@ -248,9 +275,9 @@ class ENTL(nn.Module):
         else:
             self.image_embed = nn.Embedding(cfg.vocab_size, d)
         # one extra row per table: "no previous pose/action" at the first frame
-        self.pose_x = nn.Embedding(tk.POS_BINS + 1, d)
-        self.pose_y = nn.Embedding(tk.POS_BINS + 1, d)
-        self.pose_theta = nn.Embedding(tk.HEADING_BINS + 1, d)
+        self.pose_x = BinEmbedding(tk.POS_BINS, d, POSITION_PERIODS, center=tk.ORIGIN_BIN)
+        self.pose_y = BinEmbedding(tk.POS_BINS, d, POSITION_PERIODS, center=tk.ORIGIN_BIN)
+        self.pose_theta = BinEmbedding(tk.HEADING_BINS, d, HEADING_PERIODS)
         self.action_embed = nn.Embedding(tk.NUM_ACTIONS + 1, d)
         self.task_embed = nn.Embedding(tk.NUM_TASKS, d)
         self.category_embed = nn.Embedding(cfg.num_categories, d)

@@ -2,8 +2,8 @@
 
 A window starting at global frame ``s`` holds image tokens, pose tokens, the actions taken,
 and (with HST) relabelled goals and action labels computed over the window plus ``lookahead``
-later frames of the same episode (so states near the window's end can still point at a stop
-state just after it).
+later frames of the same episode (so a state can point at a stop state up to a PointNav gap
+beyond the window's end).
 
 Poses (and PointNav goals) are relative to an *origin* frame: with ``random_origin`` (the
 default) a frame drawn uniformly from the episode's start up to ``s``, else ``s`` itself. A
@@ -40,7 +40,7 @@ class WindowDataset:
     """
 
     def __init__(self, tokens: np.ndarray, arrays: dict, episode_starts, episode_ends, *, window: int,
-                 hst: bool = True, lookahead: int | None = None, pointnav_ratio: float = 1.0,
+                 hst: bool = True, lookahead: int | None = None, pointnav_gap: int = 100,
                  random_origin: bool = True):
         tokens = np.asarray(tokens)
         self.tokens = tokens.reshape(len(tokens), -1)  # (N, S)
@@ -51,9 +51,9 @@ class WindowDataset:
         if len(self.tokens) != n:
             raise EntlError(f"tokens cover {len(self.tokens)} frames but the dataset has {n}; "
                             "re-run `entl tokenizer encode` for this dataset")
-        self.window, self.hst, self.pointnav_ratio = int(window), hst, pointnav_ratio
+        self.window, self.hst, self.pointnav_gap = int(window), hst, int(pointnav_gap)
         self.random_origin = random_origin
-        self.lookahead = self.window if lookahead is None else int(lookahead)
+        self.lookahead = self.pointnav_gap if lookahead is None else int(lookahead)
         starts, ends = np.asarray(episode_starts, np.int64), np.asarray(episode_ends, np.int64)
         self.episode_of_start, win = [], []
         for e, (a, b) in enumerate(zip(starts, ends)):
@@ -95,7 +95,7 @@ class WindowDataset:
         action = self.action[s:ext]
         if self.hst:
             goal, label = hindsight_relabel(self.visible[s:ext], pose, action, rng,
-                                            pointnav_ratio=self.pointnav_ratio)
+                                            max_gap=self.pointnav_gap)
         else:
             goal, label = np.zeros((ext - s, tk.GOAL_LEN), np.int64), action
         if s > a:  # the frame before the window exists: its pose and action are known inputs

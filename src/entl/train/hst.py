@@ -2,18 +2,22 @@
 
 The expert stops once per episode, so Stop is rare and goals are fixed. HST superimposes many
 tasks on one trajectory, changing only goal tokens and action labels (never the encoder's
-inputs I, p, a):
+inputs I, p, a). Each sequence is relabelled for one task, as an evaluation episode has one:
 
-1. every state that is a valid ObjectNav goal (``visible[t, c]`` for some category c) becomes
-   a stop state with goal ``(OBJECTNAV, c)``; with several categories visible, one is drawn
-   from ``rng`` (so a seed fixes it);
-2. about as many other states (``pointnav_ratio`` × that number, at least ``min_pointnav``)
-   become PointNav stop states whose goal is their own position; a recorded ``Stop`` that is
-   not an ObjectNav state is always one of them;
-3. every other state gets the goal of the next stop state after it, and keeps its action
-   label; states after the last stop state get no goal ``(TASK_NONE, 0, 0)``.
+* ObjectNav: every state that is a valid ObjectNav goal (``visible[t, c]`` for some category
+  c) becomes a stop state with goal ``(OBJECTNAV, c)``; with several categories visible, one is
+  drawn from ``rng``;
+* PointNav: stop states are a sparse renewal process along the sequence, gaps drawn uniformly
+  from ``1..max_gap`` frames, plus any recorded ``Stop``; their goal is their own position.
+  Sparse on purpose: a goal a state must reach is then anywhere from one step to ``max_gap``
+  steps of expert path away, the range of distances evaluation asks for (1.5–12 m), where
+  dense stop states would teach only goals a step or two ahead.
 
-Stop states get the action label ``Stop``.
+Every other state gets the goal of the next stop state after it and keeps its action label;
+states after the last stop state get no goal ``(TASK_NONE, 0, 0)``. A PointNav state already
+within ``stop_radius`` bins of its goal is a valid goal state too and is labelled ``Stop``
+(otherwise the expert's turns on the goal's spot would teach "turn" where the task says stop).
+Both tasks together give Stop labels for every goal the data holds: "superposition".
 """
 
 from __future__ import annotations
@@ -22,47 +26,56 @@ import numpy as np
 
 from entl.model import tokens as tk
 
+TASKS = (tk.TASK_POINTNAV, tk.TASK_OBJECTNAV)
+
 
 def hindsight_relabel(visible: np.ndarray, pose_tokens: np.ndarray, action: np.ndarray,
-                      rng: np.random.Generator, *, pointnav_ratio: float = 1.0,
-                      min_pointnav: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Relabel one sequence.
+                      rng: np.random.Generator, *, task: int | None = None, max_gap: int = 100,
+                      stop_radius: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+    """Relabel one sequence for one task.
 
     :param visible: (T, C) bool, valid ObjectNav goal state per category.
-    :param pose_tokens: (T, 3) pose tokens relative to the sequence's first frame.
+    :param pose_tokens: (T, 3) pose tokens relative to the sequence's origin frame.
     :param action: (T,) the actions taken (labels before relabelling).
     :param rng: numpy Generator; the same state gives the same relabelling.
+    :param task: ``tk.TASK_POINTNAV`` or ``tk.TASK_OBJECTNAV``; ``None`` draws one (50/50).
+    :param max_gap: PointNav: largest gap between consecutive stop states (frames).
+    :param stop_radius: PointNav: a state this close to its goal (in 0.1 m bins) is a stop state.
     :return: ``goal`` (T, GOAL_LEN) int64 and ``action_label`` (T,) int64.
     """
     visible = np.asarray(visible, bool)
     pose_tokens = np.asarray(pose_tokens, np.int64)
     action = np.asarray(action, np.int64)
     T = len(action)
+    if task is None:
+        task = TASKS[int(rng.integers(2))]
+    if task not in TASKS:
+        raise ValueError(f"task must be TASK_POINTNAV or TASK_OBJECTNAV, got {task}")
     goal = np.zeros((T, tk.GOAL_LEN), np.int64)  # TASK_NONE
     label = action.copy()
 
-    obj = visible.any(axis=1)
-    # uniform choice among the visible categories: argmax of random scores over them
-    scores = np.where(visible, rng.random(visible.shape), -1.0)
-    category = scores.argmax(axis=1)
-
-    forced = (action == tk.STOP) & ~obj
-    candidates = np.flatnonzero(~obj & ~forced)
-    n_point = max(int(round(pointnav_ratio * obj.sum())), min_pointnav) - int(forced.sum())
-    n_point = min(max(n_point, 0), len(candidates))
-    point = forced.copy()
-    point[rng.choice(candidates, size=n_point, replace=False)] = True
-
-    stop = obj | point
-    goal[obj, 0] = tk.TASK_OBJECTNAV
-    goal[obj, 1] = category[obj]
-    goal[point, 0] = tk.TASK_POINTNAV
-    goal[point, 1:3] = pose_tokens[point, :2]
-    label[stop] = tk.STOP
+    if task == tk.TASK_OBJECTNAV:
+        stop = visible.any(axis=1)
+        # uniform choice among the visible categories: argmax of random scores over them
+        scores = np.where(visible, rng.random(visible.shape), -1.0)
+        goal[stop, 0] = tk.TASK_OBJECTNAV
+        goal[stop, 1] = scores.argmax(axis=1)[stop]
+    else:
+        stop = action == tk.STOP
+        t = int(rng.integers(max_gap))  # the renewal process started in the past
+        while t < T:
+            stop[t] = True
+            t += int(rng.integers(1, max_gap + 1))
+        goal[stop, 0] = tk.TASK_POINTNAV
+        goal[stop, 1:3] = pose_tokens[stop, :2]
 
     # next stop state at or after t (for a non-stop t: strictly after); T = none
     idx = np.where(stop, np.arange(T), T)
     nxt = np.minimum.accumulate(idx[::-1])[::-1]
     has_next = ~stop & (nxt < T)
     goal[has_next] = goal[nxt[has_next]]
+    if task == tk.TASK_POINTNAV:
+        near = np.hypot(*(pose_tokens[:, :2] - goal[:, 1:3]).T) <= stop_radius
+        stop |= (goal[:, 0] == tk.TASK_POINTNAV) & near
+    label[stop] = tk.STOP
     return goal, label
