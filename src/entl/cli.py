@@ -21,6 +21,7 @@ COMMANDS = {
     "tokenizer": "entl.tokenizer.cli",
     "model": "entl.model.cli",
     "train": "entl.train.cli",
+    "baseline": "entl.baselines.cli",
     "eval": "entl.eval.cli",
     "bench": "entl.bench.cli",
     "report": "entl.report.cli",

@@ -44,12 +44,16 @@ class RandomAgent:
 
 
 def make_agent(spec: str, task: str, seed: int = 0, **options):
-    """``expert``, ``random``, or the path of a training run directory."""
+    """``expert``, ``random``, or the path of a training run directory (ENTL or a baseline)."""
     if spec == "expert":
         return ExpertAgent()
     if spec == "random":
         return RandomAgent(seed)
     if Path(spec).exists():
+        from entl.baselines.agent import load_baseline, run_kind
+
+        if run_kind(spec) is not None:  # a baseline run (`entl baseline train`); ENTL runs have no "kind"
+            return load_baseline(spec, task, seed=seed, **options)
         from entl.agent import Agent
 
         return Agent.from_checkpoint(spec, **options).as_eval_agent(task)

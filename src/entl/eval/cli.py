@@ -65,8 +65,11 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
         agent = make_agent(agent_spec, task, seed=seed, **opts)
         return evaluate(agent, task, split=split, episodes=episodes, seed=seed, noise=noise or "none",
                         resolution=resolution, progress=progress)
-    if agent_spec in ("expert", "random"):
-        raise ValueError(f"--task {task} needs a trained ENTL run as --agent (it reads the model's pose/frame heads)")
+    from entl.baselines.agent import run_kind
+
+    if agent_spec in ("expert", "random") or run_kind(agent_spec) is not None:
+        raise ValueError(f"--task {task} needs a trained ENTL run as --agent (it reads the model's pose/frame heads); "
+                         f"{agent_spec} is not one")
     from entl.agent import Agent
 
     if task == "localization":
