@@ -19,7 +19,8 @@ G → C, P, G; A → C, P, A. Temporal layers attend, per slot, to the same slot
 
 The previous pose/action enter as context slots because in divided attention an image slot
 at t+1 can only reach the same slot at t; without them the pose head could never use a_<t.
-The pose head does not see the goal: under hindsight relabelling a PointNav stop state's goal
+The task slot of G also carries a PointNav goal in the frame of p_t (:func:`ego_goal_features`),
+a fixed function of inputs the action head may see. The pose head does not see the goal: under hindsight relabelling a PointNav stop state's goal
 *is* its own position, which would leak p_t. Masked keys get softmax weight exactly 0, so the
 separation is bit-exact (tests perturb every input at every step to prove it).
 
@@ -233,6 +234,29 @@ class ENTLOutput:
 # the first four harmonics of a turn for θ.
 POSITION_PERIODS = tuple(4.0 * 500.0 ** (i / 15) for i in range(16))
 HEADING_PERIODS = tuple(tk.HEADING_BINS / k for k in (1, 2, 3, 4))
+EGO_PERIODS = tuple(0.4 * 50.0 ** (i / 7) for i in range(8))  # metres: 0.4 m .. 20 m
+
+
+def ego_goal_features(pose: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """A PointNav goal in the frame of pose p_t: sin/cos features of its forward and left
+    offsets, its distance and bearing (B, T, F); zeros for other goals.
+
+    Goal and pose tokens are both relative to the sequence's first frame, so the action head
+    would have to learn a subtraction and a rotation by θ_t from few examples. Computing the
+    offset in the agent's frame (what a GPS+compass sensor would give, here from the agent's own
+    pose input) is a fixed function of p_t and g_t, both of which the action head may see.
+    """
+    d = (goal[..., 1:3] - pose[..., :2]).float() * tk.POS_BIN_M  # (B, T, 2) metres, first frame axes
+    th = pose[..., 2].float() * math.radians(tk.HEADING_BIN_DEG)
+    c, s = th.cos(), th.sin()
+    fwd, left = c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]
+    r, bearing = torch.hypot(fwd, left), torch.atan2(left, fwd)
+    freq = 2 * math.pi / torch.tensor(EGO_PERIODS, device=pose.device)
+    ang = torch.stack([fwd, left], -1)[..., None] * freq  # (B, T, 2, P)
+    feat = torch.cat([ang.sin().flatten(-2), ang.cos().flatten(-2),
+                      torch.stack([bearing.sin(), bearing.cos(), torch.log1p(r), (r <= 0.2).float(),
+                                   (r <= 0.5).float()], -1)], -1)
+    return feat * (goal[..., :1] == tk.TASK_POINTNAV)
 
 
 class BinEmbedding(nn.Module):
@@ -282,6 +306,7 @@ class ENTL(nn.Module):
         self.task_embed = nn.Embedding(tk.NUM_TASKS, d)
         self.category_embed = nn.Embedding(cfg.num_categories, d)
         self.goal_pad = nn.Parameter(torch.zeros(d))
+        self.ego_goal = nn.Linear(2 * len(EGO_PERIODS) * 2 + 5, d, bias=False)
         self.slot_embed = nn.Parameter(torch.zeros(self.layout.N, d))
         self.encoder = nn.ModuleList()
         for i in range(max(cfg.n_spatial, cfg.n_temporal)):  # S T S T ... alternating
@@ -329,6 +354,10 @@ class ENTL(nn.Module):
         g2 = torch.where(pn, self.pose_y(b.clamp(0, tk.POS_BINS - 1)), pad)
         return torch.stack([self.task_embed(task), g1, g2], -2)
 
+    def _goal_slots(self, pose, goal):  # the goal slots, the task slot also carrying the goal in p_t's frame
+        g = self._goal_embed(goal)
+        return torch.cat([g[..., :1, :] + self.ego_goal(ego_goal_features(pose, goal))[..., None, :], g[..., 1:, :]], -2)
+
     def embed(self, batch: dict) -> torch.Tensor:
         """Batch → frame tokens (B, T, N, D), in the slot order of :class:`Layout`."""
         pose, action, goal = batch["pose"], batch["action"], batch["goal"]
@@ -346,7 +375,7 @@ class ENTL(nn.Module):
             prev_action = torch.cat([torch.full_like(action[:, :1], tk.NUM_ACTIONS), action[:, :-1]], 1)
         x = torch.cat([img.to(self.slot_embed.dtype),
                        self._pose_embed(prev_pose), self.action_embed(prev_action)[:, :, None],
-                       self._pose_embed(pose), self._goal_embed(goal), self.action_embed(action)[:, :, None]],
+                       self._pose_embed(pose), self._goal_slots(pose, goal), self.action_embed(action)[:, :, None]],
                       dim=2)
         return x + self.slot_embed  # (B, T, N, D)
 
