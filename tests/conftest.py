@@ -1,7 +1,51 @@
-"""Shared fixtures: one MiniWorld world per test session (GL start-up costs seconds), and
-single-threaded torch (tests use tiny tensors; spinning threads on a shared machine cost 10x)."""
+"""Shared fixtures: one MiniWorld world per test session (GL start-up costs seconds),
+single-threaded torch (tests use tiny tensors; spinning threads on a shared machine cost 10x),
+and a builder of tiny synthetic datasets (random walks, a few visible-object states)."""
 
+import json
+
+import numpy as np
 import pytest
+
+CATEGORIES = ["ball", "box", "key"]
+
+
+def _make_dataset(root, *, episodes=3, length=30, res=4, seed=0, vocab=16, perturb=0.2):
+    """An ENTL dataset of ``episodes`` random walks (rgb noise at ``res``) and random (N, 2, 2)
+    tokens. A ``perturb`` fraction of frames took another action than the expert's label."""
+    from entl.data import EpisodeBuffer, publish_shard
+    from entl.data.collect import FORMAT
+
+    rng = np.random.default_rng(seed)
+    root.mkdir(parents=True, exist_ok=True)
+    buf = EpisodeBuffer()
+    for e in range(episodes):
+        n = length + e
+        expert = rng.integers(0, 4, n).astype(np.int8)
+        expert[-1] = 6
+        action = np.where(rng.random(n) < perturb, (expert + 1) % 4, expert).astype(np.int8)
+        action[-1] = 6
+        pose = np.zeros((n, 4), np.float32)
+        pose[:, 0] = np.cumsum(rng.normal(0.2, 0.05, n)) + rng.uniform(-5, 5)
+        pose[:, 1] = np.cumsum(rng.normal(0.0, 0.05, n))
+        pose[:, 2] = np.cumsum(rng.choice([0, 30, -30], n)) % 360
+        episode = {"rgb": rng.integers(0, 256, (n, res, res, 3), dtype=np.uint8), "action": action,
+                   "expert_action": expert, "pose": pose,
+                   "visible": rng.random((n, len(CATEGORIES))) < 0.05, "target": np.zeros(n, np.int16)}
+        buf.add_episode(episode, scene_seed=e, episode_seed=e, target_order=[0])
+    entry = publish_shard(root, 0, buf, {"split": "train"})
+    (root / "manifest.json").write_text(json.dumps({"shards": [entry], "frames": entry["frames"],
+                                                    "episodes": entry["episodes"]}))
+    (root / "collection.json").write_text(json.dumps({"format": FORMAT, "categories": CATEGORIES,
+                                                      "resolution": res}))
+    tokens = rng.integers(0, vocab, (entry["frames"], 2, 2)).astype(np.int16)
+    return root, tokens
+
+
+@pytest.fixture(scope="session")
+def make_dataset():
+    """``make_dataset(root, episodes=, length=, res=, seed=)`` → (root, tokens (N, 2, 2))."""
+    return _make_dataset
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -94,3 +94,17 @@ def test_verify_names_damaged_shard(reference, tmp_path):
     assert len(problems) == 1 and problems[0].startswith("shard-00001.zarr")
     r = subprocess.run([sys.executable, "-m", "entl", "data", "verify", str(root)], capture_output=True, text=True)
     assert r.returncode == 1 and "shard-00001.zarr" in r.stderr
+
+
+def test_perturbed_expert_records_its_own_action_as_label(reference, tmp_path):
+    ref = Dataset(reference)
+    assert np.array_equal(ref.array("action"), ref.array("expert_action"))  # unperturbed: the same
+    collect(tmp_path, frames=10**6, max_shards=1, perturb=0.25, **KW)
+    ds = Dataset(tmp_path)
+    taken, expert = ds.array("action"), ds.array("expert_action")
+    off = taken != expert
+    assert 0.05 < off.mean() < 0.3  # ≈ 0.25 × (2/3: a random motion can equal the expert's)
+    assert set(taken[off].tolist()) <= {0, 2, 3}  # MoveAhead, RotateLeft, RotateRight
+    assert expert[-1] == taken[-1] == 6
+    with pytest.raises(EntlError, match="perturb"):
+        collect(tmp_path, frames=10, perturb=0.1, **KW)

@@ -9,6 +9,11 @@ from entl.model import tokens as tk
 from entl.train.data import WindowDataset
 
 
+def ds_order(ds, n, data_seed=0):
+    """Window indices of stream positions 0..n-1 (epoch 0)."""
+    return np.random.default_rng([data_seed, 0]).permutation(len(ds))[:n]
+
+
 def test_windows_and_batch(tiny_data):
     ds = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8, random_origin=False)
     assert len(ds) == (30 - 7) + (31 - 7) + (32 - 7)
@@ -19,9 +24,11 @@ def test_windows_and_batch(tiny_data):
     assert torch.equal(b["prev_pose"][:, 1:], b["pose"][:, :-1])
     assert torch.equal(b["prev_action"][:, 1:], b["action"][:, :-1])
     assert b["image"].dtype == torch.int64 and b["action_label"].shape == (5, 8)
-    # only labels and goals differ from the recorded data
-    changed = b["action_label"] != b["action"]
+    # labels are the expert's actions (not the perturbed ones taken), bar HST's Stop labels
+    expert = torch.stack([torch.from_numpy(ds.expert_action[s:s + 8]) for s in ds.starts[ds_order(ds, 5)]])
+    changed = b["action_label"] != expert
     assert (b["action_label"][changed] == tk.STOP).all()
+    assert (expert != b["action"]).any()  # the fixture's data was perturbed
 
 
 def test_random_origin_is_an_earlier_frame_of_the_episode(tiny_data):
@@ -41,7 +48,8 @@ def test_random_origin_is_an_earlier_frame_of_the_episode(tiny_data):
 def test_no_hst_keeps_labels(tiny_data):
     ds = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8, hst=False)
     b = ds.batch(range(10), data_seed=0)
-    assert torch.equal(b["action_label"], b["action"]) and (b["goal"] == 0).all()
+    expert = torch.stack([torch.from_numpy(ds.expert_action[s:s + 8]) for s in ds.starts[ds_order(ds, 10)]])
+    assert torch.equal(b["action_label"], expert.long()) and (b["goal"] == 0).all()
 
 
 def test_order_depends_on_data_seed_only(tiny_data):

@@ -14,6 +14,9 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="dataset directory (re-run the same command to resume)")
     p.add_argument("--resolution", type=int, default=64, help="frame size: 64, 128 or 256")
     p.add_argument("--noise", default="none", help="motion noise profile: none or stochastic")
+    p.add_argument("--perturb", type=float, default=0.0,
+                   help="probability per step of a random motion instead of the expert's (DART); "
+                        "the expert's action stays the label")
     p.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds derive from it)")
     p.add_argument("--episodes-per-shard", type=int, default=None, help="episodes per shard store (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -35,7 +38,7 @@ def _collect(args) -> int:
     from entl.data.collect import EPISODES_PER_SHARD, collect
 
     m = collect(args.out, args.frames, workers=args.workers, split=args.split, resolution=args.resolution,
-                noise=args.noise, seed=args.seed, episodes_per_shard=args.episodes_per_shard or EPISODES_PER_SHARD,
+                noise=args.noise, perturb=args.perturb, seed=args.seed, episodes_per_shard=args.episodes_per_shard or EPISODES_PER_SHARD,
                 progress=not args.quiet)
     print(f"{args.out}: {m['frames']} frames, {m['episodes']} episodes, {len(m['shards'])} shards, "
           f"shortest episode {m['min_episode_len']} steps")

@@ -25,21 +25,25 @@ from entl.envs.house import CATEGORY_NAMES, SPLITS
 from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
 
-FORMAT = 1
+FORMAT = 2  # 2: expert_action array, perturb setting
 EPISODES_PER_SHARD = 2
 # settings that define a collection; a rerun must match them (``frames`` may grow)
-KEYS = ("format", "split", "resolution", "noise", "seed", "episodes_per_shard", "min_episode_len")
+KEYS = ("format", "split", "resolution", "noise", "perturb", "seed", "episodes_per_shard", "min_episode_len")
 
 
 def collection_settings(split: str, resolution: int, noise: str, seed: int,
-                        episodes_per_shard: int = EPISODES_PER_SHARD, min_episode_len: int = 100) -> dict:
+                        episodes_per_shard: int = EPISODES_PER_SHARD, min_episode_len: int = 100,
+                        perturb: float = 0.0) -> dict:
     from entl.envs.world import NOISE_PROFILES
 
     check_choice("split", split, SPLITS)
     check_choice("noise profile", noise, NOISE_PROFILES)
     if resolution not in (64, 128, 256):
         raise ValueError(f"unknown resolution {resolution}; valid: 64, 128, 256")
-    return {"format": FORMAT, "split": split, "resolution": int(resolution), "noise": noise, "seed": int(seed),
+    if not 0.0 <= perturb < 1.0:
+        raise ValueError(f"--perturb is a probability per step in [0, 1), got {perturb}")
+    return {"format": FORMAT, "split": split, "resolution": int(resolution), "noise": noise,
+            "perturb": float(perturb), "seed": int(seed),
             "episodes_per_shard": int(episodes_per_shard), "min_episode_len": int(min_episode_len),
             "categories": list(CATEGORY_NAMES)}
 
@@ -79,7 +83,8 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
         rng = np.random.default_rng(seed)
         house = int(rng.integers(HOUSE_POOL[settings["split"]]))
         world.load(generate_house(settings["split"], house))
-        ep = run_tour(world, rng, settings["noise"], min_steps=settings["min_episode_len"])
+        ep = run_tour(world, rng, settings["noise"], min_steps=settings["min_episode_len"],
+                      perturb=settings["perturb"])
         if ep is None:
             continue  # a house with nothing reachable to see: the next seed replaces it
         buf.add_episode(ep, scene_seed=world.spec.seed, episode_seed=seed, target_order=ep["target_order"])
@@ -114,7 +119,7 @@ def check_settings(root: Path, settings: dict) -> None:
 
 def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = "train", resolution: int = 64,
             noise: str = "none", seed: int = 0, episodes_per_shard: int = EPISODES_PER_SHARD,
-            progress: bool = True, max_shards: int | None = None) -> dict:
+            progress: bool = True, max_shards: int | None = None, perturb: float = 0.0) -> dict:
     """Collect expert tours into ``out`` until it holds at least ``frames`` frames.
 
     :returns: the manifest (``shards``, ``frames``, ``episodes``, ``min_episode_len``).
@@ -124,7 +129,7 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     if workers <= 0:
         raise ValueError(f"--workers must be positive, got {workers}")
     root = Path(out)
-    settings = collection_settings(split, resolution, noise, seed, episodes_per_shard)
+    settings = collection_settings(split, resolution, noise, seed, episodes_per_shard, perturb=perturb)
     root.mkdir(parents=True, exist_ok=True)
     check_settings(root, settings)
     atomic_write_json(root / SETTINGS, settings)

@@ -4,6 +4,8 @@ A shard holds whole episodes. Per frame ``t`` (arrays of length N = frames in th
 
 * ``rgb``      (N, H, W, 3) uint8  the observation at t
 * ``action``   (N,) int8           the action taken after observing t (the last frame: Stop)
+* ``expert_action`` (N,) int8      the planner's action at t, the training label (differs from
+  ``action`` only where the collection perturbed the expert, ``--perturb``)
 * ``pose``     (N, 4) float32      x, y (m), heading θ (deg), camera pitch (deg), world frame
 * ``visible``  (N, C) bool         per category: in view, unoccluded, within 1.5 m
 * ``target``   (N,) int16          category the expert is heading for at t
@@ -29,7 +31,7 @@ import numpy as np
 
 from entl.errors import EntlError
 
-FRAME_ARRAYS = ("rgb", "action", "pose", "visible", "target")
+FRAME_ARRAYS = ("rgb", "action", "expert_action", "pose", "visible", "target")
 EPISODE_ARRAYS = ("episode_ends", "scene_seed", "episode_seed")
 MANIFEST = "manifest.json"
 SETTINGS = "collection.json"
@@ -157,6 +159,11 @@ class Dataset:
                                     f"create one with `entl collect --out {self.root}`")
         self.manifest = json.loads(manifest_path.read_text())
         self.settings = json.loads((self.root / SETTINGS).read_text())
+        from entl.data.collect import FORMAT
+
+        if self.settings.get("format") != FORMAT:
+            raise EntlError(f"{self.root} was collected by another version of entl (format "
+                            f"{self.settings.get('format')}, this one reads {FORMAT}); collect it again")
         self.shards = [read_shard(self.root / s["name"]) for s in self.manifest["shards"]]
         # global frame offset of each shard, and per-episode (shard, start, end) in global frames
         self._shard_offsets = np.cumsum([0] + [s["frames"] for s in self.manifest["shards"]])
@@ -167,7 +174,7 @@ class Dataset:
         self.episode_ends = np.concatenate(ends) if ends else np.zeros(0, np.int64)
         self.episode_starts = np.concatenate([[0], self.episode_ends[:-1]]).astype(np.int64)
         self._small = {k: np.concatenate([np.asarray(s[k][...]) for s in self.shards])
-                       for k in ("action", "pose", "visible", "target")} if self.shards else {}
+                       for k in ("action", "expert_action", "pose", "visible", "target")} if self.shards else {}
         self.scene_seed = np.concatenate([np.asarray(s["scene_seed"][...]) for s in self.shards])
         self.episode_seed = np.concatenate([np.asarray(s["episode_seed"][...]) for s in self.shards])
 
@@ -191,7 +198,7 @@ class Dataset:
         return self.episode_ends - self.episode_starts
 
     def array(self, name: str) -> np.ndarray:
-        """All frames of a small array (``action``, ``pose``, ``visible``, ``target``)."""
+        """All frames of a small array (``action``, ``expert_action``, ``pose``, ``visible``, ``target``)."""
         return self._small[name]
 
     def rgb(self, start: int, stop: int) -> np.ndarray:

@@ -4,6 +4,13 @@ The target order is random; reaching a target means seeing it (in view, unocclud
 1.5 m). A house whose objects are all seen in fewer than ``min_steps`` steps is toured again
 in a new order, so every trajectory is at least ``min_steps`` long. The last frame's action is
 Stop.
+
+With ``perturb`` > 0 the expert is perturbed (as in DART, Laskey et al. 2017): at each step,
+with that probability, a random motion (MoveAhead, RotateLeft or RotateRight) is taken instead
+of the planner's action, and the planner recovers from wherever that leads. ``action`` records
+what was taken (the model's input), ``expert_action`` what the planner chose (the label). Pure
+expert tours never leave the shortest path, so a policy trained on them has never seen how
+to get back to it — or a move blocked by a wall.
 """
 
 from __future__ import annotations
@@ -14,7 +21,7 @@ import numpy as np
 
 from entl.envs.house import CATEGORIES
 from entl.envs.visibility import visible_categories
-from entl.envs.world import STOP
+from entl.envs.world import MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, STOP
 from entl.expert.planner import ViewGoal, expert_action, reachable
 
 MIN_STEPS = 100
@@ -22,21 +29,26 @@ MAX_STEPS = 1500
 MAX_STEPS_PER_TARGET = 300  # a target the planner cannot see within this many steps is skipped
 
 
+PERTURBATIONS = (MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT)
+
+
 def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: int = MIN_STEPS,
-             max_steps: int = MAX_STEPS) -> dict | None:
+             max_steps: int = MAX_STEPS, perturb: float = 0.0) -> dict | None:
     """Drive the expert through the loaded house; ``None`` when the house has nothing to tour.
 
-    Returns per-frame arrays ``rgb, action, pose, visible, target`` and the ``target_order``
-    (instance indices, in visiting order).
+    Returns per-frame arrays ``rgb, action, expert_action, pose, visible, target`` and the
+    ``target_order`` (instance indices, in visiting order).
     """
     occ = world.occupancy
     free = occ.free_points()
     start = free[int(rng.integers(len(free)))]
     world.set_agent(start[0], start[1], float(rng.uniform(-math.pi, math.pi)))
     noise_rng = np.random.default_rng(int(rng.integers(2**63)))
+    # drawn only when perturbing, so unperturbed tours stay what they were
+    perturb_rng = np.random.default_rng(int(rng.integers(2**63))) if perturb > 0 else None
     n = len(world.object_xz)
     goals: dict[int, ViewGoal] = {}
-    frames = {k: [] for k in ("rgb", "action", "pose", "visible", "target")}
+    frames = {k: [] for k in ("rgb", "action", "expert_action", "pose", "visible", "target")}
     order: list[int] = []
     queue = [int(i) for i in rng.permutation(n)]
     target_steps = 0
@@ -61,9 +73,12 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
             queue.pop(0)
             goals.pop(target)
             continue
-        action = expert_action(world, goal, reached=False)
+        expert = action = expert_action(world, goal, reached=False)
+        if perturb_rng is not None and perturb_rng.random() < perturb:
+            action = PERTURBATIONS[int(perturb_rng.integers(len(PERTURBATIONS)))]
         frames["rgb"].append(world.render_rgb())
         frames["action"].append(action)
+        frames["expert_action"].append(expert)
         frames["pose"].append(world.pose())
         frames["visible"].append(visible_categories(seen, world.object_category, len(CATEGORIES)))
         frames["target"].append(int(world.object_category[target]))
@@ -74,12 +89,14 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
     # the final state, where the last target is in view: Stop
     frames["rgb"].append(world.render_rgb())
     frames["action"].append(STOP)
+    frames["expert_action"].append(STOP)
     frames["pose"].append(world.pose())
     frames["visible"].append(world.visible())
     frames["target"].append(int(world.object_category[order[-1]]))
     return {
         "rgb": np.stack(frames["rgb"]).astype(np.uint8),
         "action": np.asarray(frames["action"], np.int8),
+        "expert_action": np.asarray(frames["expert_action"], np.int8),
         "pose": np.stack(frames["pose"]).astype(np.float32),
         "visible": np.stack(frames["visible"]).astype(bool),
         "target": np.asarray(frames["target"], np.int16),

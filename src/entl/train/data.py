@@ -44,7 +44,9 @@ class WindowDataset:
                  random_origin: bool = True):
         tokens = np.asarray(tokens)
         self.tokens = tokens.reshape(len(tokens), -1)  # (N, S)
-        self.action = tk.check_actions(arrays["action"])
+        self.action = tk.check_actions(arrays["action"])  # taken: the model's input
+        # the planner's choice: the label (it differs where collection perturbed the expert)
+        self.expert_action = tk.check_actions(arrays.get("expert_action", arrays["action"]))
         self.pose = np.asarray(arrays["pose"], np.float64)
         self.visible = np.asarray(arrays["visible"], bool)
         n = len(self.action)
@@ -73,7 +75,7 @@ class WindowDataset:
         from entl.data import Dataset
 
         ds = Dataset(root)
-        arrays = {k: ds.array(k) for k in ("action", "pose", "visible")}
+        arrays = {k: ds.array(k) for k in ("action", "expert_action", "pose", "visible")}
         w = cls(tokens, arrays, ds.episode_starts, ds.episode_ends, **kw)
         w.categories = ds.categories
         return w
@@ -93,11 +95,12 @@ class WindowDataset:
         o = int(rng.integers(a, s + 1)) if self.random_origin else s  # origin frame
         pose = tk.pose_tokens(self.pose[s:ext], origin=self.pose[o])
         action = self.action[s:ext]
+        expert = self.expert_action[s:ext]
         if self.hst:
-            goal, label = hindsight_relabel(self.visible[s:ext], pose, action, rng,
+            goal, label = hindsight_relabel(self.visible[s:ext], pose, expert, rng,
                                             max_gap=self.pointnav_gap)
         else:
-            goal, label = np.zeros((ext - s, tk.GOAL_LEN), np.int64), action
+            goal, label = np.zeros((ext - s, tk.GOAL_LEN), np.int64), expert
         if s > a:  # the frame before the window exists: its pose and action are known inputs
             prev_pose = np.concatenate([tk.pose_tokens(self.pose[s - 1:s], origin=self.pose[o]), pose[:T - 1]])
             prev_action = np.concatenate([self.action[s - 1:s], action[:T - 1]])

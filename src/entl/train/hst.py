@@ -36,7 +36,7 @@ def hindsight_relabel(visible: np.ndarray, pose_tokens: np.ndarray, action: np.n
 
     :param visible: (T, C) bool, valid ObjectNav goal state per category.
     :param pose_tokens: (T, 3) pose tokens relative to the sequence's origin frame.
-    :param action: (T,) the actions taken (labels before relabelling).
+    :param action: (T,) the expert's actions (the labels before relabelling).
     :param rng: numpy Generator; the same state gives the same relabelling.
     :param task: ``tk.TASK_POINTNAV`` or ``tk.TASK_OBJECTNAV``; ``None`` draws one (50/50).
     :param max_gap: PointNav: largest gap between consecutive stop states (frames).
