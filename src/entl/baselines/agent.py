@@ -10,7 +10,8 @@ Each step encodes only the new frame with the run's tokenizer, then
   token a placeholder the causal mask keeps out of the action read at its frame token.
 
 Actions are greedy unless a temperature is given. A baseline sees ``obs`` only (the frame and
-the goal), never ``info`` or the env's internals.
+the goal), never ``info`` or the env's internals. A ``ppo`` run (an SB3 model on raw frames, no
+tokenizer) loads through :func:`entl.baselines.ppo.load_ppo`, which :func:`load_baseline` calls.
 """
 
 from __future__ import annotations
@@ -142,6 +143,10 @@ class BaselineAgent:
 def load_baseline(run: str | Path, task: str, *, seed: int = 0, pose_sensor: str = "none", temperature: float = 0.0,
                   tokenizer: str | None = None) -> BaselineAgent:
     """The agent of a baseline run (``RUN/last.pt`` or the checkpoint file itself) and its tokenizer."""
+    if run_kind(run) == "ppo":
+        from entl.baselines.ppo import load_ppo
+
+        return load_ppo(run, task, seed=seed, pose_sensor=pose_sensor, temperature=temperature, tokenizer=tokenizer)
     from entl.tokenizer import Tokenizer
     from entl.train.checkpoint import load_checkpoint
 

@@ -1,7 +1,8 @@
 """``entl baseline train``: train a behaviour-cloning baseline (``il-lstm`` or
-``decision-transformer``) on a dataset's tokenized view; ``entl eval --agent RUN`` evaluates it.
+``decision-transformer``) on a dataset's tokenized view, or ``ppo`` in the simulator (no data);
+``entl eval --agent RUN`` evaluates it.
 
-Heavy imports (torch) happen inside the handler so ``entl --help`` stays fast.
+Heavy imports (torch, Stable-Baselines3) happen inside the handler so ``entl --help`` stays fast.
 """
 
 from __future__ import annotations
@@ -9,15 +10,20 @@ from __future__ import annotations
 from pathlib import Path
 
 KIND_NAMES = ("il-lstm", "decision-transformer")  # checked against models.KINDS in a test
+RL_KIND_NAMES = ("ppo",)  # entl.baselines.ppo.KIND: trained in the simulator, not on KIND_NAMES' windows
+# options only --kind ppo reads (default None, so giving one to another kind is caught)
+PPO_OPTIONS = ("task", "frames", "envs", "obs", "n_steps", "minibatches", "epochs", "noise", "resolution")
+# options only the behaviour-cloning kinds read that name data (a ppo run given one would ignore it)
+DATA_OPTIONS = ("data", "tokenizer", "tokens", "val_data", "val_tokens")
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("baseline", help="train behaviour-cloning baselines (IL-LSTM, Decision Transformer)")
+    p = sub.add_parser("baseline", help="train the baselines (IL-LSTM, Decision Transformer, PPO)")
     bsub = p.add_subparsers(dest="baseline_command", metavar="SUBCOMMAND", parser_class=type(p))
     bsub.required = True
-    t = bsub.add_parser("train", help="train a baseline on the same windows as ENTL")
-    t.add_argument("--kind", required=True, choices=KIND_NAMES, help="which baseline")
-    t.add_argument("--data", required=True, help="dataset directory (entl collect)")
+    t = bsub.add_parser("train", help="train a baseline (behaviour cloning on ENTL's windows, or PPO in the simulator)")
+    t.add_argument("--kind", required=True, choices=KIND_NAMES + RL_KIND_NAMES, help="which baseline")
+    t.add_argument("--data", help="dataset directory (entl collect); required except for --kind ppo")
     t.add_argument("--tokenizer", help="tokenizer file whose tokenized view of --data is used")
     t.add_argument("--tokens", help="image tokens as a .npy array (N, h, w) instead of --tokenizer")
     t.add_argument("--val-data", help="validation dataset directory (same tokenizer)")
@@ -27,7 +33,7 @@ def add_parser(sub) -> None:
     t.add_argument("--stop-at", type=int, help="stop after this step; the schedule still spans --steps")
     t.add_argument("--batch-size", type=int, default=8)
     t.add_argument("--window", type=int, default=16, help="frames per window (entl-tiny's by default)")
-    t.add_argument("--lr", type=float, default=1e-4)
+    t.add_argument("--lr", type=float, help="learning rate (default 1e-4; ppo 2.5e-4)")
     t.add_argument("--warmup", type=int, default=100, help="linear warmup steps before the cosine decay")
     t.add_argument("--weight-decay", type=float, default=0.1)
     t.add_argument("--grad-clip", type=float, default=1.0)
@@ -44,22 +50,48 @@ def add_parser(sub) -> None:
     t.add_argument("--val-every", type=int, default=200)
     t.add_argument("--val-windows", type=int, default=64)
     t.add_argument("--log-every", type=int, default=10)
-    t.add_argument("--save-every", type=int, default=100, help="steps between writes of RUN/last.pt")
+    t.add_argument("--save-every", type=int,
+                   help="steps between writes of RUN/last.pt (default 100); ppo: frames between writes of "
+                        "RUN/last.zip (default 50000)")
     t.add_argument("--device", default="auto", help="auto | cpu | cuda")
     t.add_argument("--threads", type=int, help="torch CPU threads (on a shared machine 1 avoids spin-waiting)")
-    t.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --steps")
+    t.add_argument("--resume", action="store_true",
+                   help="continue RUN/last.pt up to --steps (ppo: RUN/last.zip up to --frames)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    g = t.add_argument_group("ppo (--kind ppo: Stable-Baselines3 PPO on the train houses, no dataset)")
+    g.add_argument("--task", choices=("pointnav", "objectnav"), help="task to train (default pointnav)")
+    g.add_argument("--frames", type=int, help="total env steps over all workers (default 2000000)")
+    g.add_argument("--envs", type=int, help="env worker processes (default 2)")
+    g.add_argument("--obs", choices=("rgb", "rgbd"), help="rgb, or rgb plus a depth channel (default rgb)")
+    g.add_argument("--n-steps", type=int, help="rollout steps per worker (default 128)")
+    g.add_argument("--minibatches", type=int, help="minibatches per epoch (default 2)")
+    g.add_argument("--epochs", type=int, help="PPO epochs per rollout (default 4)")
+    g.add_argument("--noise", choices=("none", "stochastic"), help="motion noise while training (default none)")
+    g.add_argument("--resolution", type=int, choices=(64, 128, 256), help="frame size (default 64)")
     t.set_defaults(func=cmd_train)
 
 
 def cmd_train(args) -> int:
-    import numpy as np
     import torch
-
-    from entl.baselines.train import BaselineTrainConfig, train
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.kind in RL_KIND_NAMES:
+        return _train_ppo(args)
+    given = [o for o in PPO_OPTIONS if getattr(args, o) is not None]
+    if given:
+        raise ValueError(f"--{given[0].replace('_', '-')} is for --kind ppo; {args.kind} trains on a dataset "
+                         "for --steps optimizer steps")
+    return _train_bc(args)
+
+
+def _train_bc(args) -> int:
+    import numpy as np
+
+    from entl.baselines.train import BaselineTrainConfig, train
+
+    if not args.data:
+        raise ValueError(f"--kind {args.kind} needs --data DIR (a dataset from `entl collect`)")
     if not args.tokenizer and not args.tokens:
         raise ValueError("give --tokenizer FILE (or --tokens FILE.npy) for the image tokens")
 
@@ -71,10 +103,11 @@ def cmd_train(args) -> int:
     cfg = BaselineTrainConfig(
         kind=args.kind, data=absolute(args.data), out=args.out, tokenizer=absolute(args.tokenizer), model=model,
         steps=args.steps, stop_at=args.stop_at, batch_size=args.batch_size, window=args.window, seed=args.seed,
-        data_seed=args.data_seed, precision=args.precision, lr=args.lr, warmup=args.warmup,
+        data_seed=args.data_seed, precision=args.precision, lr=1e-4 if args.lr is None else args.lr, warmup=args.warmup,
         weight_decay=args.weight_decay, grad_clip=args.grad_clip, hst=args.hst, random_origin=args.random_origin,
         val_data=absolute(args.val_data), val_every=args.val_every, val_windows=args.val_windows,
-        log_every=args.log_every, save_every=args.save_every, device=args.device, quiet=args.quiet)
+        log_every=args.log_every, save_every=100 if args.save_every is None else args.save_every, device=args.device,
+        quiet=args.quiet)
     tokens = np.load(args.tokens) if args.tokens else None
     val_tokens = np.load(args.val_tokens) if args.val_tokens else None
     if args.val_data and tokens is not None and val_tokens is None:
@@ -83,4 +116,30 @@ def cmd_train(args) -> int:
     if m:
         print(f"entl baseline train: {args.kind} step {m['step']}, loss {m['loss']:.3f}, "
               f"action accuracy {m['action_acc']:.3f}; run in {args.out}")
+    return 0
+
+
+def _train_ppo(args) -> int:
+    from entl.baselines.ppo import PPOTrainConfig, read_config, train
+
+    given = [o for o in DATA_OPTIONS if getattr(args, o) is not None]
+    if given:
+        flag = "--" + given[0].replace("_", "-")
+        raise ValueError(f"--kind ppo trains in the simulator and reads no dataset; drop {flag}")
+    opts = {o: getattr(args, o) for o in PPO_OPTIONS + ("lr", "save_every") if getattr(args, o) is not None}
+    if args.resume and Path(args.out, "config.json").is_file():
+        # a resumed run keeps its settings (as the BC kinds'); one given that differs would be ignored
+        saved = read_config(args.out).get("train", {})
+        for key in ("task", "obs", "envs", "n_steps", "minibatches", "epochs", "noise", "resolution", "lr"):
+            if key in opts and key in saved and opts[key] != saved[key]:
+                raise ValueError(f"{args.out} was trained with --{key.replace('_', '-')} {saved[key]}; "
+                                 f"resume it with the same value (or start a new --out)")
+    cfg = PPOTrainConfig(out=args.out, seed=args.seed, device=args.device, quiet=args.quiet, **opts)
+    m = train(cfg, resume=args.resume)
+    if m:
+        sr = "n/a" if m.get("success_rate") is None else f"{m['success_rate']:.3f}"
+        print(f"entl baseline train: ppo {cfg.task}/{cfg.obs} {m['frames']} frames, last rollout success {sr}, "
+              f"{m['frames_per_s']:.0f} frames/s; run in {args.out}")
+    else:
+        print(f"entl baseline train: ppo run {args.out} has already reached --frames {cfg.frames}; nothing to do")
     return 0

@@ -1,0 +1,335 @@
+"""PPO in the simulator (DESIGN §8, the DD-PPO role): ``entl baseline train --kind ppo``.
+
+Stable-Baselines3 PPO with a ``MultiInputPolicy`` (NatureCNN on the 64×64 image — its three
+convolutions leave a 4×4 map — beside the goal vector) trains on the train houses through
+``ppo_env``'s shaped reward and observation, in ``--envs`` forkserver workers. Defaults follow
+DD-PPO (Wijmans et al. 2020): 128-step rollouts per worker, 4 epochs of 2 minibatches,
+lr 2.5e-4, clip 0.2, γ 0.99, GAE λ 0.95, entropy 0.01, gradient norm 0.2. Unlike DD-PPO the
+policy is feed-forward (SB3's PPO has no recurrent policy; sb3-contrib's RecurrentPPO would add
+one), so it has no memory of where it has been — and, as the envs give no pose sensor, no way
+to track a PointNav goal once it has moved away from the start.
+
+A run directory holds ``config.json`` (``"kind": "ppo"``, task, obs, frames, seed, the
+resolved settings and SB3 hyperparameters), ``metrics.jsonl`` (one line per rollout once it is
+trained on: frames, episodes finished, their mean return, length and success, frames/s,
+seconds collecting and updating, and the update's losses) and ``last.zip`` (the SB3 model with
+its optimizer), rewritten atomically every ``save_every`` frames and at the end. ``--resume``
+continues ``last.zip`` up to ``--frames`` with fresh env streams (the workers' episodes in
+flight are not saved, so it is not bit-identical to an uninterrupted run). Training stops at
+the first rollout boundary at or past ``--frames`` (rollouts are ``n_steps × envs`` frames).
+
+:func:`load_ppo` gives the evaluation harness a :class:`PPOAgent` (``entl eval --agent RUN``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from entl.baselines.ppo_env import OBS_KINDS, SUCCESS_BONUS, TIME_PENALTY, make_vec_env, policy_observation
+from entl.errors import EntlError, check_choice
+from entl.fileio import atomic_write_json
+
+KIND = "ppo"
+TASKS = ("pointnav", "objectnav")
+# what a resumed run may change; everything else comes from its config.json
+RESUME_OVERRIDES = ("frames", "out", "quiet", "device", "save_every")
+
+
+@dataclass
+class PPOTrainConfig:
+    out: str
+    """run directory: config.json, metrics.jsonl, last.zip"""
+    task: str = "pointnav"
+    obs: str = "rgb"
+    """``rgb`` or ``rgbd`` (a depth channel, as DD-PPO's depth agents)"""
+    frames: int = 2_000_000
+    """total env steps over all workers (a resumed run continues up to this)"""
+    envs: int = 2
+    seed: int = 0
+    """policy initialisation and env-stream seed"""
+    resolution: int = 64
+    noise: str = "none"
+    success_bonus: float = SUCCESS_BONUS
+    time_penalty: float = TIME_PENALTY
+    n_steps: int = 128
+    """rollout length per worker"""
+    minibatches: int = 2
+    epochs: int = 4
+    lr: float = 2.5e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.2
+    save_every: int = 50_000
+    """frames between writes of last.zip"""
+    device: str = "auto"
+    quiet: bool = False
+
+    def __post_init__(self):
+        check_choice("task", self.task, TASKS)
+        check_choice("--obs", self.obs, OBS_KINDS)
+        # entl.envs.world.NOISE_PROFILES, not imported: it loads MiniWorld, which only the workers need
+        check_choice("noise profile", self.noise, ("none", "stochastic"))
+        for name in ("frames", "envs", "n_steps", "minibatches", "epochs", "save_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be ≥ 1, got {getattr(self, name)}")
+        if (self.n_steps * self.envs) % self.minibatches:
+            raise ValueError(f"a rollout of --n-steps {self.n_steps} × --envs {self.envs} frames does not split "
+                             f"into {self.minibatches} equal minibatches; change --n-steps or --minibatches")
+
+    def sb3_kwargs(self) -> dict:
+        """Keyword arguments of ``stable_baselines3.PPO`` (recorded in config.json)."""
+        return {"n_steps": self.n_steps, "batch_size": self.n_steps * self.envs // self.minibatches,
+                "n_epochs": self.epochs, "learning_rate": self.lr, "gamma": self.gamma,
+                "gae_lambda": self.gae_lambda, "clip_range": self.clip_range, "ent_coef": self.ent_coef,
+                "vf_coef": self.vf_coef, "max_grad_norm": self.max_grad_norm}
+
+    def env_kwargs(self) -> dict:
+        return {"resolution": self.resolution, "noise": self.noise, "success_bonus": self.success_bonus,
+                "time_penalty": self.time_penalty}
+
+
+def _atomic_save_model(model, path: Path) -> None:
+    # SB3 writes a zip; into an open file so it cannot append its own ".zip" to the temp name
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        model.save(f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _truncate_metrics(path: Path, frames: int) -> None:
+    """Drop log lines past ``frames`` (written after the checkpoint a killed run resumes from)."""
+    if path.exists():
+        keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["frames"] <= frames]
+        path.write_text("".join(ln + "\n" for ln in keep))
+
+
+def _callbacks(cfg: PPOTrainConfig, out: Path):
+    """Metrics, checkpoints and the progress bar as one SB3 callback (imports SB3 lazily)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm import tqdm
+
+    class RunCallback(BaseCallback):
+        """Per rollout, once it is trained on (the next rollout's start, or the end of training):
+        one metrics.jsonl line and, every ``save_every`` frames, last.zip. SB3's own progress bar
+        needs ``rich``; this one is plain tqdm."""
+
+        def _on_training_start(self) -> None:
+            self.log = open(out / "metrics.jsonl", "a")
+            self.bar = tqdm(total=cfg.frames, initial=self.num_timesteps, disable=cfg.quiet, unit="frame",
+                            desc=f"train ppo {cfg.task}/{cfg.obs}", dynamic_ncols=True, unit_scale=True)
+            self.episodes: list[dict] = []
+            self.pending: dict | None = None
+            self.rollouts, self.saved_at = 0, self.num_timesteps
+            self.t0, self.frames0 = time.perf_counter(), self.num_timesteps
+            self.last: dict = {}
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                if "episode" in info:  # Monitor's summary on an episode's last step
+                    ep = info["episode"]
+                    self.episodes.append({"r": float(ep["r"]), "l": int(ep["l"]), "s": bool(ep["success"])})
+            self.bar.update(self.training_env.num_envs)
+            return True
+
+        def _on_rollout_end(self) -> None:
+            eps, self.episodes = self.episodes, []
+            self.rollouts += 1
+            self.t_collected = time.perf_counter()
+            self.pending = {"frames": int(self.num_timesteps), "rollout": self.rollouts, "episodes": len(eps),
+                            "ep_reward_mean": float(np.mean([e["r"] for e in eps])) if eps else None,
+                            "ep_length_mean": float(np.mean([e["l"] for e in eps])) if eps else None,
+                            "success_rate": float(np.mean([e["s"] for e in eps])) if eps else None}
+
+        def _on_rollout_start(self) -> None:
+            self._flush()
+
+        def _on_training_end(self) -> None:
+            self._flush()
+            self.bar.close()
+            self.log.close()
+
+        def _flush(self) -> None:
+            if self.pending is None:
+                return
+            m, self.pending = self.pending, None
+            now = time.perf_counter()
+            m["frames_per_s"] = (self.num_timesteps - self.frames0) / max(now - self.t0, 1e-9)
+            # where the time goes: stepping the workers vs the PPO update on this process
+            m["collect_s"], m["update_s"] = self.t_collected - self.t0, now - self.t_collected
+            self.t0, self.frames0 = now, self.num_timesteps
+            m.update({k.split("/", 1)[1]: float(v) for k, v in self.model.logger.name_to_value.items()
+                      if k.startswith("train/")})
+            self.log.write(json.dumps(m) + "\n")
+            self.log.flush()
+            self.last = m
+            if m["success_rate"] is not None:
+                self.bar.set_postfix(success=f"{m['success_rate']:.2f}", reward=f"{m['ep_reward_mean']:.2f}")
+            if self.num_timesteps - self.saved_at >= cfg.save_every:
+                _atomic_save_model(self.model, out / "last.zip")
+                self.saved_at = self.num_timesteps
+
+    return RunCallback()
+
+
+def train(cfg: PPOTrainConfig, *, resume: bool = False) -> dict:
+    """Train (or with ``resume`` continue ``cfg.out/last.zip``) up to ``cfg.frames``; return the
+    last metrics line (empty when there was nothing left to train)."""
+    import stable_baselines3
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.utils import set_random_seed
+
+    out = Path(cfg.out)
+    last = out / "last.zip"
+    if resume:
+        if not last.exists():
+            raise EntlError(f"--resume: {last} does not exist; start the run without --resume")
+        saved = read_config(out)
+        if saved.get("kind") != KIND:
+            raise EntlError(f"{out} is a {saved.get('kind') or 'ENTL'} run, not ppo; resume it with its own command")
+        cfg = dataclasses.replace(PPOTrainConfig(**saved["train"]), **{k: getattr(cfg, k) for k in RESUME_OVERRIDES})
+    elif last.exists():
+        raise FileExistsError(f"{out} already holds a run ({last}); pass --resume to continue it "
+                              "or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    device = cfg.device if cfg.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu")
+
+    model = None
+    if resume:
+        try:
+            model = PPO.load(last, device=device)
+        except Exception as exc:
+            raise EntlError(f"{last} is not a readable SB3 model ({type(exc).__name__}: "
+                            f"{str(exc).splitlines()[0][:160] if str(exc) else ''}); start a new run") from exc
+    start = int(model.num_timesteps) if model is not None else 0
+    if start >= cfg.frames:
+        return {}
+    set_random_seed(cfg.seed + start)  # python, numpy, torch: minibatch order and action sampling
+    vec = make_vec_env(cfg.task, cfg.obs, cfg.seed, cfg.envs, start_frame=start, **cfg.env_kwargs())
+    try:
+        if model is None:
+            # seed=None: SB3 would reseed the workers as seed + index, over ppo_env.env_seed's streams
+            model = PPO("MultiInputPolicy", vec, seed=None, verbose=0, device=device, **cfg.sb3_kwargs())
+        else:
+            model.set_env(vec, force_reset=True)
+        resolved = {"kind": KIND, "task": cfg.task, "obs": cfg.obs, "frames": cfg.frames, "seed": cfg.seed,
+                    "train": dataclasses.asdict(cfg), "ppo": cfg.sb3_kwargs(), "policy": "MultiInputPolicy",
+                    "observation": {k: list(s.shape) for k, s in vec.observation_space.spaces.items()},
+                    "device": device, "threads": torch.get_num_threads(),
+                    "params": sum(p.numel() for p in model.policy.parameters()),
+                    "stable_baselines3": stable_baselines3.__version__}
+        atomic_write_json(out / "config.json", resolved)
+        metrics_path = out / "metrics.jsonl"
+        if resume:
+            _truncate_metrics(metrics_path, start)
+        else:  # a fresh run in a directory left by a run that never reached a checkpoint
+            metrics_path.unlink(missing_ok=True)
+        callback = _callbacks(cfg, out)
+        model.learn(total_timesteps=cfg.frames - start, callback=callback, reset_num_timesteps=not resume)
+        _atomic_save_model(model, last)
+        return callback.last
+    finally:
+        vec.close()
+
+
+def read_config(run: str | Path) -> dict:
+    path = Path(run) / "config.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise EntlError(f"{path} is missing; it is written when `entl baseline train --kind ppo` starts") from None
+    except ValueError as exc:
+        raise EntlError(f"{path} is not valid JSON ({exc}); restore it from the run or retrain") from None
+
+
+# -- evaluation ----------------------------------------------------------------------------------
+
+class PPOAgent:
+    """A PPO run in the harness: ``reset(env, obs, info)``, ``act(obs, info) -> action``, ``name``.
+
+    Builds the training observation from ``obs`` (``rgb``, ``goal``). An ``rgbd`` policy was also
+    given depth, a sensor the envs' obs do not carry: it reads ``obs["depth"]`` (metres, H×W)
+    when present, else renders it from the env handed to ``reset`` — the camera's own depth
+    buffer at the current pose, nothing privileged. Greedy unless a temperature is given.
+    """
+
+    def __init__(self, policy, task: str, obs_kind: str, resolution: int, name: str,
+                 temperature: float = 0.0, seed: int = 0):
+        import torch
+
+        self.policy = policy.eval()
+        self.task, self.obs_kind, self.resolution, self.name = task, obs_kind, resolution, name
+        self.temperature = float(temperature)
+        self.rng = torch.Generator().manual_seed(seed)
+        self._world = None
+        self.last: dict = {}
+
+    def reset(self, env, obs, info=None) -> None:
+        shape = np.shape(obs["rgb"])
+        if shape[:2] != (self.resolution, self.resolution):
+            raise EntlError(f"{self.name} was trained on {self.resolution}×{self.resolution} frames but the env "
+                            f"renders {shape[0]}×{shape[1]}; evaluate with --resolution {self.resolution}")
+        self._world = None
+        if self.obs_kind == "rgbd" and "depth" not in obs:
+            if env is None:
+                raise EntlError(f"{self.name} is an rgbd policy: give it the env in reset() (or obs['depth'])")
+            self._world = env.unwrapped.world
+
+    def observation(self, obs) -> dict:
+        depth = None
+        if self.obs_kind == "rgbd":
+            # re-render rather than read the framebuffer: the caller may have drawn since the step
+            depth = obs["depth"] if "depth" in obs else self._world.render_depth()
+        return policy_observation(obs, self.task, depth)
+
+    def act(self, obs, info=None) -> int:
+        import torch
+
+        x, _ = self.policy.obs_to_tensor(self.observation(obs))
+        with torch.no_grad():
+            logits = self.policy.get_distribution(x).distribution.logits[0].float().cpu()
+        self.last["action_logits"] = logits
+        if self.temperature <= 0:
+            return int(logits.argmax())
+        return int(torch.multinomial(torch.softmax(logits / self.temperature, -1), 1, generator=self.rng))
+
+
+def load_ppo(run: str | Path, task: str, *, seed: int = 0, pose_sensor: str = "none", temperature: float = 0.0,
+             tokenizer: str | None = None) -> PPOAgent:
+    """The agent of a PPO run (its directory, or its ``last.zip``) for ``task``."""
+    check_choice("task", task, TASKS)
+    if pose_sensor != "none":
+        raise ValueError(f"--pose-sensor {pose_sensor} is for ENTL runs; the PPO baseline has no pose input")
+    if tokenizer:
+        raise ValueError("--tokenizer is for ENTL and the token baselines; a PPO run reads raw frames")
+    run = Path(run)
+    run_dir, path = (run, run / "last.zip") if run.is_dir() else (run.parent, run)
+    config = read_config(run_dir)
+    if config.get("task") != task:
+        raise EntlError(f"{run_dir} is a PPO policy for {config.get('task')}, not {task}; evaluate it with "
+                        f"--task {config.get('task')} or train one with --task {task}")
+    if not path.exists():
+        raise EntlError(f"no trained baseline at {run} (expected {path}); train one with "
+                        f"`entl baseline train --kind ppo --task {task} --out {run_dir}`")
+    from stable_baselines3 import PPO
+
+    try:
+        model = PPO.load(path, device="cpu")
+    except Exception as exc:
+        raise EntlError(f"{path} is not a readable SB3 PPO model ({type(exc).__name__}: "
+                        f"{str(exc).splitlines()[0][:160] if str(exc) else ''}); retrain it") from exc
+    train_cfg = config.get("train", {})
+    return PPOAgent(model.policy, task, config.get("obs", "rgb"), int(train_cfg.get("resolution", 64)),
+                    name=f"ppo:{run_dir.name}", temperature=temperature, seed=seed)
