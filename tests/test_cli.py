@@ -25,3 +25,16 @@ def test_unknown_split_and_missing_dataset():
 def test_help_lists_stages():
     r = run("--help")
     assert r.returncode == 0 and "collect" in r.stdout and "eval" in r.stdout
+
+
+def test_demo_options_cover_its_config(monkeypatch):
+    """Every DemoConfig field is a `entl demo` option, and the options reach the config."""
+    from entl.cli import main
+    from entl.report import demo
+
+    seen = {}
+    monkeypatch.setattr(demo, "run_demo", lambda cfg: seen.setdefault("cfg", cfg))
+    assert main(["demo", "--out", "/tmp/x", "--perturb", "0.1", "--noise", "stochastic", "--train-frames", "5"]) == 0
+    cfg = seen["cfg"]
+    assert (cfg.out, cfg.perturb, cfg.noise, cfg.train_frames) == ("/tmp/x", 0.1, "stochastic", 5)
+    assert cfg.workers == demo.DemoConfig().workers

@@ -26,6 +26,7 @@ COMMANDS = {
     "bench": "entl.bench.cli",
     "report": "entl.report.cli",
     "demo": "entl.report.cli",
+    "study": "entl.study.cli",
 }
 
 

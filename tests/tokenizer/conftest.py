@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from entl.data import EpisodeBuffer, publish_shard
+from entl.data.collect import FORMAT
 from entl.tokenizer.config import TokenizerConfig
 
 CATEGORIES = ["box", "ball", "key"]
@@ -41,7 +42,8 @@ def make_dataset(root: Path, *, episodes: int = 4, length: int = 20, res: int = 
     entries, buf = [], EpisodeBuffer()
     for e in range(episodes):
         rgb = synthetic_episode(rng, length, res)
-        buf.add_episode({"rgb": rgb, "action": np.zeros(length, np.int8), "pose": np.zeros((length, 4), np.float32),
+        buf.add_episode({"rgb": rgb, "action": np.zeros(length, np.int8), "expert_action": np.zeros(length, np.int8),
+                         "pose": np.zeros((length, 4), np.float32),
                          "visible": np.zeros((length, len(CATEGORIES)), bool), "target": np.zeros(length, np.int16)},
                         scene_seed=seed * 1000 + e, episode_seed=e, target_order=[0])
         if len(buf.episode_ends) == per_shard or e == episodes - 1:
@@ -49,7 +51,8 @@ def make_dataset(root: Path, *, episodes: int = 4, length: int = 20, res: int = 
             buf = EpisodeBuffer()
     (root / "manifest.json").write_text(json.dumps({"shards": entries, "frames": episodes * length,
                                                     "episodes": episodes}))
-    (root / "collection.json").write_text(json.dumps({"split": split, "resolution": res, "categories": CATEGORIES}))
+    (root / "collection.json").write_text(json.dumps({"format": FORMAT, "split": split, "resolution": res,
+                                                      "categories": CATEGORIES}))
     return root
 
 

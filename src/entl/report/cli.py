@@ -20,6 +20,9 @@ def add_parser(sub) -> None:
     for name in ("train_frames", "val_frames", "workers", "tokenizer_steps", "train_steps", "batch_size", "episodes", "seed"):
         d.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(defaults, name))
     d.add_argument("--lr", type=float, default=defaults.lr, help="ENTL learning rate")
+    d.add_argument("--noise", default=defaults.noise, help="motion noise of the collected tours: none or stochastic")
+    d.add_argument("--perturb", type=float, default=defaults.perturb,
+                   help="probability per step of a random motion in the collected tours (DART)")
     d.set_defaults(func=_demo)
 
 

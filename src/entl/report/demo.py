@@ -17,9 +17,13 @@ from pathlib import Path
 @dataclass
 class DemoConfig:
     out: str = "entl-demo"
-    train_frames: int = 20000
+    train_frames: int = 40000
     val_frames: int = 3000
     workers: int = 2
+    noise: str = "none"
+    """motion noise of the collected tours (navigation is evaluated without; localization with)"""
+    perturb: float = 0.2
+    """DART perturbation of the expert: the data then shows how to recover from off-path states"""
     tokenizer_steps: int = 1000
     train_steps: int = 800
     batch_size: int = 16
@@ -52,10 +56,11 @@ def run_demo(cfg: DemoConfig) -> Path:
             raise RuntimeError(f"demo stage failed (exit {code}); see the message above, fix it and re-run `entl demo`")
 
     w = str(cfg.workers)
+    how = ["--noise", cfg.noise, "--perturb", str(cfg.perturb)]
     _stage("collect train", log, lambda: ok(entl(["collect", "--split", "train", "--frames", str(cfg.train_frames),
-                                                 "--workers", w, "--out", str(train_dir), "--seed", str(cfg.seed)])))
+                                                 "--workers", w, "--out", str(train_dir), "--seed", str(cfg.seed), *how])))
     _stage("collect val", log, lambda: ok(entl(["collect", "--split", "val", "--frames", str(cfg.val_frames),
-                                               "--workers", w, "--out", str(val_dir), "--seed", str(cfg.seed)])))
+                                               "--workers", w, "--out", str(val_dir), "--seed", str(cfg.seed), *how])))
     if not tok.exists():
         _stage("tokenizer", log, lambda: ok(entl(["tokenizer", "train", "--data", str(train_dir), "--out", str(tok),
                                                  "--preset", "quick", "--steps", str(cfg.tokenizer_steps),

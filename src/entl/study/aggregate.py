@@ -1,0 +1,324 @@
+"""Turn a study's per-cell evaluation results into its tables: ``study.json``, ``study.md`` and
+``success_vs_frames.png``.
+
+A *cell* is one trained run of a row at (model seed, data seed) with the JSON results of its
+evaluations. The pure functions here take cells as plain dicts (``row``, ``model_seed``,
+``data_seed``, ``frames``, ``params``, ``results`` = {"pointnav-val": {...}, ...}) so they can
+be checked on hand-made numbers; :func:`load_cells` reads them from a study directory.
+
+Each table figure is the mean over the row's *grid* cells (model seed k with data seed k,
+k = 0..K-1) with a 95% Student-t interval over those seeds (``entl.eval.metrics.mean_ci``),
+so it holds the spread of initialisations and data orders together; the sensitivity table
+splits them: data orders alone (model seed 0, data seeds 0..K-1) and model seeds alone (data
+seed 0). A cell that was not run or not finished is "—", never a number.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+from pathlib import Path
+
+from entl.study.presets import ABLATION_ROWS, BASELINE_ROWS, ROWS, SCALING_ROWS
+
+MISSING = "—"
+
+# metric -> (evaluation result "task-split", field of that result)
+METRICS: dict[str, tuple[str, str]] = {
+    **{f"{t}_{s}_{f}": (f"{t}-{s}", f) for t in ("pointnav", "objectnav") for s in ("val", "shift")
+       for f in ("success", "spl")},
+    "localization_error": ("localization-val", "error_mean"),
+    "dead_reckoning_error": ("localization-val", "dead_reckoning_error_mean"),
+    **{k: ("frames-val", k) for k in ("ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim",
+                                      "repeat_last_tokenized_ssim", "tokenizer_ssim", "token_accuracy_1step",
+                                      "copy_last_token_accuracy")},
+}
+SENSITIVITY_METRICS = ("pointnav_val_success", "pointnav_val_spl", "objectnav_val_success", "objectnav_val_spl",
+                       "localization_error", "ssim_1step")
+METRIC_LABELS = {"pointnav_val_success": "PointNav val success", "pointnav_val_spl": "PointNav val SPL",
+                 "objectnav_val_success": "ObjectNav val success", "objectnav_val_spl": "ObjectNav val SPL",
+                 "localization_error": "localization error (m)", "ssim_1step": "SSIM 1 step"}
+NAV_ROWS = ("entl", *BASELINE_ROWS)
+
+
+def _number(x) -> float | None:
+    if x is None:
+        return None
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return None if math.isnan(v) else v
+
+
+def summarize(values) -> dict | None:
+    """Mean, 95% interval half-width (None below 2 values), sample std, n and the values
+    themselves; None when there is no value (missing cells are dropped, never zero-filled)."""
+    from entl.eval.metrics import mean_ci
+
+    vals = [v for v in (_number(x) for x in values) if v is not None]
+    if not vals:
+        return None
+    mean, half = mean_ci(vals)
+    n = len(vals)
+    std = math.sqrt(sum((v - mean) ** 2 for v in vals) / (n - 1)) if n > 1 else None
+    return {"mean": mean, "ci95": None if math.isnan(half) else half, "std": std, "n": n, "values": vals}
+
+
+def cell_metrics(results: dict) -> dict:
+    """{metric: value or None} of one cell's evaluation results."""
+    return {m: _number(results.get(key, {}).get(field)) for m, (key, field) in METRICS.items()}
+
+
+def training_frames(config: dict, ppo_frames: int | None = None) -> int | None:
+    """Frames a run trained on: steps × batch × window (window frames seen) for ENTL and the
+    behaviour-cloning baselines; env steps for PPO (``ppo_frames``, the last logged count, else
+    the requested ``frames``)."""
+    if not config:
+        return None
+    if config.get("kind") == "ppo":
+        return int(ppo_frames if ppo_frames is not None else config.get("frames") or 0) or None
+    train = config.get("train", {})
+    window = train.get("window") or config.get("model", {}).get("window")
+    if not (train.get("steps") and train.get("batch_size") and window):
+        return None
+    return int(train["steps"]) * int(train["batch_size"]) * int(window)
+
+
+def _grid(cells, row):
+    return sorted((c for c in cells if c["row"] == row and c["model_seed"] == c["data_seed"]),
+                  key=lambda c: c["model_seed"])
+
+
+def aggregate_rows(cells: list[dict], rows) -> dict:
+    """Per row: n grid seeds, frames, params, every metric summarised over its grid cells, and
+    the per-seed values."""
+    out = {}
+    for row in rows:
+        grid = _grid(cells, row)
+        per_seed = [{"seed": c["model_seed"], "frames": c.get("frames"), "metrics": cell_metrics(c.get("results", {}))}
+                    for c in grid]
+        frames = summarize([c.get("frames") for c in grid])
+        params = summarize([c.get("params") for c in grid])
+        out[row] = {
+            "label": ROWS[row].label if row in ROWS else row, "kind": ROWS[row].kind if row in ROWS else None,
+            "n_seeds": len(grid), "frames": frames["mean"] if frames else None,
+            "params": params["mean"] if params else None,
+            "train_seconds": summarize([c.get("train_seconds") for c in grid]),
+            "metrics": {m: summarize([s["metrics"][m] for s in per_seed]) for m in METRICS},
+            "per_seed": per_seed,
+        }
+    return out
+
+
+def sensitivity(cells: list[dict], row: str = "entl", metrics=SENSITIVITY_METRICS) -> dict:
+    """The spread of ``row`` across data orders alone (model seed 0), model seeds alone (data
+    seed 0) and both together (the grid), per metric."""
+    mine = [c for c in cells if c["row"] == row]
+    groups = {
+        "data_orders": sorted((c for c in mine if c["model_seed"] == 0), key=lambda c: c["data_seed"]),
+        "model_seeds": sorted((c for c in mine if c["data_seed"] == 0), key=lambda c: c["model_seed"]),
+        "both": _grid(cells, row),
+    }
+    out = {"row": row}
+    for name, group in groups.items():
+        vals = [cell_metrics(c.get("results", {})) for c in group]
+        out[name] = {"cells": [[c["model_seed"], c["data_seed"]] for c in group],
+                     "metrics": {m: summarize([v[m] for v in vals]) for m in metrics}}
+    return out
+
+
+def fmt(summary: dict | None, digits: int = 3, spread: str = "ci95") -> str:
+    """``mean ± interval``; the mean alone for one value; "—" for none."""
+    if not summary:
+        return MISSING
+    s = f"{summary['mean']:.{digits}f}"
+    if summary.get(spread) is not None:
+        s += f" ± {summary[spread]:.{digits}f}"
+    return s
+
+
+def _frames(x) -> str:
+    return MISSING if x is None else f"{int(round(x)):,}"
+
+
+def _table(head: list[str], lines: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *("| " + " | ".join(r) + " |" for r in lines)]
+
+
+def build_study(cells: list[dict], *, rows, seeds: int, preset: dict | None = None, wall_seconds: float | None = None,
+                notes: dict | None = None) -> dict:
+    """Everything ``study.json`` holds."""
+    return {"preset": preset or {}, "seeds": seeds, "rows": list(rows), "results": aggregate_rows(cells, rows),
+            "sensitivity": sensitivity(cells) if "entl" in rows else None,
+            "wall_seconds": wall_seconds, "notes": notes or {}, "written": time.strftime("%Y-%m-%d %H:%M")}
+
+
+def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png") -> str:
+    res, preset = study["results"], study.get("preset", {})
+    model = preset.get("model", "?")
+
+    def label(row):
+        if row == "entl":
+            return f"ENTL `{model}` (ours)"
+        return ROWS[row].label if row in ROWS else row
+
+    def cells(row, metrics, digits=3):
+        r = res.get(row)
+        return [fmt(r["metrics"].get(m) if r else None, digits) for m in metrics]
+
+    def head(row):
+        r = res.get(row)
+        return [label(row) + ("" if row in study["rows"] else " (not run)"), _frames(r["frames"]) if r else MISSING, str(r["n_seeds"]) if r else "0"]
+
+    ppo_note = ""
+    if "ppo" in study["rows"]:
+        ppo_note = (f" PPO trains in the simulator for {preset.get('ppo_frames_multiple', '?')}× the `entl` row's "
+                    "training frames (env steps), PointNav only, so its ObjectNav cells are empty.")
+    lines = [f"# ENTL study: preset `{preset.get('name', '?')}`, {study['seeds']} seed{'s' * (study['seeds'] != 1)}", "",
+             f"Written {study.get('written', '?')}. Each figure is the mean over seeds k = 0..{study['seeds'] - 1} "
+             "(model seed k trained on data order k) ± the half-width of a 95% Student-t interval over those seeds; "
+             f"a cell with one finished seed shows its value alone, and {MISSING} marks a cell not run (or not finished). "
+             f"Evaluation: fixed episode sets (eval seed 0) in unseen `val` and `shift` houses, "
+             f"{preset.get('episodes', '?')} navigation episodes per task and split; training used the `train` houses. "
+             "*frames* = frames each run trained on (steps × batch × window, the window frames seen; env steps for PPO)."
+             + ppo_note, ""]
+    for title, task in (("Table 1: PointNav", "pointnav"), ("Table 2: ObjectNav", "objectnav")):
+        ms = [f"{task}_{s}_{f}" for s in ("val", "shift") for f in ("success", "spl")]
+        lines += [f"## {title}", ""]
+        lines += _table(["method", "frames", "seeds", "val success", "val SPL", "shift success", "shift SPL"],
+                        [head(r) + cells(r, ms) for r in NAV_ROWS])
+        lines.append("")
+    abl = ["pointnav_val_success", "pointnav_val_spl", "objectnav_val_success", "localization_error", "ssim_1step"]
+    abl_head = ["PointNav val success", "PointNav val SPL", "ObjectNav val success", "localization error (m)",
+                "SSIM 1 step"]
+    lines += ["## Table 3: loss ablations", ""]
+    lines += _table(["variant", "frames", "seeds", *abl_head], [head(r) + cells(r, abl) for r in ("entl", *ABLATION_ROWS)])
+    lines += ["", "## Table 4: scaling", ""]
+    scale = ["entl", *(r for r in SCALING_ROWS if r != model)]
+
+    def params(row):
+        r = res.get(row)
+        return MISSING if not r or r["params"] is None else f"{r['params'] / 1e6:.2f}M"
+
+    lines += _table(["model", "parameters", "frames", "seeds", *abl_head],
+                    [[head(r)[0], params(r), *head(r)[1:], *cells(r, abl)] for r in scale])
+    lines += ["", "## Table 5: encoder (frame-encoder features vs VQ tokens)", "",
+              study.get("notes", {}).get("encoder", "Not run."), ""]
+    entl_rows = [r for r in study["rows"] if ROWS.get(r) and ROWS[r].kind == "entl"] or ["entl"]
+    lines += ["## Localization vs dead reckoning (50 steps, stochastic motion, no pose sensor; `val`)", ""]
+    lines += _table(["variant", "seeds", "ENTL final error (m)", "dead reckoning from commanded actions (m)"],
+                    [[label(r), head(r)[2], *cells(r, ["localization_error", "dead_reckoning_error"])] for r in entl_rows])
+    lines += ["", "## Future frames: SSIM vs the baselines (`val`)", ""]
+    fm = ["ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim", "repeat_last_tokenized_ssim",
+          "tokenizer_ssim"]
+    lines += _table(["variant", "seeds", "ENTL 1 step", "ENTL 5 steps reseeded", "ENTL 5 steps open loop",
+                     "repeat last (raw)", "repeat last (tokenized)", "tokenizer ceiling"],
+                    [[label(r), head(r)[2], *cells(r, fm)] for r in entl_rows])
+    lines += ["", "## Sensitivity: data orders alone vs model seeds alone (`entl` row)", ""]
+    sens = study.get("sensitivity")
+    if not sens:
+        lines += [f"{MISSING} (the `entl` row was not run)"]
+    else:
+        def group(name, m):
+            s = sens[name]["metrics"].get(m)
+            return f"{fmt(s)} (std {s['std']:.3f}, n {s['n']})" if s and s.get("std") is not None else fmt(s)
+
+        lines += ["Mean ± 95% interval (sample std, n runs) of the same recipe when only the data order changes "
+                  "(model seed 0, data seeds 0..K-1), only the initialisation changes (data seed 0, model seeds "
+                  "0..K-1), or both (seed k × k, the tables above).", ""]
+        lines += _table(["metric", "data orders alone", "model seeds alone", "both"],
+                        [[METRIC_LABELS.get(m, m), group("data_orders", m), group("model_seeds", m), group("both", m)]
+                         for m in SENSITIVITY_METRICS])
+    wall = study.get("wall_seconds")
+    lines += ["", "## Wall time", "",
+              f"Study: {MISSING if wall is None else f'{wall / 3600:.2f} h ({wall:.0f} s)'} over all invocations "
+              "(collection, tokenizer, training and evaluation).", ""]
+    lines += _table(["row", "seeds", "training seconds per seed"],
+                    [[label(r), str(res[r]["n_seeds"]), fmt(res[r]["train_seconds"], 1)] for r in study["rows"]])
+    if plot_name:
+        lines += ["", f"![PointNav val success vs training frames]({plot_name})", ""]
+    return "\n".join(lines) + "\n"
+
+
+def plot_success_vs_frames(study: dict, path) -> Path:
+    """PointNav (val) success against training frames, one point per row, 95% error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    plotted = 0
+    for row, r in study["results"].items():
+        s = r["metrics"].get("pointnav_val_success")
+        if not s or not r["frames"]:
+            continue
+        ax.errorbar([r["frames"]], [s["mean"]], yerr=[[s["ci95"] or 0.0]], fmt="o", capsize=4, label=row)
+        plotted += 1
+    if plotted:
+        ax.set_xscale("log")
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no finished cells yet", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel("training frames (window frames seen; env steps for PPO)")
+    ax.set_ylabel("PointNav success (val)")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_title(f"ENTL study `{study.get('preset', {}).get('name', '?')}`: mean ± 95% interval over seeds")
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+# -- reading a study directory -------------------------------------------------------------------
+
+_CELL = re.compile(r"^(?:seed-(\d+)|model-(\d+)-data-(\d+))$")
+
+
+def cell_name(model_seed: int, data_seed: int) -> str:
+    return f"seed-{model_seed}" if model_seed == data_seed else f"model-{model_seed}-data-{data_seed}"
+
+
+def parse_cell_name(name: str) -> tuple[int, int] | None:
+    m = _CELL.match(name)
+    if not m:
+        return None
+    return (int(m[1]), int(m[1])) if m[1] is not None else (int(m[2]), int(m[3]))
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def load_cell(row: str, cell_dir: Path) -> dict | None:
+    seeds = parse_cell_name(cell_dir.name)
+    if seeds is None:
+        return None
+    config = _read_json(cell_dir / "config.json") or {}
+    ppo_frames = None
+    if config.get("kind") == "ppo" and (cell_dir / "metrics.jsonl").exists():
+        logged = [json.loads(ln).get("frames", 0) for ln in (cell_dir / "metrics.jsonl").read_text().splitlines() if ln.strip()]
+        ppo_frames = max(logged) if logged else None
+    results = {p.stem: r for p in sorted((cell_dir / "eval").glob("*.json")) if (r := _read_json(p)) is not None}
+    info = _read_json(cell_dir / "cell.json") or {}
+    return {"row": row, "model_seed": seeds[0], "data_seed": seeds[1], "frames": training_frames(config, ppo_frames),
+            "params": config.get("params"), "train_seconds": info.get("train_seconds"), "results": results}
+
+
+def load_cells(out) -> list[dict]:
+    """Every cell under ``out/runs/<row>/<seed-k | model-m-data-d>``."""
+    cells = []
+    for row_dir in sorted(Path(out, "runs").glob("*")):
+        for cell_dir in sorted(row_dir.glob("*")):
+            if cell_dir.is_dir() and (c := load_cell(row_dir.name, cell_dir)) is not None:
+                cells.append(c)
+    return cells

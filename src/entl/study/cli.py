@@ -1,0 +1,44 @@
+"""CLI of the study: ``entl study --preset P --seeds K --out DIR`` (re-run to resume)."""
+
+from __future__ import annotations
+
+
+def add_parser(sub) -> None:
+    from entl.study.presets import PRESETS, ROWS
+
+    p = sub.add_parser("study", help="baselines, ablations, scaling and seed sensitivity: the paper's tables "
+                                     "with 95%% intervals over seeds (resumable)")
+    p.add_argument("--preset", choices=tuple(PRESETS), help="smoke (minutes), cpu (hours on 2 cores) or gpu")
+    p.add_argument("--seeds", type=int, default=3, help="K: model seed k with data seed k, k = 0..K-1")
+    p.add_argument("--out", required=True, help="study directory (re-run the same command to resume)")
+    p.add_argument("--rows", help=f"comma-separated rows (default: the preset's); valid: {', '.join(ROWS)}")
+    p.add_argument("--data", help="re-use this training dataset (entl collect) instead of collecting one")
+    p.add_argument("--val-data", help="re-use this validation dataset")
+    p.add_argument("--tokenizer", help="re-use this tokenizer file instead of training one")
+    p.add_argument("--publish", metavar="FILE", help="also put study.md into FILE between its study markers "
+                                                     "(docs/results.md)")
+    p.add_argument("--aggregate-only", action="store_true",
+                   help="train and evaluate nothing: rewrite study.md/json from what DIR holds")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_study)
+
+
+def _study(args) -> int:
+    from entl.study.runner import StudyConfig, publish, run_study, write_study
+
+    if args.aggregate_only:
+        path = write_study(args.out)
+        if args.publish:
+            publish(path, args.publish)
+        print(f"entl study: tables rewritten: {path}")
+        return 0
+    if not args.preset:
+        raise ValueError("--preset is required (smoke, cpu or gpu) unless --aggregate-only")
+    from entl.study.presets import get_preset, parse_rows
+
+    preset = get_preset(args.preset)
+    cfg = StudyConfig(preset=preset, out=args.out, seeds=args.seeds, rows=parse_rows(args.rows, preset),
+                      data=args.data, val_data=args.val_data, tokenizer=args.tokenizer, quiet=args.quiet,
+                      publish=args.publish)
+    run_study(cfg)
+    return 0

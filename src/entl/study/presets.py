@@ -1,0 +1,121 @@
+"""Study presets and rows: what ``entl study --preset P`` collects, trains and evaluates.
+
+A *row* is one training recipe (a line of the paper's tables): the preset's ENTL, an ablation
+of it, ENTL at another size, or a baseline. A *preset* fixes everything a row does not: the
+data (collected once, with the demo's ``--perturb 0.2``), the tokenizer,
+the optimisation (steps, batch, lr: every behaviour-cloning row gets the same), the number of
+evaluation episodes and which rows run by default. Kept free of heavy imports so
+``entl study --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from entl.errors import check_choice
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    kind: str
+    """``entl``, ``il-lstm``, ``decision-transformer`` or ``ppo``"""
+    label: str
+    """how the tables name it"""
+    args: tuple[str, ...] = ()
+    """extra ``entl train`` / ``entl baseline train`` arguments"""
+    model: str | None = None
+    """ENTL model preset; None = the study preset's"""
+
+
+ROWS: dict[str, Row] = {r.name: r for r in (
+    Row("entl", "entl", "ENTL (ours)"),
+    Row("entl-no-frame-loss", "entl", "ENTL, no frame loss", ("--frame-loss-weight", "0")),
+    Row("entl-no-pose-loss", "entl", "ENTL, no pose loss", ("--pose-loss-weight", "0")),
+    Row("entl-no-hst", "entl", "ENTL, no hindsight relabelling (HST)", ("--no-hst",)),
+    *(Row(m, "entl", f"ENTL `{m}`", (), m) for m in ("entl-tiny", "entl-10m", "entl-50m", "entl-100m")),
+    Row("il-lstm", "il-lstm", "IL RGB + LSTM (behaviour cloning)"),
+    Row("decision-transformer", "decision-transformer", "Decision Transformer"),
+    Row("ppo", "ppo", "PPO (simulator, reward; PointNav only)"),
+)}
+ABLATION_ROWS = ("entl-no-frame-loss", "entl-no-pose-loss", "entl-no-hst")
+SCALING_ROWS = ("entl-tiny", "entl-10m", "entl-50m", "entl-100m")
+BASELINE_ROWS = ("il-lstm", "decision-transformer", "ppo")
+
+
+@dataclass(frozen=True)
+class StudyPreset:
+    name: str
+    train_frames: int
+    """frames of expert tours to collect in the train houses"""
+    val_frames: int
+    """frames of validation tours (val houses): the training runs' validation loss"""
+    workers: int = 2
+    collect_args: tuple[str, ...] = ("--noise", "none", "--perturb", "0.2")
+    tokenizer_preset: str = "quick"
+    tokenizer_steps: int = 1000
+    model: str = "entl-tiny"
+    """the ENTL preset of the ``entl`` row and its ablations"""
+    steps: int = 800
+    batch_size: int = 16
+    lr: float = 1e-3
+    warmup: int = 100
+    episodes: int = 20
+    """navigation episodes per (task, split); localization and frames use half (at least 2)"""
+    rows: tuple[str, ...] = ()
+    """rows run when ``--rows`` is not given"""
+    sensitivity: tuple[str, ...] = ("data", "model")
+    """extra ``entl`` cells: ``data`` = model seed 0 × data seeds 0..K-1, ``model`` = model seeds
+    0..K-1 × data seed 0 (the diagonal cells k × k are the other rows' grid)"""
+    ppo_frames_multiple: float = 1.0
+    """PPO trains for this multiple of the ``entl`` row's training frames (steps × batch × window)"""
+    ppo_args: tuple[str, ...] = ()
+    row_args: dict = field(default_factory=dict)
+    """per-row extra arguments appended after the preset's (argparse: the last value wins)"""
+    device: str = "auto"
+    threads: int | None = 1
+    """torch CPU threads for training and evaluation (1 on a shared machine)"""
+
+    @property
+    def aux_episodes(self) -> int:
+        return max(2, self.episodes // 2)
+
+
+PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
+    # tests and a first look: minutes on 2 cores, figures meaningless
+    StudyPreset("smoke", train_frames=600, val_frames=300, workers=1, tokenizer_steps=20, steps=4, batch_size=2,
+                warmup=2, episodes=2, rows=("entl", "il-lstm"), ppo_frames_multiple=1.0,
+                ppo_args=("--envs", "1", "--n-steps", "64", "--minibatches", "1", "--epochs", "1")),
+    # the demo's recipe on every row: some hours on a 2-core CPU machine with 3 seeds. PPO gets only
+    # 1x ENTL's frames here (about 40 min per seed at ~90 frames/s); the gpu preset gives it 10x.
+    StudyPreset("cpu", train_frames=40000, val_frames=3000, workers=2, tokenizer_steps=1000, steps=800,
+                batch_size=16, lr=1e-3, episodes=20,
+                rows=("entl", *ABLATION_ROWS, "entl-10m", "il-lstm", "decision-transformer", "ppo"),
+                ppo_frames_multiple=1.0, row_args={"entl-10m": ("--lr", "3e-4")}),
+    StudyPreset("gpu", train_frames=200000, val_frames=20000, workers=8, tokenizer_steps=4000, model="entl-10m",
+                steps=20000, batch_size=64, lr=3e-4, warmup=500, episodes=100,
+                rows=("entl", *ABLATION_ROWS, "entl-tiny", "entl-50m", "il-lstm", "decision-transformer", "ppo"),
+                ppo_frames_multiple=10.0, ppo_args=("--envs", "8"),
+                row_args={"entl-tiny": ("--lr", "1e-3"), "entl-50m": ("--lr", "1e-4")}, threads=None),
+)}
+
+
+def get_preset(name: str) -> StudyPreset:
+    check_choice("study preset", name, PRESETS)
+    return PRESETS[name]
+
+
+def parse_rows(text: str | None, preset: StudyPreset) -> tuple[str, ...]:
+    """``--rows a,b`` (or the preset's rows), checked against :data:`ROWS`."""
+    if not text:
+        return preset.rows
+    rows = tuple(dict.fromkeys(r.strip() for r in text.split(",") if r.strip()))
+    for r in rows:
+        check_choice("study row", r, ROWS)
+    if not rows:
+        raise ValueError(f"--rows names no row; valid: {', '.join(ROWS)}")
+    return rows
+
+
+def row_model(row: Row, preset: StudyPreset) -> str:
+    return row.model or preset.model

@@ -1,0 +1,319 @@
+"""``entl study``: the grid of rows × seeds, trained and evaluated resumably, then aggregated.
+
+Layout of ``--out DIR``::
+
+    study_config.json     preset, rows, seeds and data paths of the study (a re-run must match the preset)
+    timings.json          one entry per invocation: when it started, seconds, cells trained / evaluated
+    data/train, data/val  expert tours (``entl collect``), unless --data / --val-data name others
+    tokenizer.pt          the image tokenizer (``entl tokenizer train``), unless --tokenizer names one
+    runs/<row>/seed-<k>/  a training run (model seed k, data seed k) with eval/<task>-<split>.json
+    runs/entl/model-<m>-data-<d>/   the sensitivity cells (one of the two seeds fixed at 0)
+    study.json, study.md, success_vs_frames.png
+
+Every stage re-uses what is on disk: collection and tokenizer training resume, a run whose
+``metrics.jsonl`` reached the requested step is not trained again (a shorter one continues with
+``--resume``), and an evaluation JSON written with the same episodes, eval seed and training
+length is not recomputed. Killing the study loses at most the unsaved part of one stage.
+Training and evaluation run in this process through ``entl.cli.main`` and ``run_eval``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from entl.errors import EntlError
+from entl.fileio import atomic_write_json
+from entl.study.aggregate import build_study, cell_name, load_cells, plot_success_vs_frames, render_markdown
+from entl.study.presets import ROWS, StudyPreset, row_model
+
+EVAL_SEED = 0  # one fixed episode set for every row, seed and study
+NAV = [("pointnav", "val"), ("pointnav", "shift"), ("objectnav", "val"), ("objectnav", "shift")]
+ENCODER_NOTE = ("Not run: `entl train` reads image tokens only (a tokenizer's view, `--tokenizer`, or a token "
+                "array, `--tokens`), so there is no command that trains ENTL on frame-encoder features to compare "
+                "with the VQ tokens.")
+PUBLISH_BEGIN, PUBLISH_END = "<!-- entl-study:begin -->", "<!-- entl-study:end -->"
+
+
+@dataclass
+class StudyConfig:
+    preset: StudyPreset
+    out: str
+    seeds: int = 3
+    rows: tuple[str, ...] = ()
+    data: str | None = None
+    val_data: str | None = None
+    tokenizer: str | None = None
+    quiet: bool = False
+    publish: str | None = None
+
+    def __post_init__(self):
+        if self.seeds < 1:
+            raise ValueError(f"--seeds must be ≥ 1, got {self.seeds}")
+        self.rows = tuple(self.rows or self.preset.rows)
+
+
+def plan_cells(rows, seeds: int, sensitivity=("data", "model")) -> list[tuple[str, int, int]]:
+    """(row, model seed, data seed) of every cell: the grid k × k for each row, and for ``entl``
+    the data orders 0..K-1 under model seed 0 and the model seeds 0..K-1 under data seed 0."""
+    cells = []
+    for row in rows:
+        cells += [(row, k, k) for k in range(seeds)]
+        if row == "entl":
+            if "data" in sensitivity:
+                cells += [(row, 0, d) for d in range(1, seeds)]
+            if "model" in sensitivity:
+                cells += [(row, m, 0) for m in range(1, seeds)]
+    return cells
+
+
+def eval_plan(kind: str) -> list[tuple[str, str]]:
+    """(task, split) a row's runs are evaluated on: ENTL has pose and frame heads; PPO trains one task."""
+    if kind == "entl":
+        return NAV + [("localization", "val"), ("frames", "val")]
+    if kind == "ppo":
+        return [("pointnav", "val"), ("pointnav", "shift")]
+    return list(NAV)
+
+
+def entl_frames(preset: StudyPreset) -> int:
+    """Window frames the ``entl`` row trains on (steps × batch × window): PPO's yardstick."""
+    from entl.model.config import PRESETS as MODEL_PRESETS
+
+    return preset.steps * preset.batch_size * MODEL_PRESETS[preset.model]["window"]
+
+
+def ppo_frames(preset: StudyPreset) -> int:
+    return max(1, int(round(preset.ppo_frames_multiple * entl_frames(preset))))
+
+
+def _logged_max(run: Path, key: str) -> int:
+    log = run / "metrics.jsonl"
+    if not log.exists():
+        return 0
+    vals = [json.loads(ln).get(key, 0) for ln in log.read_text().splitlines() if ln.strip()]
+    return max(vals, default=0)
+
+
+def trained(run: Path, kind: str, target: int) -> bool:
+    """Whether ``run`` already reached ``target`` steps (frames for PPO) with its checkpoint on disk."""
+    if kind == "ppo":
+        return (run / "last.zip").exists() and _logged_max(run, "frames") >= target
+    from entl.report.demo import _finished
+
+    return _finished(run, target)
+
+
+class Study:
+    def __init__(self, cfg: StudyConfig):
+        self.cfg, self.p = cfg, cfg.preset
+        self.out = Path(cfg.out)
+        self.threads = [] if self.p.threads is None else ["--threads", str(self.p.threads)]
+        self.quiet = ["--quiet"] if cfg.quiet else []
+
+    # -- bookkeeping ---------------------------------------------------------------------------
+
+    def _entl(self, argv: list[str], what: str) -> None:
+        from entl.cli import main as entl
+
+        code = entl(argv)
+        if code:
+            raise EntlError(f"{what} failed (exit {code}); see the message above, fix it and re-run the same "
+                            "`entl study` command (finished cells are kept)")
+
+    def _say(self, text: str) -> None:
+        print(text, flush=True)
+
+    def _record_config(self) -> None:
+        path = self.out / "study_config.json"
+        rows, seeds = list(self.cfg.rows), self.cfg.seeds
+        if path.exists():
+            old = json.loads(path.read_text())
+            if old.get("preset", {}).get("name") != self.p.name:
+                raise EntlError(f"{self.out} holds a study of preset {old.get('preset', {}).get('name')!r}; re-run it "
+                                f"with --preset {old.get('preset', {}).get('name')} or choose another --out")
+            # a study grows: rows and seeds of earlier invocations stay in its tables
+            rows = list(dict.fromkeys(old.get("rows", []) + rows))
+            seeds = max(seeds, old.get("seeds", 0))
+        atomic_write_json(path, {"preset": dataclasses.asdict(self.p), "rows": rows, "seeds": seeds,
+                                 "ppo_frames": ppo_frames(self.p) if "ppo" in rows else None,
+                                 "data": str(self.train_dir), "val_data": str(self.val_dir),
+                                 "tokenizer": str(self.tok)})
+
+    def _session_update(self, **counts) -> None:
+        for k, v in counts.items():
+            self.session[k] = self.session.get(k, 0) + v
+        self.session["seconds"] = round(time.time() - self.started, 1)
+        atomic_write_json(self.out / "timings.json", {"sessions": self.sessions})
+
+    # -- stages ----------------------------------------------------------------------------------
+
+    def prepare_data(self) -> None:
+        p, w = self.p, str(self.p.workers)
+        for split, d, frames, given in (("train", self.train_dir, p.train_frames, self.cfg.data),
+                                        ("val", self.val_dir, p.val_frames, self.cfg.val_data)):
+            if given:
+                if not (d / "manifest.json").exists():
+                    raise EntlError(f"--{'data' if split == 'train' else 'val-data'} {d} is not a dataset "
+                                    "(no manifest.json); give a directory written by `entl collect`")
+                continue
+            self._say(f"== collect {split}: {frames} frames -> {d} ==")
+            self._entl(["collect", "--split", split, "--frames", str(frames), "--workers", w, "--out", str(d),
+                        "--seed", "0", *p.collect_args, *self.quiet], f"collecting {split} data")
+        if not self.tok.exists():
+            if self.cfg.tokenizer:
+                raise EntlError(f"--tokenizer {self.tok} does not exist; give a file from `entl tokenizer train` "
+                                "or leave --tokenizer out to train one")
+            self._say(f"== tokenizer ({p.tokenizer_preset}, {p.tokenizer_steps} steps) -> {self.tok} ==")
+            self._entl(["tokenizer", "train", "--data", str(self.train_dir), "--out", str(self.tok), "--preset",
+                        p.tokenizer_preset, "--steps", str(p.tokenizer_steps), "--seed", "0", *self.threads,
+                        *(["--no-progress"] if self.cfg.quiet else [])], "tokenizer training")
+        for d in (self.train_dir, self.val_dir):  # a no-op when the view exists
+            self._entl(["tokenizer", "encode", "--tokenizer", str(self.tok), "--data", str(d), *self.threads],
+                       f"tokenizing {d}")
+
+    def train_argv(self, row: str, m: int, d: int, run: Path, resume: bool) -> list[str]:
+        p, spec = self.p, ROWS[row]
+        extra = [*spec.args, *p.row_args.get(row, ())]
+        tail = ["--out", str(run), "--seed", str(m), *self.threads, *self.quiet, *(["--resume"] if resume else [])]
+        if spec.kind == "ppo":
+            return ["baseline", "train", "--kind", "ppo", "--task", "pointnav", "--frames", str(ppo_frames(p)),
+                    "--device", p.device, *p.ppo_args, *extra, *tail]
+        from entl.model.config import PRESETS as MODEL_PRESETS
+
+        common = ["--data", str(self.train_dir), "--val-data", str(self.val_dir), "--tokenizer", str(self.tok),
+                  "--steps", str(p.steps), "--batch-size", str(p.batch_size), "--lr", str(p.lr), "--warmup",
+                  str(p.warmup), "--data-seed", str(d), "--device", p.device]
+        if spec.kind == "entl":
+            return ["train", "--preset", row_model(spec, p), *common, *extra, *tail]
+        # the behaviour-cloning baselines see the windows of the `entl` row's model
+        return ["baseline", "train", "--kind", spec.kind, "--window", str(MODEL_PRESETS[p.model]["window"]),
+                *common, *extra, *tail]
+
+    def run_cell(self, row: str, m: int, d: int, index: int, total: int) -> None:
+        kind = ROWS[row].kind
+        run = self.out / "runs" / row / cell_name(m, d)
+        target = ppo_frames(self.p) if kind == "ppo" else self.p.steps
+        where = f"[{index}/{total}] {row} {run.name}"
+        info_path = run / "cell.json"
+        info = json.loads(info_path.read_text()) if info_path.exists() else {}
+        if not trained(run, kind, target):
+            resume = (run / ("last.zip" if kind == "ppo" else "last.pt")).exists()
+            self._say(f"== {where}: {'resume' if resume else 'train'} (model seed {m}, data seed {d}) ==")
+            t = time.time()
+            self._entl(self.train_argv(row, m, d, run, resume), f"training {row} {run.name}")
+            info = {**info, "row": row, "model_seed": m, "data_seed": d,
+                    "train_seconds": round(info.get("train_seconds", 0) + time.time() - t, 1)}
+            run.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(info_path, info)
+            self._session_update(trained=1)
+        for task, split in eval_plan(kind):
+            self.run_eval(run, task, split, target, where, info, info_path)
+
+    def run_eval(self, run: Path, task: str, split: str, target: int, where: str, info: dict, info_path: Path) -> None:
+        path = run / "eval" / f"{task}-{split}.json"
+        episodes = self.p.episodes if task in ("pointnav", "objectnav") else self.p.aux_episodes
+        settings = {"task": task, "split": split, "episodes": episodes, "seed": EVAL_SEED, "trained": target}
+        if path.exists():
+            try:
+                if json.loads(path.read_text()).get("study") == settings:
+                    return
+            except ValueError:
+                pass  # a damaged file is recomputed
+        from entl.eval.cli import run_eval
+
+        self._say(f"== {where}: eval {task}/{split}, {episodes} episodes ==")
+        t = time.time()
+        result = run_eval(str(run), task, split=split, episodes=episodes, seed=EVAL_SEED,
+                          progress=not self.cfg.quiet, threads=self.p.threads)
+        result = {k: v for k, v in result.items() if k != "examples"}
+        result["study"] = settings
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(path, result)
+        info.setdefault("eval_seconds", {})[path.stem] = round(time.time() - t, 1)
+        atomic_write_json(info_path, info)
+        self._session_update(evaluated=1)
+
+    def run(self) -> Path:
+        cfg = self.cfg
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.train_dir = Path(cfg.data) if cfg.data else self.out / "data" / "train"
+        self.val_dir = Path(cfg.val_data) if cfg.val_data else self.out / "data" / "val"
+        self.tok = Path(cfg.tokenizer) if cfg.tokenizer else self.out / "tokenizer.pt"
+        self._record_config()
+        timings = self.out / "timings.json"
+        self.sessions = json.loads(timings.read_text())["sessions"] if timings.exists() else []
+        self.started = time.time()
+        self.session = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "seconds": 0.0, "trained": 0, "evaluated": 0}
+        self.sessions.append(self.session)
+        if any(ROWS[r].kind != "ppo" for r in cfg.rows):
+            self.prepare_data()
+            self._session_update()
+        cells = plan_cells(cfg.rows, cfg.seeds, self.p.sensitivity)
+        for i, (row, m, d) in enumerate(cells, 1):
+            self.run_cell(row, m, d, i, len(cells))
+        self._session_update()
+        path = write_study(self.out)
+        if cfg.publish:
+            publish(path, cfg.publish)
+        self._say(f"entl study: {len(cells)} cells; this invocation trained {self.session['trained']} and ran "
+                  f"{self.session['evaluated']} evaluations in {self.session['seconds']} s; tables: {path}")
+        return path
+
+
+def run_study(cfg: StudyConfig) -> Path:
+    return Study(cfg).run()
+
+
+def write_study(out) -> Path:
+    """(Re)write study.json, study.md and success_vs_frames.png from what is on disk."""
+    out = Path(out)
+    path = out / "study_config.json"
+    if not path.exists():
+        raise EntlError(f"{out} holds no study (no study_config.json); run `entl study --preset P --out {out}` first")
+    config = json.loads(path.read_text())
+    preset = dict(config["preset"])
+    timings = out / "timings.json"
+    wall = sum(s.get("seconds", 0) for s in json.loads(timings.read_text())["sessions"]) if timings.exists() else None
+    notes = {"encoder": ENCODER_NOTE}
+    if config.get("ppo_frames"):
+        notes["ppo_frames"] = config["ppo_frames"]
+    study = build_study(load_cells(out), rows=config["rows"], seeds=config["seeds"], preset=preset,
+                        wall_seconds=wall, notes=notes)
+    study["data"] = {k: config.get(k) for k in ("data", "val_data", "tokenizer")}
+    plot_success_vs_frames(study, out / "success_vs_frames.png")
+    atomic_write_json(out / "study.json", study)
+    md = out / "study.md"
+    tmp = md.with_name(md.name + ".tmp")
+    tmp.write_text(render_markdown(study))
+    tmp.replace(md)
+    return md
+
+
+def publish(study_md, target) -> Path:
+    """Put ``study.md`` (headings demoted two levels) between the study markers of ``target``
+    and its plot beside it."""
+    study_md, target = Path(study_md), Path(target)
+    if not target.exists():
+        raise EntlError(f"--publish {target} does not exist; give the docs page to fill (docs/results.md)")
+    text = target.read_text()
+    if PUBLISH_BEGIN not in text or PUBLISH_END not in text:
+        raise EntlError(f"--publish {target} has no {PUBLISH_BEGIN} ... {PUBLISH_END} markers; add them where "
+                        "the latest study goes")
+    body = "\n".join("##" + ln if ln.startswith("#") else ln for ln in study_md.read_text().splitlines())
+    plot = study_md.with_name("success_vs_frames.png")
+    if plot.exists():
+        shutil.copyfile(plot, target.with_name("success_vs_frames.png"))
+    head, rest = text.split(PUBLISH_BEGIN, 1)
+    _, tail = rest.split(PUBLISH_END, 1)
+    tmp = target.with_name(target.name + ".tmp")
+    tmp.write_text(f"{head}{PUBLISH_BEGIN}\n{body}\n{PUBLISH_END}{tail}")
+    tmp.replace(target)
+    return target
+
+
+__all__ = ["StudyConfig", "run_study", "write_study", "publish", "plan_cells", "eval_plan"]

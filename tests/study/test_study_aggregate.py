@@ -1,0 +1,113 @@
+"""The study's aggregation on hand-made per-seed values: means, 95% intervals, missing cells
+as "—" (never a number), frames per row and the data-order / model-seed sensitivity."""
+
+import math
+import re
+
+import pytest
+
+from entl.study.aggregate import (MISSING, aggregate_rows, build_study, cell_name, fmt, parse_cell_name,
+                                  plot_success_vs_frames, render_markdown, sensitivity, summarize, training_frames)
+
+T975_2 = 4.302652729911275  # Student t, 0.975 quantile, 2 degrees of freedom
+
+
+def cell(row, m, d, success=None, loc=None, frames=1000, params=None):
+    results = {}
+    if success is not None:
+        results["pointnav-val"] = {"success": success, "spl": success / 2}
+    if loc is not None:
+        results["localization-val"] = {"error_mean": loc, "dead_reckoning_error_mean": 0.4}
+    return {"row": row, "model_seed": m, "data_seed": d, "frames": frames, "params": params, "results": results}
+
+
+def test_summarize_mean_interval_std():
+    s = summarize([0.2, 0.4, 0.6])
+    assert s["n"] == 3 and s["mean"] == pytest.approx(0.4) and s["std"] == pytest.approx(0.2)
+    assert s["ci95"] == pytest.approx(T975_2 * 0.2 / math.sqrt(3))  # 0.4968
+    assert s["values"] == [0.2, 0.4, 0.6]
+
+
+def test_summarize_drops_missing_and_single_value_has_no_interval():
+    assert summarize([]) is None and summarize([None, float("nan")]) is None
+    s = summarize([None, 0.5, float("nan")])
+    assert s == {"mean": 0.5, "ci95": None, "std": None, "n": 1, "values": [0.5]}
+
+
+def test_fmt():
+    assert fmt(None) == MISSING == "—"
+    assert fmt({"mean": 0.5, "ci95": None}) == "0.500"
+    assert fmt({"mean": 0.25, "ci95": 0.125}) == "0.250 ± 0.125"
+    assert fmt({"mean": 12.0, "ci95": 3.0}, 0) == "12 ± 3"
+
+
+def test_training_frames():
+    assert training_frames({"train": {"steps": 800, "batch_size": 16, "window": None}, "model": {"window": 16}}) == 204800
+    assert training_frames({"kind": "il-lstm", "train": {"steps": 10, "batch_size": 2, "window": 8}}) == 160
+    assert training_frames({"kind": "ppo", "frames": 5000}) == 5000
+    assert training_frames({"kind": "ppo", "frames": 5000}, ppo_frames=5120) == 5120
+    assert training_frames({}) is None
+
+
+def test_cell_names_round_trip():
+    assert cell_name(2, 2) == "seed-2" and cell_name(0, 3) == "model-0-data-3"
+    assert parse_cell_name("seed-2") == (2, 2) and parse_cell_name("model-0-data-3") == (0, 3)
+    assert parse_cell_name("eval") is None
+
+
+def test_aggregate_rows_uses_grid_cells_only():
+    cells = [cell("entl", 0, 0, 0.2), cell("entl", 1, 1, 0.4), cell("entl", 2, 2, 0.6),
+             cell("entl", 0, 1, 0.9),  # a sensitivity cell: not part of the table figure
+             cell("il-lstm", 0, 0, 0.1), cell("il-lstm", 1, 1, None)]  # seed 1 not evaluated yet
+    res = aggregate_rows(cells, ["entl", "il-lstm", "ppo"])
+    e = res["entl"]
+    assert e["n_seeds"] == 3 and e["frames"] == 1000
+    assert e["metrics"]["pointnav_val_success"]["mean"] == pytest.approx(0.4)
+    assert e["metrics"]["pointnav_val_spl"]["mean"] == pytest.approx(0.2)
+    assert [s["seed"] for s in e["per_seed"]] == [0, 1, 2]
+    assert e["metrics"]["objectnav_val_success"] is None  # never evaluated: missing, not 0
+    il = res["il-lstm"]["metrics"]["pointnav_val_success"]
+    assert il["n"] == 1 and il["mean"] == pytest.approx(0.1) and il["ci95"] is None
+    assert res["ppo"]["n_seeds"] == 0 and res["ppo"]["metrics"]["pointnav_val_success"] is None
+
+
+def test_sensitivity_separates_data_orders_from_model_seeds():
+    cells = [cell("entl", 0, 0, 0.5, loc=1.0), cell("entl", 0, 1, 0.7, loc=1.2), cell("entl", 0, 2, 0.9, loc=1.4),
+             cell("entl", 1, 0, 0.5, loc=1.0), cell("entl", 2, 0, 0.5, loc=1.0),
+             cell("entl", 1, 1, 0.1), cell("entl", 2, 2, 0.3)]
+    s = sensitivity(cells)
+    d = s["data_orders"]["metrics"]["pointnav_val_success"]
+    assert s["data_orders"]["cells"] == [[0, 0], [0, 1], [0, 2]]
+    assert d["mean"] == pytest.approx(0.7) and d["std"] == pytest.approx(0.2) and d["n"] == 3
+    assert d["ci95"] == pytest.approx(T975_2 * 0.2 / math.sqrt(3))
+    m = s["model_seeds"]["metrics"]["pointnav_val_success"]
+    assert s["model_seeds"]["cells"] == [[0, 0], [1, 0], [2, 0]]
+    assert m["mean"] == pytest.approx(0.5) and m["std"] == pytest.approx(0.0)
+    b = s["both"]["metrics"]["pointnav_val_success"]
+    assert s["both"]["cells"] == [[0, 0], [1, 1], [2, 2]] and b["mean"] == pytest.approx(0.3)
+    assert s["data_orders"]["metrics"]["localization_error"]["mean"] == pytest.approx(1.2)
+    assert s["both"]["metrics"]["localization_error"]["n"] == 1  # seeds 1 and 2 were not localized
+
+
+def test_markdown_shows_missing_cells_as_dashes(tmp_path):
+    cells = [cell("entl", 0, 0, 0.25, loc=1.0, params=2_000_000), cell("entl", 1, 1, 0.75, loc=1.5, params=2_000_000)]
+    study = build_study(cells, rows=["entl", "il-lstm"], seeds=2,
+                        preset={"name": "smoke", "model": "entl-tiny", "episodes": 2}, wall_seconds=7200.0,
+                        notes={"encoder": "Not run: no CLI path."})
+    md = render_markdown(study)
+    half = 12.706204736174707 * math.sqrt(0.125) / math.sqrt(2)  # t(0.975, 1) · std / √2
+    assert f"0.500 ± {half:.3f}" in md  # entl PointNav val success over 2 seeds
+    il = next(ln for ln in md.splitlines() if ln.startswith("| IL RGB + LSTM") and "| 0 |" in ln)
+    assert il.count(MISSING) >= 5 and not re.search(r"\d\.\d", il)  # not run: dashes, no fake number
+    ppo = next(ln for ln in md.splitlines() if ln.startswith("| PPO"))
+    assert set(ppo.strip("| ").split(" | ")[1:]) <= {MISSING, "0"}
+    for title in ("Table 1: PointNav", "Table 2: ObjectNav", "Table 3: loss ablations", "Table 4: scaling",
+                  "Table 5: encoder", "Localization vs dead reckoning", "Future frames", "Sensitivity", "Wall time"):
+        assert title in md
+    assert "Not run: no CLI path." in md and "2.00 h" in md and "2.00M" in md
+    assert "| entl-tiny |" not in md  # the scaling table lists the preset's own model once, as the entl row
+    png = plot_success_vs_frames(study, tmp_path / "plot.png")
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    empty = build_study([], rows=["entl"], seeds=1, preset={"name": "smoke"})
+    assert not re.search(r"\d\.\d{3}", render_markdown(empty).split("## Wall time")[0])  # no figure at all
+    plot_success_vs_frames(empty, tmp_path / "empty.png")

@@ -1,0 +1,164 @@
+"""`entl study` end to end on tiny data: real (few-step) trainings through the CLI, a fake
+`run_eval`, then study.md/json; a second invocation trains and evaluates nothing, a longer one
+resumes the runs; --aggregate-only and --publish; one real smoke study marked expensive."""
+
+import dataclasses
+import json
+
+import pytest
+
+import entl.cli
+from entl.cli import main
+from entl.study.presets import get_preset
+from entl.study.runner import PUBLISH_BEGIN, PUBLISH_END, StudyConfig, eval_plan, plan_cells, run_study
+
+ROWS = ("entl", "il-lstm")
+
+
+def test_plan_cells_grid_and_sensitivity():
+    cells = plan_cells(ROWS, 3)
+    assert [c for c in cells if c[0] == "il-lstm"] == [("il-lstm", k, k) for k in range(3)]
+    assert sorted(c[1:] for c in cells if c[0] == "entl") == sorted(
+        [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 0), (2, 0)])
+    assert plan_cells(("entl",), 2, sensitivity=("data",)) == [("entl", 0, 0), ("entl", 1, 1), ("entl", 0, 1)]
+    assert ("localization", "val") in eval_plan("entl") and ("frames", "val") in eval_plan("entl")
+    assert eval_plan("ppo") == [("pointnav", "val"), ("pointnav", "shift")]
+    assert len(eval_plan("il-lstm")) == 4
+
+
+@pytest.fixture
+def calls(monkeypatch):
+    """The `entl` subcommands the study runs, by name (train / baseline / tokenizer ...)."""
+    seen, real = [], entl.cli.main
+
+    def spy(argv):
+        seen.append(argv)
+        return real(argv)
+
+    monkeypatch.setattr(entl.cli, "main", spy)
+    return seen
+
+
+def _config(tiny_inputs, out, steps=2, **kw):
+    preset = dataclasses.replace(get_preset("smoke"), steps=steps, batch_size=2, warmup=1)
+    return StudyConfig(preset=preset, out=str(out), seeds=2, rows=ROWS, data=str(tiny_inputs["data"]),
+                       val_data=str(tiny_inputs["data"]), tokenizer=str(tiny_inputs["tokenizer"]), quiet=True, **kw)
+
+
+def _trainings(calls):
+    return [a for a in calls if a[0] in ("train", "baseline")]
+
+
+def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, calls):
+    out = tmp_path / "study"
+    docs = tmp_path / "results.md"
+    docs.write_text(f"# Results\n\n## Latest study\n\n{PUBLISH_BEGIN}\nno study yet\n{PUBLISH_END}\n\nfooter\n")
+    md = run_study(_config(tiny_inputs, out, publish=str(docs)))
+
+    # 2 grid cells per row + the entl sensitivity cells (model 0 × data 1, model 1 × data 0)
+    assert len(_trainings(calls)) == 6
+    train = next(a for a in calls if a[0] == "train" and "--data-seed" in a and a[a.index("--out") + 1].endswith("seed-1"))
+    assert train[train.index("--seed") + 1] == "1" and train[train.index("--data-seed") + 1] == "1"
+    il = next(a for a in calls if a[:2] == ["baseline", "train"])
+    assert il[il.index("--window") + 1] == "16"  # entl-tiny's windows
+    for row, tasks in (("entl", 6), ("il-lstm", 4)):
+        for cell in ("seed-0", "seed-1"):
+            run = out / "runs" / row / cell
+            assert (run / "last.pt").exists()
+            names = sorted(p.name for p in (run / "eval").glob("*.json"))
+            assert len(names) == tasks and "pointnav-shift.json" in names
+    for cell in ("model-0-data-1", "model-1-data-0"):
+        assert (out / "runs" / "entl" / cell / "eval" / "pointnav-val.json").exists()
+    frames = json.loads((out / "runs" / "entl" / "seed-0" / "eval" / "frames-val.json").read_text())
+    assert "examples" not in frames and frames["study"]["episodes"] == 2 and frames["study"]["seed"] == 0
+    assert len(fake_eval) == 4 * 6 + 2 * 4
+    assert {e[3] for e in fake_eval if e[1] == "pointnav"} == {2}
+
+    study = json.loads((out / "study.json").read_text())
+    e = study["results"]["entl"]
+    assert e["n_seeds"] == 2 and e["frames"] == 2 * 2 * 16
+    # the fake success is 0.1·model seed + 0.01·data seed: grid seeds 0×0 and 1×1 -> 0 and 0.11
+    assert e["metrics"]["pointnav_val_success"]["values"] == pytest.approx([0.0, 0.11])
+    sens = study["sensitivity"]
+    assert sens["data_orders"]["metrics"]["pointnav_val_success"]["values"] == pytest.approx([0.0, 0.01])
+    assert sens["model_seeds"]["metrics"]["pointnav_val_success"]["values"] == pytest.approx([0.0, 0.1])
+    assert study["results"]["il-lstm"]["metrics"]["localization_error"] is None
+    text = md.read_text()
+    assert "Table 1: PointNav" in text and "0.055 ±" in text and (out / "success_vs_frames.png").exists()
+    published = docs.read_text()
+    assert "footer" in published and "no study yet" not in published and "### Table 1: PointNav" in published
+    assert (tmp_path / "success_vs_frames.png").exists()
+    assert json.loads((out / "timings.json").read_text())["sessions"][0]["trained"] == 6
+
+    # a second invocation: everything is on disk, nothing is trained or evaluated
+    calls.clear(), fake_eval.clear()
+    run_study(_config(tiny_inputs, out))
+    assert _trainings(calls) == [] and fake_eval == []
+    sessions = json.loads((out / "timings.json").read_text())["sessions"]
+    assert len(sessions) == 2 and sessions[1]["trained"] == 0 and sessions[1]["evaluated"] == 0
+
+    # a longer study continues every run from its checkpoint and re-evaluates it
+    run_study(_config(tiny_inputs, out, steps=3))
+    assert len(_trainings(calls)) == 6 and all("--resume" in a for a in _trainings(calls))
+    assert len(fake_eval) == 4 * 6 + 2 * 4
+    assert json.loads((out / "study.json").read_text())["results"]["entl"]["frames"] == 3 * 2 * 16
+
+    # --aggregate-only rewrites the tables from disk
+    (out / "study.md").unlink()
+    calls.clear()
+    assert main(["study", "--out", str(out), "--aggregate-only"]) == 0
+    assert (out / "study.md").exists() and _trainings(calls) == []
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    assert main(["study", "--out", str(tmp_path / "none"), "--aggregate-only"]) == 2
+    assert main(["study", "--out", str(tmp_path / "x")]) == 2
+    assert main(["study", "--preset", "smoke", "--rows", "entl,bogus", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3
+    assert "no study_config.json" in err[0] and "--preset is required" in err[1] and "bogus" in err[2]
+
+
+def test_study_of_another_preset_is_refused(tmp_path, capsys):
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "study_config.json").write_text(json.dumps({"preset": {"name": "cpu"}, "rows": [], "seeds": 1}))
+    assert main(["study", "--preset", "smoke", "--rows", "ppo", "--out", str(out)]) == 2
+    assert "--preset cpu" in capsys.readouterr().err
+
+
+@pytest.mark.expensive
+def test_real_smoke_study(tmp_path):
+    """The real thing at smoke size: collection, tokenizer, training and real evaluations (minutes)."""
+    out = tmp_path / "smoke"
+    assert main(["study", "--preset", "smoke", "--seeds", "2", "--rows", "entl,il-lstm", "--out", str(out),
+                 "--quiet"]) == 0
+    study = json.loads((out / "study.json").read_text())
+    assert study["results"]["entl"]["n_seeds"] == 2 and study["results"]["il-lstm"]["n_seeds"] == 2
+    assert study["results"]["entl"]["metrics"]["ssim_1step"]["n"] == 2
+    assert study["sensitivity"]["data_orders"]["metrics"]["pointnav_val_success"]["n"] == 2
+
+
+@pytest.mark.parametrize("preset", ["smoke", "cpu", "gpu"])
+def test_every_row_trains_with_a_valid_command(preset, tmp_path):
+    """Each row's training command parses (flags exist, values valid) without running it."""
+    from entl.cli import build_parser
+    from entl.study.presets import ROWS as ALL_ROWS
+    from entl.study.runner import Study, ppo_frames
+
+    p = get_preset(preset)
+    study = Study(StudyConfig(preset=p, out=str(tmp_path), rows=tuple(ALL_ROWS)))
+    study.train_dir, study.val_dir, study.tok = tmp_path / "train", tmp_path / "val", tmp_path / "tok.pt"
+    parser = build_parser()
+    for row, spec in ALL_ROWS.items():
+        args = parser.parse_args(study.train_argv(row, 1, 2, tmp_path / row, resume=True))
+        assert args.seed == 1 and args.resume
+        if spec.kind == "ppo":
+            assert args.kind == "ppo" and args.frames == ppo_frames(p) and args.task == "pointnav"
+            continue
+        assert args.data_seed == 2 and args.steps == p.steps and args.batch_size == p.batch_size
+        if spec.kind == "entl":
+            assert args.preset == (spec.model or p.model)
+    no_hst = parser.parse_args(study.train_argv("entl-no-hst", 0, 0, tmp_path / "x", resume=False))
+    assert no_hst.hst is False and no_hst.frame_loss_weight == 1.0
+    assert parser.parse_args(study.train_argv("entl-no-frame-loss", 0, 0, tmp_path / "x", False)).frame_loss_weight == 0
