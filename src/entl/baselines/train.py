@@ -14,7 +14,6 @@ tokenizer paths, the model config), ``metrics.jsonl`` (one JSON object per logge
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import time
@@ -29,11 +28,11 @@ from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
-from entl.train.trainer import lr_factor
+from entl.train.trainer import WindowTrainingConfig, autocast, lr_factor
 
 
 @dataclass
-class BaselineTrainConfig:
+class BaselineTrainConfig(WindowTrainingConfig):
     kind: str
     """``il-lstm`` or ``decision-transformer``"""
     data: str
@@ -44,45 +43,14 @@ class BaselineTrainConfig:
     """tokenizer file; its tokenized view of ``data`` gives the image tokens (and the agent's encoder)"""
     model: dict = field(default_factory=dict)
     """BaselineConfig overrides (``d_model``, ``n_layers``, ...)"""
-    steps: int = 1000
-    """total optimizer steps (a resumed run continues up to this)"""
-    stop_at: int | None = None
-    """stop after this step while the schedule still spans ``steps`` (preemptible jobs, tests)"""
-    batch_size: int = 8
     window: int = 16
     """frames per window (entl-tiny's)"""
-    seed: int = 0
-    """model initialisation seed"""
-    data_seed: int = 0
-    """data order and HST seed"""
-    precision: str = "bf16"
-    lr: float = 1e-4
-    min_lr_ratio: float = 0.1
-    warmup: int = 100
-    weight_decay: float = 0.1
-    grad_clip: float = 1.0
-    hst: bool = True
-    random_origin: bool = True
-    """PointNav goals relative to a random earlier frame of the episode, as ENTL's windows"""
-    val_data: str | None = None
-    val_every: int = 200
-    val_windows: int = 64
-    log_every: int = 10
-    save_every: int = 100
-    device: str = "auto"
-    quiet: bool = False
 
     def __post_init__(self):
+        super().__post_init__()
         check_choice("baseline kind", self.kind, KINDS)
-        check_choice("precision", self.precision, ("bf16", "fp32"))
-        if self.steps < 1 or self.batch_size < 1 or self.window < 1:
-            raise ValueError("--steps, --batch-size and --window must be ≥ 1")
-
-
-def _autocast(device: torch.device, precision: str):
-    if precision == "bf16":
-        return torch.autocast(device.type, dtype=torch.bfloat16)
-    return contextlib.nullcontext()
+        if self.window < 1:
+            raise ValueError("--window must be ≥ 1")
 
 
 class BaselineTrainer:
@@ -159,7 +127,7 @@ class BaselineTrainer:
         B = self.cfg.batch_size
         batch = self.data.batch(range(self.step * B, (self.step + 1) * B), self.cfg.data_seed)
         batch = {k: v.to(self.device) for k, v in batch.items()}
-        with _autocast(self.device, self.cfg.precision):
+        with autocast(self.device, self.cfg.precision):
             losses = self.model.losses(batch)
         losses["loss"].backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
@@ -176,7 +144,7 @@ class BaselineTrainer:
         sums, n = {}, 0
         for batch in self.val.fixed_batches(self.cfg.val_windows, self.cfg.batch_size):
             batch = {k: v.to(self.device) for k, v in batch.items()}
-            with _autocast(self.device, self.cfg.precision):
+            with autocast(self.device, self.cfg.precision):
                 losses = self.model.losses(batch)
             b = len(batch["action"])
             for k, v in losses.items():

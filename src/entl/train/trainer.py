@@ -34,25 +34,17 @@ from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
 
 
-@dataclass
-class TrainConfig:
-    data: str
-    """dataset directory (``entl collect``)"""
-    out: str
-    """run directory: config.json, metrics.jsonl, tb/, last.pt, ckpt-*.pt"""
-    tokenizer: str | None = None
-    """tokenizer file; its tokenized view of ``data`` gives the image tokens"""
-    preset: str = "entl-tiny"
-    model: dict = field(default_factory=dict)
-    """ENTLConfig overrides (``--set d_model=64``)"""
+@dataclass(kw_only=True)
+class WindowTrainingConfig:
+    """What every model trained on the windows of a tokenized dataset shares (ENTL and the
+    behaviour-cloning baselines): schedule, seeds, precision, HST and logging."""
+
     steps: int = 1000
     """total optimizer steps (a resumed run continues up to this)"""
     stop_at: int | None = None
     """stop after this step while the schedule still spans ``steps`` (preemptible jobs, tests)"""
     batch_size: int = 8
     """global batch, split across ranks"""
-    window: int | None = None
-    """frames per window (default: the preset's)"""
     seed: int = 0
     """model initialisation seed"""
     data_seed: int = 0
@@ -66,10 +58,7 @@ class TrainConfig:
     grad_clip: float = 1.0
     hst: bool = True
     random_origin: bool = True
-    """poses relative to a random earlier frame of the episode (as a sliding agent sees them)"""
-    frame_loss_weight: float = 1.0
-    pose_loss_weight: float = 1.0
-    action_loss_weight: float = 1.0
+    """poses and goals relative to a random earlier frame of the episode (as a sliding agent sees them)"""
     val_data: str | None = None
     """dataset directory of validation trajectories (same tokenizer)"""
     val_every: int = 200
@@ -77,8 +66,6 @@ class TrainConfig:
     log_every: int = 10
     save_every: int = 100
     """steps between writes of last.pt"""
-    keep_every: int = 1000
-    """steps between kept periodic checkpoints ckpt-STEP.pt"""
     device: str = "auto"
     quiet: bool = False
 
@@ -86,6 +73,26 @@ class TrainConfig:
         check_choice("precision", self.precision, ("bf16", "fp32"))
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("--steps and --batch-size must be ≥ 1")
+
+
+@dataclass
+class TrainConfig(WindowTrainingConfig):
+    data: str
+    """dataset directory (``entl collect``)"""
+    out: str
+    """run directory: config.json, metrics.jsonl, tb/, last.pt, ckpt-*.pt"""
+    tokenizer: str | None = None
+    """tokenizer file; its tokenized view of ``data`` gives the image tokens"""
+    preset: str = "entl-tiny"
+    model: dict = field(default_factory=dict)
+    """ENTLConfig overrides (``--set d_model=64``)"""
+    window: int | None = None
+    """frames per window (default: the preset's)"""
+    frame_loss_weight: float = 1.0
+    pose_loss_weight: float = 1.0
+    action_loss_weight: float = 1.0
+    keep_every: int = 1000
+    """steps between kept periodic checkpoints ckpt-STEP.pt"""
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
@@ -104,7 +111,8 @@ def _distributed() -> tuple[int, int]:
     return (dist.get_rank(), world) if world > 1 else (0, 1)
 
 
-def _autocast(device: torch.device, precision: str):
+def autocast(device: torch.device, precision: str):
+    """bf16 autocast (AMX on CPU, tensor cores on GPU), or nothing for fp32."""
     if precision == "bf16":
         return torch.autocast(device.type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
@@ -215,7 +223,7 @@ class Trainer:
     def train_step(self) -> dict:
         self.ddp.train()
         batch = self.local_batch(self.step)
-        with _autocast(self.device, self.cfg.precision):
+        with autocast(self.device, self.cfg.precision):
             out = self.ddp(batch)
         out.loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip)
@@ -238,7 +246,7 @@ class Trainer:
         sums, n = {"loss": 0.0, "pose": 0.0, "action": 0.0, "frame": 0.0}, 0
         for batch in self.val.fixed_batches(self.cfg.val_windows, self.cfg.batch_size):
             batch = {k: v.to(self.device) for k, v in batch.items()}
-            with _autocast(self.device, self.cfg.precision):
+            with autocast(self.device, self.cfg.precision):
                 out = self.model(batch)
             b = len(batch["action"])
             sums["loss"] += float(out.loss) * b
