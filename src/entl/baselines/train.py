@@ -28,7 +28,7 @@ from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
-from entl.train.trainer import WindowTrainingConfig, autocast, lr_factor
+from entl.train.trainer import WindowTrainingConfig, truncate_metrics, autocast, lr_factor
 
 
 @dataclass
@@ -153,13 +153,6 @@ class BaselineTrainer:
         return {k: v / n for k, v in sums.items()}
 
 
-def _truncate_metrics(path: Path, step: int) -> None:
-    """Drop log lines past ``step`` (written after the checkpoint a killed run resumes from)."""
-    if path.exists():
-        keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
-        path.write_text("".join(ln + "\n" for ln in keep))
-
-
 def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray | None = None,
           val_tokens: np.ndarray | None = None) -> dict:
     """Train (or with ``resume`` continue ``cfg.out/last.pt``) up to ``cfg.steps``; return the last metrics.
@@ -194,7 +187,7 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
     atomic_write_json(out / "config.json", resolved)
     metrics_path = out / "metrics.jsonl"
     if resume:
-        _truncate_metrics(metrics_path, tr.step)
+        truncate_metrics(metrics_path, tr.step)
     else:  # a fresh run in a directory left by a run that never reached a checkpoint
         metrics_path.unlink(missing_ok=True)
     from tqdm import tqdm

@@ -267,7 +267,7 @@ def _prepare_run_dir(cfg: TrainConfig, resume: bool) -> Path:
     return out
 
 
-def _truncate_metrics(path: Path, step: int) -> None:
+def truncate_metrics(path: Path, step: int) -> None:
     """Drop log lines past ``step`` (written after the checkpoint a killed run resumes from)."""
     if path.exists():
         keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
@@ -301,7 +301,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
                     "windows": len(tr.data), "params": tr.model.param_counts()["params"]}
         (out / "config.json").write_text(json.dumps(resolved, indent=2))
         if resume:
-            _truncate_metrics(out / "metrics.jsonl", tr.step)
+            truncate_metrics(out / "metrics.jsonl", tr.step)
         else:  # a fresh run in a directory left by a run that never reached a checkpoint
             (out / "metrics.jsonl").unlink(missing_ok=True)
         from torch.utils.tensorboard import SummaryWriter
