@@ -108,7 +108,7 @@ def _atomic_save_model(model, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def truncate_metrics(path: Path, frames: int) -> None:
+def _truncate_ppo_metrics(path: Path, frames: int) -> None:
     """Drop log lines past ``frames`` (written after the checkpoint a killed run resumes from)."""
     if path.exists():
         keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["frames"] <= frames]
@@ -233,7 +233,7 @@ def train(cfg: PPOTrainConfig, *, resume: bool = False) -> dict:
         atomic_write_json(out / "config.json", resolved)
         metrics_path = out / "metrics.jsonl"
         if resume:
-            truncate_metrics(metrics_path, start)
+            _truncate_ppo_metrics(metrics_path, start)
         else:  # a fresh run in a directory left by a run that never reached a checkpoint
             metrics_path.unlink(missing_ok=True)
         callback = _callbacks(cfg, out)

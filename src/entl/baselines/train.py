@@ -28,7 +28,7 @@ from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
-from entl.train.trainer import WindowTrainingConfig, truncate_metrics, autocast, lr_factor
+from entl.train.trainer import WindowTrainingConfig, autocast, lr_factor, truncate_metrics
 
 
 @dataclass
