@@ -34,7 +34,33 @@ def test_cached_steps_equal_recompute_over_100_steps():
         if t > 0:
             worst = max(worst, float((ref["pose"][:2] - policy.last["pose_logits"][:2]).abs().max()))
     assert worst <= 1e-4
-    assert policy.cache.frames == 7  # slid: the next frame sees these 7 and itself (window 8)
+    assert policy.stream.frames == 7  # slid: the next frame sees these 7 and itself (window 8)
+
+
+def test_deferred_action_slots_equal_recompute():
+    """Action slots wait for the next step's pass unless the frame head asks: frames asked for
+    rarely, and for another action than the one taken, still equal a full recompute."""
+    model = random_model(window=8, seed=1)
+    policy = StreamingPolicy(model)
+    policy.reset(tk.objectnav_goal(1))
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for t in range(30):
+        policy.step(rng.integers(0, 64, 16))
+        ref = policy.recompute()
+        worst = max(worst, float((ref["action"] - policy.last["action_logits"]).abs().max()))
+        if t in (12, 29):
+            taken = int(policy.history[-1]["action"])
+            other = (taken + 1) % tk.NUM_ACTIONS
+            worst = max(worst, float((ref["frame"] - policy.next_frame_logits()).abs().max()))
+            history = [dict(h) for h in policy.history]
+            history[-1]["action"] = torch.tensor(other)
+            batch = {k: torch.stack([h[k] for h in history])[None] for k in history[0]}
+            with torch.no_grad():
+                alt = model.heads(model.encode(model.embed(batch), max_context=8), ("frame",))["frame"][0, -1]
+            worst = max(worst, float((alt - policy.next_frame_logits(other)).abs().max()))
+            assert (alt - ref["frame"]).abs().max() > 1e-4  # the action matters
+    assert worst <= 1e-4
 
 
 def test_predicted_pose_is_fed_back_and_first_pose_is_origin():

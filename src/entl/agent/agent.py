@@ -1,7 +1,7 @@
 """Streaming inference with a trained ENTL model.
 
-:class:`StreamingPolicy` works on tokens. Each step it encodes only new frames against the
-temporal layers' key/value cache, following the information flow of the heads (DESIGN §5):
+:class:`StreamingPolicy` works on tokens. Each step encodes only the new frame, one slot group
+at a time (:mod:`entl.model.stream`), following the information flow of the heads (DESIGN §5):
 the pose head reads only slots that do not depend on p_t, the goal or a_t, so the pose of
 frame t is predicted before it is known; the action head reads p_t (predicted, or the true
 pose with ``pose_sensor="gt"``) but not a_t; the frame head reads a_t and predicts the next
@@ -9,8 +9,7 @@ frame's tokens.
 
 Each frame's temporal layers see at most ``window`` frames (the trained window), so the cache
 keeps ``window - 1``: rotary time positions keep cached keys valid as it slides, and a step
-costs the same at t = 10 and t = 500. Everything is
-checked against :meth:`StreamingPolicy.recompute`, a full forward over the same history.
+costs the same at t = 10 and t = 500. Everything is checked against :meth:`StreamingPolicy.recompute`, a full forward over the same history.
 
 :class:`Agent` adds the image tokenizer and the env-facing API (``reset``, ``act``, ``pose``,
 ``predict_next_frame``).
@@ -20,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,7 @@ import torch
 from entl.errors import EntlError
 from entl.model import ENTL, ENTLConfig
 from entl.model import tokens as tk
-from entl.model.model import KVCache
+from entl.model.stream import FrameStream
 
 START_POSE = (tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS)  # "no previous pose" row of each table
 START_ACTION = tk.NUM_ACTIONS
@@ -37,13 +37,10 @@ START_ACTION = tk.NUM_ACTIONS
 class StreamingPolicy:
     """Token-level streaming ENTL: ``reset(goal_tokens)``, then ``step(image_tokens) -> action``.
 
-    A step costs two single-frame passes. The frame of step t−1 is committed to the cache only
-    at step t, in the same pass that reads the pose head for frame t (its action is known by
-    then, and the masks keep frame t's placeholder pose/action out of everything read):
-
-    * pass A: [frame t−1 with p_{t−1}, a_{t−1}; frame t with placeholders] → pose head of
-      frame t; frame t−1's keys/values join the cache;
-    * pass B: frame t with p_t → action head → a_t.
+    A step encodes the new frame once, a slot group at a time (:class:`FrameStream`): the
+    context group C (with the previous frame's action slot) → pose head → p_t; the pose and goal
+    groups → action head → a_t. The action slot, which only the frame head reads, waits for the
+    next step's pass; :meth:`next_frame_logits` encodes it at once when asked.
 
     :param model: a trained :class:`ENTL` (put in eval mode).
     :param window: frames each frame's temporal layers see (default: the model's trained window).
@@ -64,51 +61,25 @@ class StreamingPolicy:
     # -- episode ---------------------------------------------------------------------------
     def reset(self, goal_tokens) -> None:
         self.goal = torch.as_tensor(np.asarray(goal_tokens), dtype=torch.long).view(1, 1, tk.GOAL_LEN)
-        self.cache = KVCache()          # committed frames: all but the last stepped one
-        self.pending: dict | None = None  # the last stepped frame, committed at the next step
+        with torch.inference_mode():
+            self.goal_embedding = self.model._goal_embed(self.goal)  # the same every step
+        self.stream = FrameStream(self.model, self.window)
         self.t = 0
         self.history: list[dict] = []   # per step: the frame's inputs (for recompute)
+        self.out: dict = {}             # encoder outputs of the last frame's groups, (1, 1, n, D)
         self.last: dict = {}
 
     def snapshot(self) -> tuple:
         """The streaming state, to branch a rollout and come back (:meth:`restore`)."""
-        return (KVCache(list(self.cache.kv), self.cache.next_pos), self.pending, self.t, list(self.history),
-                dict(self.last))
+        return self.stream.snapshot(), self.t, list(self.history), dict(self.out), dict(self.last)
 
     def restore(self, state: tuple) -> None:
-        cache, self.pending, self.t, history, last = state
-        self.cache, self.history, self.last = KVCache(list(cache.kv), cache.next_pos), list(history), dict(last)
+        stream, self.t, history, out, last = state
+        self.stream.restore(stream)
+        self.history, self.out, self.last = list(history), dict(out), dict(last)
 
-    def _frame(self, image, pose, action) -> dict:
-        """Inputs of one new frame (B=1, T=1), following the last stepped frame."""
-        prev = self.history[-1] if self.history else None
-        return {"image": image.view(1, 1, -1), "pose": pose.view(1, 1, 3), "action": torch.as_tensor(action).view(1, 1),
-                "goal": self.goal,
-                "prev_pose": (prev["pose"] if prev else torch.tensor(START_POSE)).view(1, 1, 3),
-                "prev_action": (prev["action"] if prev else torch.tensor(START_ACTION)).view(1, 1)}
-
-    def _encode(self, frames: list[dict], commit_first: bool, which: tuple) -> dict:
-        """Encode ``frames`` after the cache (on a copy); with ``commit_first`` the first of them
-        joins the cache. Returns each head's logits for every frame, (T, ...)."""
-        batch = {k: torch.cat([f[k] for f in frames], 1) for k in frames[0]}
-        copy = KVCache(list(self.cache.kv), self.cache.next_pos)
-        with torch.inference_mode(), _autocast(self.precision):
-            h = self.model.encode(self.model.embed(batch), copy, max_context=self.window)
-            logits = self.model.heads(h, which)
-        if commit_first:
-            n_new = len(frames)  # the copy ends with the new frames (window - 1 >= 2 kept)
-            kv = []
-            for li, (k, v) in enumerate(copy.kv):
-                first = slice(k.shape[2] - n_new, k.shape[2] - n_new + 1)
-                if self.cache.kv:
-                    k = torch.cat([self.cache.kv[li][0], k[:, :, first]], 2)
-                    v = torch.cat([self.cache.kv[li][1], v[:, :, first]], 2)
-                else:
-                    k, v = k[:, :, first], v[:, :, first]
-                kv.append((k, v))
-            self.cache = KVCache(kv, self.cache.next_pos + 1)
-            self.cache.trim(self.window - 1)
-        return {k: v[0].float() for k, v in logits.items()}
+    def _cat(self, *groups: str) -> torch.Tensor:
+        return torch.cat([self.out[g] for g in groups], 2)
 
     def step(self, image_tokens, pose_tokens=None, action: int | None = None) -> int:
         """Consume frame t; return a_t (or take ``action`` as given, e.g. an expert's).
@@ -116,22 +87,28 @@ class StreamingPolicy:
         :param pose_tokens: the true pose tokens (ground-truth sensor); default: own prediction
             (the first frame is the origin by definition).
         """
-        image = torch.as_tensor(np.asarray(image_tokens), dtype=torch.long).view(-1)
-        placeholder = torch.tensor([tk.ORIGIN_BIN, tk.ORIGIN_BIN, 0])
-        if self.pending is not None:  # pass A: commit frame t-1, read the pose of frame t
-            out = self._encode([self.pending, self._frame(image, placeholder, 0)], True, ("pose",))
-            self.last["pose_logits"] = lg = out["pose"][-1]
-            predicted = torch.stack([lg[0].argmax(), lg[1].argmax(), lg[2, :tk.HEADING_BINS].argmax()])
-        else:
-            predicted = placeholder
-        pose = torch.as_tensor(np.asarray(pose_tokens), dtype=torch.long).view(3) if pose_tokens is not None else predicted
-        logits = self._encode([self._frame(image, pose, 0)], False, ("action",))["action"][-1]  # pass B
-        self.last["action_logits"] = logits
-        if action is None:
-            action = self._choose(logits)
-        frame = self._frame(image, pose, int(action))
-        self.history.append({k: v.reshape(v.shape[2:]) for k, v in frame.items()})
-        self.pending = frame
+        image = _long(image_tokens).view(1, 1, -1)
+        prev = self.history[-1] if self.history else None
+        prev_pose = (prev["pose"] if prev else _START_POSE).view(1, 1, 3)
+        prev_action = (prev["action"] if prev else _START_ACTION).view(1, 1)
+        m = self.model
+        with torch.inference_mode(), _autocast(self.precision):
+            self.out = {"C": self.stream.context(m.embed_context({"image": image}, prev_pose, prev_action)[0])[None]}
+            if prev is not None:
+                self.last["pose_logits"] = lg = m.pose_logits(self.out["C"])[0, -1].float()
+                predicted = torch.stack([lg[0].argmax(), lg[1].argmax(), lg[2, :tk.HEADING_BINS].argmax()])
+            else:
+                predicted = _ORIGIN
+            pose = _long(pose_tokens).view(3) if pose_tokens is not None else predicted
+            x = m.embed_pose_goal(pose.view(1, 1, 3), self.goal, self.goal_embedding)
+            self.out["PG"] = self.stream.pose_goal(x[0])[None]
+            self.last["action_logits"] = logits = m.action_logits(self._cat("C", "PG"))[0, -1].float()
+            if action is None:
+                action = self._choose(logits)
+            act = torch.tensor(int(action)).view(1, 1)
+            self.stream.action(m.embed_action(act)[0])
+        self.history.append({"image": image.view(-1), "pose": pose, "action": act.view(()), "goal": self.goal.view(-1),
+                             "prev_pose": prev_pose.view(3), "prev_action": prev_action.view(())})
         self.last["pose"] = pose
         self.t += 1
         return int(action)
@@ -144,13 +121,19 @@ class StreamingPolicy:
 
     def next_frame_logits(self, action: int | None = None) -> torch.Tensor:
         """Frame-head logits (S, vocab) of I_{t+1} after the last stepped frame, for ``action``
-        (default: the action taken). One extra pass, only when asked for."""
-        if self.pending is None:
+        (default: the action taken)."""
+        if not self.history:
             raise RuntimeError("step() a frame before predicting the next one")
-        frame = dict(self.pending)
-        if action is not None:
-            frame["action"] = torch.tensor(int(action)).view(1, 1)
-        return self._encode([frame], False, ("frame",))["frame"][-1]
+        m, L = self.model, self.model.layout
+        with torch.inference_mode(), _autocast(self.precision):
+            if action is not None and int(action) != int(self.history[-1]["action"]):
+                a_out = self.stream.redo_action(m.embed_action(torch.tensor(int(action)).view(1, 1))[0])[None]
+            else:
+                if "A" not in self.out:
+                    self.out["A"] = self.stream.complete()[None]
+                a_out = self.out["A"]
+            h = torch.cat([self.out["C"], self.out["PG"][:, :, :L.goal - L.pose], a_out], 2)  # C, P, A
+            return m.frame_logits(h)[0, -1].float()
 
     def next_frame_tokens(self, action: int | None = None) -> torch.Tensor:
         """Predicted tokens (S,) of I_{t+1} (greedy) for ``action`` (default: the action taken)."""
@@ -167,11 +150,15 @@ class StreamingPolicy:
 
 
 def _autocast(precision: str):
-    if precision == "bf16":
-        return torch.autocast("cpu", dtype=torch.bfloat16)
-    from contextlib import nullcontext
+    return torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else nullcontext()
 
-    return nullcontext()
+
+def _long(x) -> torch.Tensor:
+    return x.long() if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x), dtype=torch.long)
+
+
+_START_POSE, _START_ACTION = torch.tensor(START_POSE), torch.tensor(START_ACTION)
+_ORIGIN = torch.tensor([tk.ORIGIN_BIN, tk.ORIGIN_BIN, 0])
 
 
 class Agent:

@@ -1,9 +1,9 @@
 """``entl bench agent``: per-step latency of the streaming agent vs a full recompute.
 
 A randomly initialised model of the chosen preset (weights perturbed so temporal attention
-matters) streams ``max(ts)`` frames; at each t in ``ts`` it times the cached step (two
-passes over new frames only) and a full recompute over the same history, and records the largest
-logit difference between the two over every measured step.
+matters) streams ``max(ts)`` frames; at each t in ``ts`` it times the cached step (the new
+frame's slot groups, once each) and a full recompute over the same history (every frame, every
+head), and records the largest logit difference between the two over every measured step.
 """
 
 from __future__ import annotations

@@ -32,6 +32,7 @@ rotary positions keep cached keys valid when the cache slides past the trained w
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -73,12 +74,20 @@ class Layout:
         self.action_readout = self.goal  # the task slot, inside action_inputs
 
 
-def rotary(x: torch.Tensor, pos: torch.Tensor, base: float) -> torch.Tensor:
-    """Rotate channel pairs of ``x`` (B', h, L, hd) by angles pos · base^(-i/half) (RoPE)."""
+@functools.lru_cache(maxsize=8)
+def _rotary_freqs(half: int, base: float, device: torch.device) -> torch.Tensor:
+    return base ** (-torch.arange(half, device=device, dtype=torch.float32) / half)
+
+
+def rotary_angles(pos: torch.Tensor, half: int, base: float, dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """cos and sin (L, half) of the angles pos · base^(-i/half) (RoPE), in ``dtype``."""
+    ang = pos.to(torch.float32)[:, None] * _rotary_freqs(half, base, pos.device)[None]
+    return ang.cos().to(dtype), ang.sin().to(dtype)
+
+
+def rotary(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Rotate channel pairs of ``x`` (B', h, L, hd) by the angles of :func:`rotary_angles`."""
     half = x.shape[-1] // 2
-    freqs = base ** (-torch.arange(half, device=x.device, dtype=torch.float32) / half)
-    ang = pos.to(torch.float32)[:, None] * freqs[None]  # (L, half)
-    cos, sin = ang.cos().to(x.dtype), ang.sin().to(x.dtype)
     x1, x2 = x[..., :half], x[..., half:]
     return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
 
@@ -96,18 +105,25 @@ class Attention(nn.Module):
 
     def qkv_heads(self, x: torch.Tensor):
         """(B', L, D) → q, k, v each (B', h, L, hd)."""
-        q, k, v = rearrange(self.qkv(x), "b l (three h e) -> three b h l e", three=3, h=self.n_heads)
+        b, n, _ = x.shape  # a view, not einops: this runs tens of times per streaming step
+        q, k, v = self.qkv(x).view(b, n, 3, self.n_heads, -1).permute(2, 0, 3, 1, 4).unbind(0)
         return q, k, v
 
     def attend(self, q, k, v, *, mask=None, causal=False) -> torch.Tensor:
         """q (B', h, Lq, hd), k/v (B', h, Lk, hd) → (B', Lq, D) after the output projection."""
-        # On CPU the math kernel beats the flash kernel at frame and window lengths (several
-        # times in bf16 backward; `entl bench train`); GPUs keep PyTorch's own choice.
-        ctx = sdpa_kernel(SDPBackend.MATH) if q.device.type == "cpu" else contextlib.nullcontext()
+        return self.proj(self.mix(q, k, v, mask=mask, causal=causal))
+
+    def mix(self, q, k, v, *, mask=None, causal=False) -> torch.Tensor:
+        """The attention-weighted values, heads concatenated: (B', Lq, D), before the output projection."""
+        # When training on CPU the math kernel beats the flash kernel at frame and window lengths
+        # (several times in bf16 backward; `entl bench train`). Inference (a streaming step's few
+        # tokens) and GPUs keep PyTorch's own choice, which is faster there.
+        math_kernel = q.device.type == "cpu" and torch.is_grad_enabled()
+        ctx = sdpa_kernel(SDPBackend.MATH) if math_kernel else contextlib.nullcontext()
         with ctx:
             y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal,
                                                dropout_p=self.dropout if self.training else 0.0)
-        return self.proj(rearrange(y, "b h l e -> b l (h e)"))
+        return y.transpose(1, 2).flatten(2)  # (B', Lq, h·hd)
 
     def forward(self, x, *, mask=None) -> torch.Tensor:
         q, k, v = self.qkv_heads(x)
@@ -127,7 +143,8 @@ class TemporalAttention(Attention):
 
     def qkv_heads(self, x, pos=None):
         q, k, v = super().qkv_heads(x)
-        return rotary(q, pos, self.rope_base), rotary(k, pos, self.rope_base), v
+        cos, sin = rotary_angles(pos, q.shape[-1] // 2, self.rope_base, q.dtype)
+        return rotary(q, cos, sin), rotary(k, cos, sin), v
 
     def forward(self, x, *, pos, past=None, max_context=None):
         """x (B', L, D) new frames at times ``pos`` (L,); ``past`` = cached (k, v) of earlier frames.
@@ -157,7 +174,7 @@ class MLP(nn.Module):
         super().__init__()
         self.fc = nn.Linear(cfg.d_model, cfg.mlp_ratio * cfg.d_model)
         self.proj = nn.Linear(cfg.mlp_ratio * cfg.d_model, cfg.d_model)
-        self.drop = nn.Dropout(cfg.dropout)
+        self.drop = nn.Dropout(cfg.dropout) if cfg.dropout else nn.Identity()
 
     def forward(self, x):
         return self.drop(self.proj(F.gelu(self.fc(x))))
@@ -174,8 +191,13 @@ class Block(nn.Module):
         self.ln2 = nn.LayerNorm(cfg.d_model)
         self.mlp = MLP(cfg)
 
-    def forward(self, x, *, mask=None):
-        x = x + self.attn(self.ln1(x), mask=mask)
+    def forward(self, x, *, mask=None, rows: slice | None = None):
+        """``rows``: compute only these output positions; every position still serves as a key."""
+        if rows is None:
+            x = x + self.attn(self.ln1(x), mask=mask)
+        else:
+            q, k, v = self.attn.qkv_heads(self.ln1(x))
+            x = x[:, rows] + self.attn.attend(q[:, :, rows], k, v, mask=None if mask is None else mask[rows])
         return x + self.mlp(self.ln2(x))
 
     def forward_temporal(self, x, *, pos, past=None, max_context=None):
@@ -213,10 +235,12 @@ class Head(nn.Module):
         self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.n_head_layers))
         self.ln_f = nn.LayerNorm(cfg.d_model)
 
-    def forward(self, x):
-        for b in self.blocks:
+    def forward(self, x, rows: slice | None = None):
+        """(B·T, n, D) → (B·T, n, D), or only the positions ``rows`` that are read out: the last
+        layer then computes just those (the pose head reads 3 of S + 4, the action head 1)."""
+        for b in self.blocks[:-1]:
             x = b(x)
-        return self.ln_f(x)
+        return self.ln_f(self.blocks[-1](x, rows=rows))
 
 
 @dataclass
@@ -354,18 +378,14 @@ class ENTL(nn.Module):
         g2 = torch.where(pn, self.pose_y(b.clamp(0, tk.POS_BINS - 1)), pad)
         return torch.stack([self.task_embed(task), g1, g2], -2)
 
-    def _goal_slots(self, pose, goal):  # the goal slots, the task slot also carrying the goal in p_t's frame
-        g = self._goal_embed(goal)
+    def _goal_slots(self, pose, goal, goal_embedding=None):  # the task slot also carries the goal in p_t's frame
+        g = self._goal_embed(goal) if goal_embedding is None else goal_embedding
         return torch.cat([g[..., :1, :] + self.ego_goal(ego_goal_features(pose, goal))[..., None, :], g[..., 1:, :]], -2)
 
     def embed(self, batch: dict) -> torch.Tensor:
         """Batch → frame tokens (B, T, N, D), in the slot order of :class:`Layout`."""
-        pose, action, goal = batch["pose"], batch["action"], batch["goal"]
+        pose, action = batch["pose"], batch["action"]
         B, T = action.shape
-        if self.config.frame_features:
-            img = self.frame_proj(batch["features"])  # (B, T, S, D)
-        else:
-            img = self.image_embed(batch["image"])  # (B, T, S, D)
         prev_pose = batch.get("prev_pose")
         if prev_pose is None:
             start = torch.tensor([tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS], device=pose.device)
@@ -373,11 +393,26 @@ class ENTL(nn.Module):
         prev_action = batch.get("prev_action")
         if prev_action is None:
             prev_action = torch.cat([torch.full_like(action[:, :1], tk.NUM_ACTIONS), action[:, :-1]], 1)
-        x = torch.cat([img.to(self.slot_embed.dtype),
-                       self._pose_embed(prev_pose), self.action_embed(prev_action)[:, :, None],
-                       self._pose_embed(pose), self._goal_slots(pose, goal), self.action_embed(action)[:, :, None]],
-                      dim=2)
-        return x + self.slot_embed  # (B, T, N, D)
+        return torch.cat([self.embed_context(batch, prev_pose, prev_action),
+                          self.embed_pose_goal(pose, batch["goal"]), self.embed_action(action)], dim=2)
+
+    # One method per slot group, so a streaming step can embed a group as soon as its inputs are known.
+    def embed_context(self, batch: dict, prev_pose, prev_action) -> torch.Tensor:
+        """Group C: image tokens (``batch["image"]`` or ``batch["features"]``), p_{t-1}, a_{t-1} → (B, T, S+4, D)."""
+        img = self.frame_proj(batch["features"]) if self.config.frame_features else self.image_embed(batch["image"])
+        x = torch.cat([img.to(self.slot_embed.dtype), self._pose_embed(prev_pose),
+                       self.action_embed(prev_action)[:, :, None]], dim=2)
+        return x + self.slot_embed[:self.layout.pose]
+
+    def embed_pose_goal(self, pose, goal, goal_embedding=None) -> torch.Tensor:
+        """Groups P and G: p_t and the goal → (B, T, 6, D). ``goal_embedding``: ``_goal_embed(goal)``
+        if already computed (a streaming episode's goal does not change)."""
+        x = torch.cat([self._pose_embed(pose), self._goal_slots(pose, goal, goal_embedding)], dim=2)
+        return x + self.slot_embed[self.layout.pose:self.layout.action]
+
+    def embed_action(self, action) -> torch.Tensor:
+        """Group A: a_t → (B, T, 1, D)."""
+        return self.action_embed(action)[:, :, None] + self.slot_embed[self.layout.action:]
 
     # ---- encoder --------------------------------------------------------------------------
 
@@ -417,25 +452,40 @@ class ENTL(nn.Module):
     # ---- heads ----------------------------------------------------------------------------
 
     def heads(self, h: torch.Tensor, which=("pose", "action", "frame")) -> dict:
-        """Encoder outputs (B, T, N, D) → logits of the heads in ``which`` (default: all three;
-        a streaming agent asks for one head per pass)."""
-        L, cfg = self.layout, self.config
-        B, T, N, D = h.shape
+        """Encoder outputs (B, T, N, D) → logits of the heads in ``which`` (default: all three)."""
+        L = self.layout
         out = {}
         if "pose" in which:
-            hp = self.pose_head(h[:, :, :L.pose].reshape(B * T, L.pose, D))
-            r = hp[:, L.prev_pose:L.prev_pose + 3]  # read p_t out of the p_{t-1} slots  (B·T, 3, D)
-            px, py, pt = (o(r[:, i]) for i, o in enumerate(self.pose_out))
-            pt = F.pad(pt, (0, tk.POS_BINS - tk.HEADING_BINS), value=float("-inf"))
-            out["pose"] = torch.stack([px, py, pt], 1).view(B, T, 3, tk.POS_BINS)
+            out["pose"] = self.pose_logits(h[:, :, :L.pose])
         if "action" in which:
-            ha = self.action_head(h[:, :, :L.action].reshape(B * T, L.action, D))
-            out["action"] = self.action_out(ha[:, L.action_readout]).view(B, T, tk.NUM_ACTIONS)
+            out["action"] = self.action_logits(h[:, :, :L.action])
         if "frame" in which:
-            hf = self.frame_head(h.index_select(2, self.frame_inputs).view(B * T, -1, D))[:, :L.S]
-            frame = F.linear(hf, self.image_embed.weight, self.frame_bias) if self.tied else self.frame_out(hf)
-            out["frame"] = frame.view(B, T, L.S, cfg.vocab_size)
+            out["frame"] = self.frame_logits(h.index_select(2, self.frame_inputs))
         return out
+
+    # One method per head, each given exactly the slots it reads (a streaming step has no others).
+    def pose_logits(self, hc: torch.Tensor) -> torch.Tensor:
+        """Group C outputs (B, T, S+4, D) → pose logits (B, T, 3, POS_BINS), θ beyond HEADING_BINS -inf."""
+        L = self.layout
+        B, T, n, D = hc.shape
+        r = self.pose_head(hc.reshape(B * T, n, D), rows=slice(L.prev_pose, L.prev_pose + 3))  # p_t from the p_{t-1} slots
+        px, py, pt = (o(r[:, i]) for i, o in enumerate(self.pose_out))
+        pt = F.pad(pt, (0, tk.POS_BINS - tk.HEADING_BINS), value=float("-inf"))
+        return torch.stack([px, py, pt], 1).view(B, T, 3, tk.POS_BINS)
+
+    def action_logits(self, hcpg: torch.Tensor) -> torch.Tensor:
+        """Groups C, P, G outputs (B, T, S+10, D) → action logits (B, T, 7)."""
+        B, T, n, D = hcpg.shape
+        r = self.layout.action_readout
+        ha = self.action_head(hcpg.reshape(B * T, n, D), rows=slice(r, r + 1))
+        return self.action_out(ha[:, 0]).view(B, T, tk.NUM_ACTIONS)
+
+    def frame_logits(self, hcpa: torch.Tensor) -> torch.Tensor:
+        """Groups C, P, A outputs (B, T, S+8, D) → logits (B, T, S, vocab) of the next frame's tokens."""
+        B, T, n, D = hcpa.shape
+        hf = self.frame_head(hcpa.reshape(B * T, n, D), rows=slice(0, self.layout.S))
+        frame = F.linear(hf, self.image_embed.weight, self.frame_bias) if self.tied else self.frame_out(hf)
+        return frame.view(B, T, self.layout.S, self.config.vocab_size)
 
     @torch.no_grad()
     def step(self, frame: dict, cache: KVCache, *, commit: bool = True, max_context: int | None = None,
@@ -506,8 +556,11 @@ class ENTL(nn.Module):
         d, N, S = c.d_model, L.N, L.S
         per_tok_layer = 2 * (4 + 2 * c.mlp_ratio) * d * d  # qkv + proj + MLP
         enc = c.n_spatial * N * (per_tok_layer + 4 * N * d) + c.n_temporal * N * (per_tok_layer + 4 * (T + 1) / 2 * d)
-        head_tokens = [L.pose, L.action, len(L.frame_inputs)]
-        heads = sum(c.n_head_layers * n * (per_tok_layer + 4 * n * d) for n in head_tokens)
+        # (tokens in, tokens read out): a head's last layer computes only the positions read out
+        heads = 0.0
+        for n, r in ((L.pose, 3), (L.action, 1), (len(L.frame_inputs), S)):
+            heads += (c.n_head_layers - 1) * n * (per_tok_layer + 4 * n * d)
+            heads += n * 2 * 3 * d * d + r * (2 * (1 + 2 * c.mlp_ratio) * d * d + 4 * n * d)
         outs = 2 * d * (2 * tk.POS_BINS + tk.HEADING_BINS + tk.NUM_ACTIONS + S * c.vocab_size)
         return 3.0 * (enc + heads + outs)
 
