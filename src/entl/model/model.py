@@ -31,7 +31,6 @@ rotary positions keep cached keys valid when the cache slides past the trained w
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import math
 from dataclasses import dataclass, field
@@ -40,7 +39,6 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from einops import rearrange
-from torch.nn.attention import SDPBackend, sdpa_kernel
 
 from entl.model import tokens as tk
 from entl.model.config import ENTLConfig
@@ -92,6 +90,27 @@ def rotary(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tenso
     return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
 
 
+@functools.lru_cache(maxsize=16)
+def _causal_mask(L: int, device: torch.device) -> torch.Tensor:
+    return torch.ones(L, L, dtype=torch.bool, device=device).tril()
+
+
+def _attention_matmuls(q, k, v, mask, causal: bool, dropout: float) -> torch.Tensor:
+    """softmax(q kᵀ / √hd) v as two matmuls, for training on CPU: at frame and window lengths it
+    runs forward + backward about twice as fast as the math SDPA kernel (which copies and
+    scales q and k) and several times faster than the flash kernel (`entl bench train`).
+    Masked keys get weight exactly 0, as in SDPA."""
+    s = torch.matmul(q, k.transpose(-1, -2)) * q.shape[-1] ** -0.5
+    if causal:
+        mask = _causal_mask(q.shape[-2], q.device)
+    if mask is not None:
+        s = s.masked_fill(~mask, float("-inf"))
+    w = torch.softmax(s, -1, dtype=torch.float32).to(v.dtype)
+    if dropout:
+        w = F.dropout(w, dropout)
+    return torch.matmul(w, v)
+
+
 class Attention(nn.Module):
     """Multi-head self-attention over (B', L, D) sequences via ``scaled_dot_product_attention``."""
 
@@ -115,14 +134,11 @@ class Attention(nn.Module):
 
     def mix(self, q, k, v, *, mask=None, causal=False) -> torch.Tensor:
         """The attention-weighted values, heads concatenated: (B', Lq, D), before the output projection."""
-        # When training on CPU the math kernel beats the flash kernel at frame and window lengths
-        # (several times in bf16 backward; `entl bench train`). Inference (a streaming step's few
-        # tokens) and GPUs keep PyTorch's own choice, which is faster there.
-        math_kernel = q.device.type == "cpu" and torch.is_grad_enabled()
-        ctx = sdpa_kernel(SDPBackend.MATH) if math_kernel else contextlib.nullcontext()
-        with ctx:
-            y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal,
-                                               dropout_p=self.dropout if self.training else 0.0)
+        p = self.dropout if self.training else 0.0
+        if q.device.type == "cpu" and torch.is_grad_enabled():
+            y = _attention_matmuls(q, k, v, mask, causal, p)
+        else:  # inference (a streaming step's few tokens) and GPUs: PyTorch's fused kernels
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal, dropout_p=p)
         return y.transpose(1, 2).flatten(2)  # (B', Lq, h·hd)
 
     def forward(self, x, *, mask=None) -> torch.Tensor:

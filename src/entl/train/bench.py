@@ -136,7 +136,8 @@ def attention_child(preset: str, T: int, B: int, joint: bool, steps: int, thread
 
 
 def _child(preset, T, B, joint, steps, threads) -> dict:
-    code = ("import json, sys; from entl.train.bench import attention_child; "
+    code = ("import json, sys; from entl.runtime import keep_freed_memory; keep_freed_memory(); "
+            "from entl.train.bench import attention_child; "
             f"print(json.dumps(attention_child({preset!r}, {T}, {B}, {joint}, {steps}, {threads!r})))")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
