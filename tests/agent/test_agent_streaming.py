@@ -49,6 +49,10 @@ def test_deferred_action_slots_equal_recompute():
         policy.step(rng.integers(0, 64, 16))
         ref = policy.recompute()
         worst = max(worst, float((ref["action"] - policy.last["action_logits"]).abs().max()))
+        if t % 7 == 1:  # the no-cache agent's step (the benchmark's baseline) computes the same
+            step = policy.recompute_step()
+            worst = max(worst, float((step["action"] - policy.last["action_logits"]).abs().max()),
+                        float((step["pose"][:2] - policy.last["pose_logits"][:2]).abs().max()))
         if t in (12, 29):
             taken = int(policy.history[-1]["action"])
             other = (taken + 1) % tk.NUM_ACTIONS

@@ -148,6 +148,21 @@ class StreamingPolicy:
             logits = self.model.heads(self.model.encode(self.model.embed(batch), max_context=self.window))
         return {k: v[0, -1].float() for k, v in logits.items()}
 
+    def recompute_step(self) -> dict:
+        """The last step as an agent without the cache computes it: a forward over the whole
+        history with frame t's pose and action as placeholders → pose head at t; a second
+        forward with p_t in place → action head at t. The baseline `entl bench agent` times."""
+        batch = {k: torch.stack([h[k] for h in self.history])[None] for k in self.history[0]}
+        m, last = self.model, slice(-1, None)
+        blind = {**batch, "pose": batch["pose"].clone(), "action": batch["action"].clone()}
+        blind["pose"][0, -1], blind["action"][0, -1] = _ORIGIN, 0
+        with torch.inference_mode(), _autocast(self.precision):
+            h = m.encode(m.embed(blind), max_context=self.window)[:, last]
+            pose = m.pose_logits(h[:, :, :m.layout.pose])
+            h = m.encode(m.embed({**batch, "action": blind["action"]}), max_context=self.window)[:, last]
+            action = m.action_logits(h[:, :, :m.layout.action])
+        return {"pose": pose[0, -1].float(), "action": action[0, -1].float()}
+
 
 def _autocast(precision: str):
     return torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else nullcontext()

@@ -1,9 +1,17 @@
-"""``entl bench agent``: per-step latency of the streaming agent vs a full recompute.
+"""``entl bench agent``: per-step latency of the streaming agent vs recomputing without a cache.
 
 A randomly initialised model of the chosen preset (weights perturbed so temporal attention
-matters) streams ``max(ts)`` frames; at each t in ``ts`` it times the cached step (the new
-frame's slot groups, once each) and a full recompute over the same history (every frame, every
-head), and records the largest logit difference between the two over every measured step.
+matters) streams ``max(ts)`` frames. At each t in ``ts`` it times:
+
+* ``cached_ms_t{t}``: the cached step (the new frame's slot groups, once each);
+* ``recompute_ms_t{t}``: the same step without a cache, as such an agent must take it
+  (:meth:`StreamingPolicy.recompute_step`: one forward over the whole history for the pose,
+  a second for the action); ``speedup_t{t}`` is their ratio;
+* ``full_forward_ms_t{t}``: one forward over the history with every head at every frame
+  (:meth:`StreamingPolicy.recompute`, the reference of the equality checks).
+
+``max_abs_diff`` is the largest difference between the cached step's pose, action and
+next-frame logits and both references over every measured step.
 """
 
 from __future__ import annotations
@@ -48,13 +56,20 @@ def run(args) -> dict:
                 policy.step(img)
 
             step_s = best_time(cached, args.repeats, warmup=False)
+            recompute_s = best_time(policy.recompute_step, max(1, args.repeats // 4), warmup=False)
             full_s = best_time(policy.recompute, max(1, args.repeats // 4), warmup=False)
-            ref = policy.recompute()
-            worst = max(worst, float((ref["action"] - policy.last["action_logits"]).abs().max()),
+            ref, ref_step = policy.recompute(), policy.recompute_step()
+            ours = policy.last
+            worst = max(worst, float((ref["action"] - ours["action_logits"]).abs().max()),
+                        float((ref_step["action"] - ours["action_logits"]).abs().max()),
                         float((ref["frame"] - policy.next_frame_logits()).abs().max()))
+            if "pose_logits" in ours:  # x and y (θ's padding is -inf)
+                worst = max(worst, float((ref_step["pose"][:2] - ours["pose_logits"][:2]).abs().max()),
+                            float((ref["pose"][:2] - ours["pose_logits"][:2]).abs().max()))
             out[f"cached_ms_t{t}"] = round(step_s * 1e3, 3)
-            out[f"recompute_ms_t{t}"] = round(full_s * 1e3, 3)
-            out[f"speedup_t{t}"] = round(full_s / step_s, 2)
+            out[f"recompute_ms_t{t}"] = round(recompute_s * 1e3, 3)
+            out[f"full_forward_ms_t{t}"] = round(full_s * 1e3, 3)
+            out[f"speedup_t{t}"] = round(recompute_s / step_s, 2)
         else:
             policy.step(img)
     out["latency_ratio_t%d_t%d" % (ts[-1], ts[0])] = round(out[f"cached_ms_t{ts[-1]}"] / out[f"cached_ms_t{ts[0]}"], 3)
