@@ -112,7 +112,7 @@ def _attention_matmuls(q, k, v, mask, causal: bool, dropout: float) -> torch.Ten
 
 
 class Attention(nn.Module):
-    """Multi-head self-attention over (B', L, D) sequences via ``scaled_dot_product_attention``."""
+    """Multi-head self-attention over (B', L, D) sequences (see :meth:`mix` for the kernels)."""
 
     def __init__(self, cfg: ENTLConfig, *, zero_init_out: bool = False):
         super().__init__()

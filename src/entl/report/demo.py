@@ -17,7 +17,9 @@ from pathlib import Path
 @dataclass
 class DemoConfig:
     out: str = "entl-demo"
-    train_frames: int = 40000
+    train_frames: int = 120000
+    """tours to train on: at 40k frames entl-tiny's validation action loss rises after 800 steps; at 120k
+    it still falls at 1600 (and every head's validation loss ends lower)"""
     val_frames: int = 3000
     workers: int = 2
     noise: str = "none"
@@ -25,7 +27,7 @@ class DemoConfig:
     perturb: float = 0.2
     """DART perturbation of the expert: the data then shows how to recover from off-path states"""
     tokenizer_steps: int = 1000
-    train_steps: int = 800
+    train_steps: int = 1600
     batch_size: int = 16
     lr: float = 1e-3
     """entl-tiny trains well at 10x the paper's 1e-4 (which is for the 96M model)"""
