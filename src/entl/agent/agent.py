@@ -9,7 +9,8 @@ frame's tokens.
 
 Each frame's temporal layers see at most ``window`` frames (the trained window), so the cache
 keeps ``window - 1``: rotary time positions keep cached keys valid as it slides, and a step
-costs the same at t = 10 and t = 500. Everything is checked against :meth:`StreamingPolicy.recompute`, a full forward over the same history.
+costs the same at t = 10 and t = 500. Everything is checked against
+:meth:`StreamingPolicy.recompute`, a full forward over the same history.
 
 :class:`Agent` adds the image tokenizer and the env-facing API (``reset``, ``act``, ``pose``,
 ``predict_next_frame``).
@@ -62,7 +63,7 @@ class StreamingPolicy:
     def reset(self, goal_tokens) -> None:
         self.goal = torch.as_tensor(np.asarray(goal_tokens), dtype=torch.long).view(1, 1, tk.GOAL_LEN)
         with torch.inference_mode():
-            self.goal_embedding = self.model._goal_embed(self.goal)  # the same every step
+            self.goal_embedding = self.model.embed_goal(self.goal)  # the same every step
         self.stream = FrameStream(self.model, self.window)
         self.t = 0
         self.history: list[dict] = []   # per step: the frame's inputs (for recompute)

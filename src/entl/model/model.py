@@ -20,8 +20,8 @@ G → C, P, G; A → C, P, A. Temporal layers attend, per slot, to the same slot
 The previous pose/action enter as context slots because in divided attention an image slot
 at t+1 can only reach the same slot at t; without them the pose head could never use a_<t.
 The task slot of G also carries a PointNav goal in the frame of p_t (:func:`ego_goal_features`),
-a fixed function of inputs the action head may see. The pose head does not see the goal: under hindsight relabelling a PointNav stop state's goal
-*is* its own position, which would leak p_t. Masked keys get softmax weight exactly 0, so the
+a fixed function of inputs the action head may see. The pose head does not see the goal: under
+hindsight relabelling a PointNav stop state's goal *is* its own position, which would leak p_t. Masked keys get softmax weight exactly 0, so the
 separation is bit-exact (tests perturb every input at every step to prove it).
 
 The encoder can run a frame at a time with a key/value cache of its temporal layers
@@ -384,7 +384,7 @@ class ENTL(nn.Module):
     def _pose_embed(self, p):  # (B, T, 3) → (B, T, 3, D)
         return torch.stack([self.pose_x(p[..., 0]), self.pose_y(p[..., 1]), self.pose_theta(p[..., 2])], -2)
 
-    def _goal_embed(self, g):  # (B, T, 3) → (B, T, 3, D)
+    def embed_goal(self, g):  # (B, T, 3) → (B, T, 3, D)
         task, a, b = g.unbind(-1)
         pn = (task == tk.TASK_POINTNAV)[..., None]
         on = (task == tk.TASK_OBJECTNAV)[..., None]
@@ -394,8 +394,8 @@ class ENTL(nn.Module):
         g2 = torch.where(pn, self.pose_y(b.clamp(0, tk.POS_BINS - 1)), pad)
         return torch.stack([self.task_embed(task), g1, g2], -2)
 
-    def _goal_slots(self, pose, goal, goal_embedding=None):  # the task slot also carries the goal in p_t's frame
-        g = self._goal_embed(goal) if goal_embedding is None else goal_embedding
+    def _goal_slots(self, pose, goal, goal_embedding=None):  # task slot: also the goal in p_t's frame
+        g = self.embed_goal(goal) if goal_embedding is None else goal_embedding
         return torch.cat([g[..., :1, :] + self.ego_goal(ego_goal_features(pose, goal))[..., None, :], g[..., 1:, :]], -2)
 
     def embed(self, batch: dict) -> torch.Tensor:
@@ -421,7 +421,7 @@ class ENTL(nn.Module):
         return x + self.slot_embed[:self.layout.pose]
 
     def embed_pose_goal(self, pose, goal, goal_embedding=None) -> torch.Tensor:
-        """Groups P and G: p_t and the goal → (B, T, 6, D). ``goal_embedding``: ``_goal_embed(goal)``
+        """Groups P and G: p_t and the goal → (B, T, 6, D). ``goal_embedding``: ``embed_goal(goal)``
         if already computed (a streaming episode's goal does not change)."""
         x = torch.cat([self._pose_embed(pose), self._goal_slots(pose, goal, goal_embedding)], dim=2)
         return x + self.slot_embed[self.layout.pose:self.layout.action]
@@ -484,7 +484,8 @@ class ENTL(nn.Module):
         """Group C outputs (B, T, S+4, D) → pose logits (B, T, 3, POS_BINS), θ beyond HEADING_BINS -inf."""
         L = self.layout
         B, T, n, D = hc.shape
-        r = self.pose_head(hc.reshape(B * T, n, D), rows=slice(L.prev_pose, L.prev_pose + 3))  # p_t from the p_{t-1} slots
+        # p_t is read out of the p_{t-1} slots
+        r = self.pose_head(hc.reshape(B * T, n, D), rows=slice(L.prev_pose, L.prev_pose + 3))
         px, py, pt = (o(r[:, i]) for i, o in enumerate(self.pose_out))
         pt = F.pad(pt, (0, tk.POS_BINS - tk.HEADING_BINS), value=float("-inf"))
         return torch.stack([px, py, pt], 1).view(B, T, 3, tk.POS_BINS)

@@ -110,7 +110,8 @@ class FrameStream:
 
     # -- state -------------------------------------------------------------------------------
     def snapshot(self) -> tuple:
-        return {g: list(v) for g, v in self.cache.items()}, dict(self.spatial), self.deferred, self.before_action, self.t
+        cache = {g: list(v) for g, v in self.cache.items()}
+        return cache, dict(self.spatial), self.deferred, self.before_action, self.t
 
     def restore(self, state: tuple) -> None:
         cache, spatial, self.deferred, self.before_action, self.t = state
