@@ -111,3 +111,10 @@ def test_markdown_shows_missing_cells_as_dashes(tmp_path):
     empty = build_study([], rows=["entl"], seeds=1, preset={"name": "smoke"})
     assert not re.search(r"\d\.\d{3}", render_markdown(empty).split("## Wall time")[0])  # no figure at all
     plot_success_vs_frames(empty, tmp_path / "empty.png")
+
+
+def test_markdown_says_when_a_figure_covers_fewer_seeds_than_its_row():
+    cells = [cell("entl", 0, 0, success=0.2), cell("entl", 1, 1, success=0.4), cell("entl", 2, 2)]  # seed 2: no eval yet
+    md = render_markdown(build_study(cells, rows=["entl"], seeds=3, preset={"name": "cpu", "model": "entl-tiny"}))
+    row = next(ln for ln in md.splitlines() if ln.startswith("| ENTL `entl-tiny`") and "0.300" in ln)
+    assert "| 3 |" in row and "(n = 2)" in row

@@ -167,7 +167,14 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
 
     def cells(row, metrics, digits=3):
         r = res.get(row)
-        return [fmt(r["metrics"].get(m) if r else None, digits) for m in metrics]
+        out = []
+        for m in metrics:
+            summary = r["metrics"].get(m) if r else None
+            text = fmt(summary, digits)
+            if summary and summary["n"] < r["n_seeds"]:  # some seeds not evaluated yet: say over how many
+                text += f" (n = {summary['n']})"
+            out.append(text)
+        return out
 
     def head(row):
         r = res.get(row)
@@ -180,7 +187,8 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
     lines = [f"# ENTL study: preset `{preset.get('name', '?')}`, {study['seeds']} seed{'s' * (study['seeds'] != 1)}", "",
              f"Written {study.get('written', '?')}. Each figure is the mean over seeds k = 0..{study['seeds'] - 1} "
              "(model seed k trained on data order k) ± the half-width of a 95% Student-t interval over those seeds; "
-             f"a cell with one finished seed shows its value alone, and {MISSING} marks a cell not run (or not finished). "
+             f"a cell with one finished seed shows its value alone, (n = k) marks a figure over fewer seeds than the row "
+             f"has, and {MISSING} marks a cell not run (or not finished). "
              f"Evaluation: fixed episode sets (eval seed 0) in unseen `val` and `shift` houses, "
              f"{preset.get('episodes', '?')} navigation episodes per task and split; training used the `train` houses. "
              "*frames* = frames each run trained on (steps × batch × window, the window frames seen; env steps for PPO)."
