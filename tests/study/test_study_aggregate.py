@@ -114,7 +114,8 @@ def test_markdown_shows_missing_cells_as_dashes(tmp_path):
 
 
 def test_markdown_says_when_a_figure_covers_fewer_seeds_than_its_row():
-    cells = [cell("entl", 0, 0, success=0.2), cell("entl", 1, 1, success=0.4), cell("entl", 2, 2)]  # seed 2: no eval yet
+    # seed 2 trained but not evaluated yet
+    cells = [cell("entl", 0, 0, success=0.2), cell("entl", 1, 1, success=0.4), cell("entl", 2, 2)]
     md = render_markdown(build_study(cells, rows=["entl"], seeds=3, preset={"name": "cpu", "model": "entl-tiny"}))
     row = next(ln for ln in md.splitlines() if ln.startswith("| ENTL `entl-tiny`") and "0.300" in ln)
     assert "| 3 |" in row and "(n = 2)" in row
