@@ -103,8 +103,13 @@ def test_perturbed_expert_records_its_own_action_as_label(reference, tmp_path):
     ds = Dataset(tmp_path)
     taken, expert = ds.array("action"), ds.array("expert_action")
     off = taken != expert
-    assert 0.05 < off.mean() < 0.3  # ≈ 0.25 × (2/3: a random motion can equal the expert's)
+    assert 0.05 < off.mean() < 0.5  # 0.25 per step, and MoveAhead perturbations run on
     assert set(taken[off].tolist()) <= {0, 2, 3}  # MoveAhead, RotateLeft, RotateRight
+    pose = ds.array("pose")[:, :2]
+    ahead = (taken[:-1] == 0) & (taken[1:] == 0) & off[1:]
+    assert ahead.any()  # a MoveAhead perturbation keeps going where the expert would not ...
+    blocked = (taken[:-1] == 0) & (np.abs(pose[1:] - pose[:-1]).max(1) < 1e-6)
+    assert blocked.any()  # ... up to a wall, which blocks the move
     assert expert[-1] == taken[-1] == 6
     with pytest.raises(EntlError, match="perturb"):
         collect(tmp_path, frames=10, perturb=0.1, **KW)

@@ -92,3 +92,33 @@ def test_task_drawn_from_rng_when_not_given():
     assert tasks == {PN, OBJ}
     with pytest.raises(ValueError):
         hindsight_relabel(vis, poses(T), np.full(T, F), np.random.default_rng(0), task=tk.TASK_NONE)
+
+
+def test_pointnav_goals_never_reach_past_a_tour_leg():
+    # a tour reaches a target at t=4 and t=11 (leg starts); whatever the renewal process draws,
+    # every state's goal is the next stop state's position and no leg start lies before it
+    T = 16
+    legs = np.zeros(T, bool)
+    legs[[4, 11]] = True
+    act = np.full(T, F)
+    act[-1] = STOP
+    for seed in range(30):
+        goal, label = hindsight_relabel(np.zeros((T, 1), bool), poses(T, step=3), act, np.random.default_rng(seed),
+                                        task=PN, max_gap=T, leg_start=legs)
+        stops = np.flatnonzero(label == STOP)
+        assert {4, 11, T - 1} <= set(stops.tolist())
+        for t in range(T):
+            nxt = stops[stops >= t][0]
+            assert goal[t].tolist() == [PN, 1000 + 3 * nxt, 1000 - 3 * nxt]
+            assert not legs[t + 1:nxt].any()  # the goal lies inside t's own leg
+
+
+def test_leg_starts_come_from_the_recorded_target_and_skip_episode_starts():
+    from entl.train.data import WindowDataset
+
+    n = 12
+    target = np.array([0, 0, 1, 1, 1, 2, 0, 0, 0, 1, 1, 1])  # episode 2 starts at frame 6
+    arrays = {"action": np.zeros(n, np.int8), "pose": np.zeros((n, 4)), "visible": np.zeros((n, 2), bool),
+              "target": target}
+    ds = WindowDataset(np.zeros((n, 4)), arrays, [0, 6], [6, 12], window=3)
+    assert np.flatnonzero(ds.leg_start).tolist() == [2, 5, 9]

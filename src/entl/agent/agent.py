@@ -101,7 +101,7 @@ class StreamingPolicy:
             else:
                 predicted = _ORIGIN
             pose = _long(pose_tokens).view(3) if pose_tokens is not None else predicted
-            x = m.embed_pose_goal(pose.view(1, 1, 3), self.goal, self.goal_embedding)
+            x = m.embed_pose_goal(pose.view(1, 1, 3), self.goal, prev_pose, self.goal_embedding)
             self.out["PG"] = self.stream.pose_goal(x[0])[None]
             self.last["action_logits"] = logits = m.action_logits(self._cat("C", "PG"))[0, -1].float()
             if action is None:
@@ -205,7 +205,7 @@ class Agent:
         try:
             config = ENTLConfig.from_dict(state["config"])
             model = ENTL(config)
-            model.load_state_dict(state["model"])
+            model.load_weights(state["model"])
         except Exception as exc:
             raise EntlError(f"{path} does not hold a compatible ENTL model ({type(exc).__name__}: {exc}); "
                             f"retrain it with this version of entl") from exc

@@ -25,7 +25,8 @@ from entl.envs.house import CATEGORY_NAMES, SPLITS
 from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
 
-FORMAT = 2  # 2: expert_action array, perturb setting
+FORMAT = 3  # 2: expert_action array, perturb setting; 3: MoveAhead perturbations run to a wall
+READABLE_FORMATS = (2, 3)  # the arrays are the same; only how perturbed tours were driven changed
 EPISODES_PER_SHARD = 2
 # settings that define a collection; a rerun must match them (``frames`` may grow)
 KEYS = ("format", "split", "resolution", "noise", "perturb", "seed", "episodes_per_shard", "min_episode_len")

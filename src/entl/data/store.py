@@ -159,11 +159,12 @@ class Dataset:
                                     f"create one with `entl collect --out {self.root}`")
         self.manifest = json.loads(manifest_path.read_text())
         self.settings = json.loads((self.root / SETTINGS).read_text())
-        from entl.data.collect import FORMAT
+        from entl.data.collect import READABLE_FORMATS
 
-        if self.settings.get("format") != FORMAT:
+        if self.settings.get("format") not in READABLE_FORMATS:
             raise EntlError(f"{self.root} was collected by another version of entl (format "
-                            f"{self.settings.get('format')}, this one reads {FORMAT}); collect it again")
+                            f"{self.settings.get('format')}, this one reads {', '.join(map(str, READABLE_FORMATS))}); "
+                            "collect it again")
         self.shards = [read_shard(self.root / s["name"]) for s in self.manifest["shards"]]
         # global frame offset of each shard, and per-episode (shard, start, end) in global frames
         self._shard_offsets = np.cumsum([0] + [s["frames"] for s in self.manifest["shards"]])

@@ -7,10 +7,13 @@ Stop.
 
 With ``perturb`` > 0 the expert is perturbed (as in DART, Laskey et al. 2017): at each step,
 with that probability, a random motion (MoveAhead, RotateLeft or RotateRight) is taken instead
-of the planner's action, and the planner recovers from wherever that leads. ``action`` records
-what was taken (the model's input), ``expert_action`` what the planner chose (the label). Pure
-expert tours never leave the shortest path, so a policy trained on them has never seen how
-to get back to it — or a move blocked by a wall.
+of the planner's action, and the planner recovers from wherever that leads. A MoveAhead
+perturbation keeps moving ahead until a wall blocks it (at most ``RUN_STEPS`` moves): single
+random steps almost never bump into anything (0.2% of frames), and a policy that has never
+seen a blocked move, and the expert's turn after it, walks into a wall for good. ``action``
+records what was taken (the model's input), ``expert_action`` what the planner chose (the
+label). Pure expert tours never leave the shortest path, so a policy trained on them has
+never seen how to get back to it — or a move blocked by a wall.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from entl.expert.planner import ViewGoal, expert_action, reachable
 MIN_STEPS = 100
 MAX_STEPS = 1500
 MAX_STEPS_PER_TARGET = 300  # a target the planner cannot see within this many steps is skipped
+RUN_STEPS = 8  # longest run of a MoveAhead perturbation (it ends earlier at a wall)
 
 
 PERTURBATIONS = (MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT)
@@ -52,6 +56,7 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
     order: list[int] = []
     queue = [int(i) for i in rng.permutation(n)]
     target_steps = 0
+    run = 0  # MoveAhead perturbation moves still to go
     while len(frames["action"]) < max_steps:
         if not queue:
             if len(frames["action"]) >= min_steps or not order:
@@ -74,15 +79,19 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
             goals.pop(target)
             continue
         expert = action = expert_action(world, goal, reached=False)
-        if perturb_rng is not None and perturb_rng.random() < perturb:
+        if run > 0:
+            action, run = MOVE_AHEAD, run - 1
+        elif perturb_rng is not None and perturb_rng.random() < perturb:
             action = PERTURBATIONS[int(perturb_rng.integers(len(PERTURBATIONS)))]
+            run = RUN_STEPS - 1 if action == MOVE_AHEAD else 0
         frames["rgb"].append(world.render_rgb())
         frames["action"].append(action)
         frames["expert_action"].append(expert)
         frames["pose"].append(world.pose())
         frames["visible"].append(visible_categories(seen, world.object_category, len(CATEGORIES)))
         frames["target"].append(int(world.object_category[target]))
-        world.apply(action, noise, noise_rng)
+        if not world.apply(action, noise, noise_rng):
+            run = 0  # blocked: the run ends here, and the planner takes over
         target_steps += 1
     if not order:
         return None

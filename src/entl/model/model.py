@@ -20,9 +20,11 @@ G → C, P, G; A → C, P, A. Temporal layers attend, per slot, to the same slot
 The previous pose/action enter as context slots because in divided attention an image slot
 at t+1 can only reach the same slot at t; without them the pose head could never use a_<t.
 The task slot of G also carries a PointNav goal in the frame of p_t (:func:`ego_goal_features`),
-a fixed function of inputs the action head may see. The pose head does not see the goal: under
-hindsight relabelling a PointNav stop state's goal *is* its own position, which would leak p_t. Masked keys get softmax weight exactly 0, so the
-separation is bit-exact (tests perturb every input at every step to prove it).
+and the x slot of P the motion from p_{t-1} to p_t (:func:`motion_features`): fixed functions
+of inputs the action head may see. The pose head does not see the goal: under hindsight
+relabelling a PointNav stop state's goal *is* its own position, which would leak p_t. Masked
+keys get softmax weight exactly 0, so the separation is bit-exact (tests perturb every input at
+every step to prove it).
 
 The encoder can run a frame at a time with a key/value cache of its temporal layers
 (:meth:`ENTL.encode` with a :class:`KVCache`): spatial layers only look inside a frame, and
@@ -299,6 +301,25 @@ def ego_goal_features(pose: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
     return feat * (goal[..., :1] == tk.TASK_POINTNAV)
 
 
+def motion_features(prev_pose: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+    """The motion from p_{t-1} to p_t in the frame of p_{t-1}: forward and left offsets (in
+    steps of 0.25 m), sin/cos of the turn, and whether the agent stayed put (B, T, 5); zeros
+    where there is no previous pose.
+
+    A MoveAhead into an obstacle leaves the pose unchanged, and the expert then turns. Seeing
+    that in the pose tokens needs two bins of two slots compared; a policy that misses it
+    pushes against the wall for good. Both poses are inputs the action head may see.
+    """
+    d = (pose[..., :2] - prev_pose[..., :2]).float() * tk.POS_BIN_M
+    th = prev_pose[..., 2].float() * math.radians(tk.HEADING_BIN_DEG)
+    c, s = th.cos(), th.sin()
+    fwd, left = c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]
+    turn = (pose[..., 2] - prev_pose[..., 2]).float() * math.radians(tk.HEADING_BIN_DEG)
+    stayed = ((fwd.abs() + left.abs() < 0.05) & (turn == 0)).float()
+    feat = torch.stack([fwd / 0.25, left / 0.25, turn.sin(), turn.cos() - 1, stayed], -1)
+    return feat * (prev_pose[..., :1] != tk.POS_BINS)
+
+
 class BinEmbedding(nn.Module):
     """Embedding of an ordinal bin: a learned row per bin plus a linear map of sin/cos features
     of the bin's value. The rows alone know nothing of order, and with 2000 position bins most
@@ -347,6 +368,7 @@ class ENTL(nn.Module):
         self.category_embed = nn.Embedding(cfg.num_categories, d)
         self.goal_pad = nn.Parameter(torch.zeros(d))
         self.ego_goal = nn.Linear(2 * len(EGO_PERIODS) * 2 + 5, d, bias=False)
+        self.ego_motion = nn.Linear(5, d, bias=False)
         self.slot_embed = nn.Parameter(torch.zeros(self.layout.N, d))
         self.encoder = nn.ModuleList()
         for i in range(max(cfg.n_spatial, cfg.n_temporal)):  # S T S T ... alternating
@@ -379,6 +401,15 @@ class ENTL(nn.Module):
             if getattr(m, "bias", None) is not None:
                 nn.init.zeros_(m.bias)
 
+    def load_weights(self, state: dict) -> None:
+        """``load_state_dict``, also for checkpoints from before the motion features: their
+        ``ego_motion`` is zero, which is the model they were trained as."""
+        missing, unexpected = self.load_state_dict(state, strict=False)
+        if unexpected or set(missing) - {"ego_motion.weight"}:
+            self.load_state_dict(state)  # raises, naming what does not match
+        if missing:
+            nn.init.zeros_(self.ego_motion.weight)
+
     # ---- inputs ---------------------------------------------------------------------------
 
     def _pose_embed(self, p):  # (B, T, 3) → (B, T, 3, D)
@@ -410,7 +441,7 @@ class ENTL(nn.Module):
         if prev_action is None:
             prev_action = torch.cat([torch.full_like(action[:, :1], tk.NUM_ACTIONS), action[:, :-1]], 1)
         return torch.cat([self.embed_context(batch, prev_pose, prev_action),
-                          self.embed_pose_goal(pose, batch["goal"]), self.embed_action(action)], dim=2)
+                          self.embed_pose_goal(pose, batch["goal"], prev_pose), self.embed_action(action)], dim=2)
 
     # One method per slot group, so a streaming step can embed a group as soon as its inputs are known.
     def embed_context(self, batch: dict, prev_pose, prev_action) -> torch.Tensor:
@@ -420,10 +451,13 @@ class ENTL(nn.Module):
                        self.action_embed(prev_action)[:, :, None]], dim=2)
         return x + self.slot_embed[:self.layout.pose]
 
-    def embed_pose_goal(self, pose, goal, goal_embedding=None) -> torch.Tensor:
-        """Groups P and G: p_t and the goal → (B, T, 6, D). ``goal_embedding``: ``embed_goal(goal)``
-        if already computed (a streaming episode's goal does not change)."""
-        x = torch.cat([self._pose_embed(pose), self._goal_slots(pose, goal, goal_embedding)], dim=2)
+    def embed_pose_goal(self, pose, goal, prev_pose, goal_embedding=None) -> torch.Tensor:
+        """Groups P and G: p_t (with the motion from ``prev_pose``) and the goal → (B, T, 6, D).
+        ``goal_embedding``: ``embed_goal(goal)`` if already computed (a streaming episode's goal
+        does not change)."""
+        p = self._pose_embed(pose)
+        p = torch.cat([p[..., :1, :] + self.ego_motion(motion_features(prev_pose, pose))[..., None, :], p[..., 1:, :]], -2)
+        x = torch.cat([p, self._goal_slots(pose, goal, goal_embedding)], dim=2)
         return x + self.slot_embed[self.layout.pose:self.layout.action]
 
     def embed_action(self, action) -> torch.Tensor:

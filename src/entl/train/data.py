@@ -34,7 +34,9 @@ class WindowDataset:
     """All length-``window`` windows inside episodes of a dataset, with tokens given directly.
 
     :param tokens: (N, S) or (N, h, w) image tokens aligned to global frame indices.
-    :param arrays: per-frame ``action`` (N,), ``pose`` (N, ≥3), ``visible`` (N, C).
+    :param arrays: per-frame ``action`` (N,), ``pose`` (N, ≥3), ``visible`` (N, C), optional
+        ``target`` (N,) (the category the expert heads for: where it changes, a leg of the tour
+        ends, and HST does not let a PointNav goal reach across it).
     :param episode_starts/episode_ends: global frame ranges of the episodes.
     :param hst: relabel goals/labels (else: goal = none, labels = recorded actions).
     """
@@ -50,6 +52,10 @@ class WindowDataset:
         self.pose = np.asarray(arrays["pose"], np.float64)
         self.visible = np.asarray(arrays["visible"], bool)
         n = len(self.action)
+        target = arrays.get("target")
+        self.leg_start = np.zeros(n, bool)
+        if target is not None:
+            self.leg_start[1:] = np.asarray(target)[1:] != np.asarray(target)[:-1]
         if len(self.tokens) != n:
             raise EntlError(f"tokens cover {len(self.tokens)} frames but the dataset has {n}; "
                             "re-run `entl tokenizer encode` for this dataset")
@@ -57,6 +63,7 @@ class WindowDataset:
         self.random_origin = random_origin
         self.lookahead = self.pointnav_gap if lookahead is None else int(lookahead)
         starts, ends = np.asarray(episode_starts, np.int64), np.asarray(episode_ends, np.int64)
+        self.leg_start[starts[starts < n]] = False  # an episode's first frame ends no leg
         self.episode_of_start, win = [], []
         for e, (a, b) in enumerate(zip(starts, ends)):
             if b - a >= self.window:
@@ -75,7 +82,7 @@ class WindowDataset:
         from entl.data import Dataset
 
         ds = Dataset(root)
-        arrays = {k: ds.array(k) for k in ("action", "expert_action", "pose", "visible")}
+        arrays = {k: ds.array(k) for k in ("action", "expert_action", "pose", "visible", "target")}
         w = cls(tokens, arrays, ds.episode_starts, ds.episode_ends, **kw)
         w.categories = ds.categories
         return w
@@ -98,7 +105,7 @@ class WindowDataset:
         expert = self.expert_action[s:ext]
         if self.hst:
             goal, label = hindsight_relabel(self.visible[s:ext], pose, expert, rng,
-                                            max_gap=self.pointnav_gap)
+                                            max_gap=self.pointnav_gap, leg_start=self.leg_start[s:ext])
         else:
             goal, label = np.zeros((ext - s, tk.GOAL_LEN), np.int64), expert
         if s > a:  # the frame before the window exists: its pose and action are known inputs

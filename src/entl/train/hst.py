@@ -11,7 +11,12 @@ inputs I, p, a). Each sequence is relabelled for one task, as an evaluation epis
   from ``1..max_gap`` frames, plus any recorded ``Stop``; their goal is their own position.
   Sparse on purpose: a goal a state must reach is then anywhere from one step to ``max_gap``
   steps of expert path away, the range of distances evaluation asks for (1.5–12 m), where
-  dense stop states would teach only goals a step or two ahead.
+  dense stop states would teach only goals a step or two ahead. With ``leg_start`` (the
+  frames where a tour's expert has just reached a target and turns to the next), those
+  frames are stop states too: a tour is a chain of shortest paths, one per target, and only
+  inside one leg is the expert's action a step along a shortest path to a later state. Goals
+  that reach across a leg's end would label "head for the next object" where the goal lies
+  elsewhere, and teach the policy to ignore the goal.
 
 Every other state gets the goal of the next stop state after it and keeps its action label;
 states after the last stop state get no goal ``(TASK_NONE, 0, 0)``. A PointNav state already
@@ -31,7 +36,7 @@ TASKS = (tk.TASK_POINTNAV, tk.TASK_OBJECTNAV)
 
 def hindsight_relabel(visible: np.ndarray, pose_tokens: np.ndarray, action: np.ndarray,
                       rng: np.random.Generator, *, task: int | None = None, max_gap: int = 100,
-                      stop_radius: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+                      stop_radius: float = 1.5, leg_start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Relabel one sequence for one task.
 
     :param visible: (T, C) bool, valid ObjectNav goal state per category.
@@ -41,6 +46,8 @@ def hindsight_relabel(visible: np.ndarray, pose_tokens: np.ndarray, action: np.n
     :param task: ``tk.TASK_POINTNAV`` or ``tk.TASK_OBJECTNAV``; ``None`` draws one (50/50).
     :param max_gap: PointNav: largest gap between consecutive stop states (frames).
     :param stop_radius: PointNav: a state this close to its goal (in 0.1 m bins) is a stop state.
+    :param leg_start: PointNav: (T,) bool, the states where the expert reached a target (the
+        first state of its next leg); they become stop states.
     :return: ``goal`` (T, GOAL_LEN) int64 and ``action_label`` (T,) int64.
     """
     visible = np.asarray(visible, bool)
@@ -62,6 +69,8 @@ def hindsight_relabel(visible: np.ndarray, pose_tokens: np.ndarray, action: np.n
         goal[stop, 1] = scores.argmax(axis=1)[stop]
     else:
         stop = action == tk.STOP
+        if leg_start is not None:
+            stop |= np.asarray(leg_start, bool)
         t = int(rng.integers(max_gap))  # the renewal process started in the past
         while t < T:
             stop[t] = True
