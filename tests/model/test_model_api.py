@@ -103,7 +103,20 @@ def test_streaming_embed_with_explicit_previous(make_model):
         full = model.embed(batch)
         step = {k: v[:, 2:3] for k, v in batch.items()}
         step["prev_pose"], step["prev_action"] = batch["pose"][:, 1:2], batch["action"][:, 1:2]
+        step["prev_image"] = batch["image"][:, 1:2]
         assert torch.equal(model.embed(step), full[:, 2:3])
+
+
+def test_image_tokens_that_stayed_are_marked(make_model):
+    """A frame equal to the one before (a blocked move): every image slot gets ``same_token``."""
+    model = make_model()
+    batch = ENTL.example_batch(model.config, B=1, T=3)
+    batch["image"][:, 2] = batch["image"][:, 1]
+    S = model.config.image_tokens
+    with torch.no_grad():
+        stayed = model.embed(batch)[:, 2, :S]
+        fresh = model.embed({**batch, "prev_image": torch.full_like(batch["image"], -1)})[:, 2, :S]
+        assert torch.allclose(stayed - fresh, model.same_token.expand(1, S, -1), atol=1e-6)
 
 
 def test_streaming_steps_match_full_forward(make_model):
@@ -116,6 +129,7 @@ def test_streaming_steps_match_full_forward(make_model):
         frame = {k: v[:, t:t + 1] for k, v in batch.items()}
         if t:
             frame["prev_pose"], frame["prev_action"] = batch["pose"][:, t - 1:t], batch["action"][:, t - 1:t]
+            frame["prev_image"] = batch["image"][:, t - 1:t]
         blind = {**frame, "pose": torch.zeros_like(frame["pose"]), "action": torch.zeros_like(frame["action"])}
         pose = model.step(blind, cache, commit=False)["pose"]
         assert torch.allclose(pose, full["pose"][:, t:t + 1], atol=1e-5)

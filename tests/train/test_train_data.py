@@ -23,6 +23,10 @@ def test_windows_and_batch(tiny_data):
     # previous pose/action inputs are the one-step shift, with the real frame before the window
     assert torch.equal(b["prev_pose"][:, 1:], b["pose"][:, :-1])
     assert torch.equal(b["prev_action"][:, 1:], b["action"][:, :-1])
+    assert torch.equal(b["prev_image"][:, 1:], b["image"][:, :-1])
+    first, later = ds.window_at(0, np.random.default_rng(0)), ds.window_at(3, np.random.default_rng(0))
+    assert (first["prev_image"][0] == -1).all()  # an episode's first frame has no previous frame
+    assert np.array_equal(later["prev_image"][0], ds.tokens[ds.starts[3] - 1])
     assert b["image"].dtype == torch.int64 and b["action_label"].shape == (5, 8)
     # labels are the expert's actions (not the perturbed ones taken), bar HST's Stop labels
     expert = torch.stack([torch.from_numpy(ds.expert_action[s:s + 8]) for s in ds.starts[ds_order(ds, 5)]])

@@ -29,6 +29,7 @@ import torch
 from entl.errors import EntlError
 from entl.model import ENTL, ENTLConfig
 from entl.model import tokens as tk
+from entl.model.model import NO_TOKEN
 from entl.model.stream import FrameStream
 
 START_POSE = (tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS)  # "no previous pose" row of each table
@@ -92,9 +93,10 @@ class StreamingPolicy:
         prev = self.history[-1] if self.history else None
         prev_pose = (prev["pose"] if prev else _START_POSE).view(1, 1, 3)
         prev_action = (prev["action"] if prev else _START_ACTION).view(1, 1)
+        prev_image = prev["image"].view(1, 1, -1) if prev else torch.full_like(image, NO_TOKEN)
         m = self.model
         with torch.inference_mode(), _autocast(self.precision):
-            self.out = {"C": self.stream.context(m.embed_context({"image": image}, prev_pose, prev_action)[0])[None]}
+            self.out = {"C": self.stream.context(m.embed_context({"image": image}, prev_pose, prev_action, prev_image)[0])[None]}
             if prev is not None:
                 self.last["pose_logits"] = lg = m.pose_logits(self.out["C"])[0, -1].float()
                 predicted = torch.stack([lg[0].argmax(), lg[1].argmax(), lg[2, :tk.HEADING_BINS].argmax()])
@@ -109,7 +111,8 @@ class StreamingPolicy:
             act = torch.tensor(int(action)).view(1, 1)
             self.stream.action(m.embed_action(act)[0])
         self.history.append({"image": image.view(-1), "pose": pose, "action": act.view(()), "goal": self.goal.view(-1),
-                             "prev_pose": prev_pose.view(3), "prev_action": prev_action.view(())})
+                             "prev_pose": prev_pose.view(3), "prev_action": prev_action.view(()),
+                             "prev_image": prev_image.view(-1)})
         self.last["pose"] = pose
         self.t += 1
         return int(action)

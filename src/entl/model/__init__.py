@@ -15,7 +15,8 @@ Streaming (one frame per step, temporal keys/values cached)::
     cache = KVCache()
     frame = {"image": img_tokens[None, None],                  # (1, 1, S)
              "pose": placeholder, "action": placeholder, "goal": goal[None, None],
-             "prev_pose": last_pose_tokens, "prev_action": last_action}   # omit both at t = 0
+             "prev_pose": last_pose_tokens, "prev_action": last_action,
+             "prev_image": last_img_tokens[None, None]}     # omit the three at t = 0
     pose_logits = model.step(frame, cache, commit=False)["pose"]          # p_t (localization)
     frame["pose"] = predicted_or_sensed_pose_tokens
     action_logits = model.step(frame, cache, commit=False)["action"]      # a_t

@@ -20,8 +20,9 @@ G → C, P, G; A → C, P, A. Temporal layers attend, per slot, to the same slot
 The previous pose/action enter as context slots because in divided attention an image slot
 at t+1 can only reach the same slot at t; without them the pose head could never use a_<t.
 The task slot of G also carries a PointNav goal in the frame of p_t (:func:`ego_goal_features`),
-and the x slot of P the motion from p_{t-1} to p_t (:func:`motion_features`): fixed functions
-of inputs the action head may see. The pose head does not see the goal: under hindsight
+and the x slot of P the motion from p_{t-1} to p_t (:func:`motion_features`); each image slot
+of C says whether its token is the one of I_{t-1} (a move blocked by a wall changes nothing):
+fixed functions of inputs the heads that read them may see. The pose head does not see the goal: under hindsight
 relabelling a PointNav stop state's goal *is* its own position, which would leak p_t. Masked
 keys get softmax weight exactly 0, so the separation is bit-exact (tests perturb every input at
 every step to prove it).
@@ -272,6 +273,8 @@ class ENTLOutput:
     "frame" (B,T,S,vocab): frame[:, t] predicts image[:, t+1]"""
 
 
+NO_TOKEN = -1  # ``prev_image`` of a frame with no previous frame: equal to no token
+
 # Periods (in bins) of the sin/cos features of pose and goal bins: 0.4 m to 200 m for x and y,
 # the first four harmonics of a turn for θ.
 POSITION_PERIODS = tuple(4.0 * 500.0 ** (i / 15) for i in range(16))
@@ -347,7 +350,8 @@ class ENTL(nn.Module):
     tokens relative to the window's first frame; ``action`` (B,T) the action taken after frame
     t; ``goal`` (B,T,GOAL_LEN); optional ``action_label`` (B,T) (HST targets; default
     ``action``); ``features`` (B,T,S,F) float when ``config.frame_features`` > 0; optional
-    ``prev_pose`` (B,T,3) / ``prev_action`` (B,T) to override the one-step shift (streaming).
+    ``prev_pose`` (B,T,3) / ``prev_action`` (B,T) / ``prev_image`` (B,T,S) to override the
+    one-step shift (a window's first frame, streaming; ``NO_TOKEN`` where there is none).
     """
 
     def __init__(self, config: ENTLConfig):
@@ -359,6 +363,7 @@ class ENTL(nn.Module):
             self.frame_proj = nn.Linear(cfg.frame_features, d)
         else:
             self.image_embed = nn.Embedding(cfg.vocab_size, d)
+            self.same_token = nn.Parameter(torch.zeros(d))  # added to an image token equal to I_{t-1}'s
         # one extra row per table: "no previous pose/action" at the first frame
         self.pose_x = BinEmbedding(tk.POS_BINS, d, POSITION_PERIODS, center=tk.ORIGIN_BIN)
         self.pose_y = BinEmbedding(tk.POS_BINS, d, POSITION_PERIODS, center=tk.ORIGIN_BIN)
@@ -402,13 +407,15 @@ class ENTL(nn.Module):
                 nn.init.zeros_(m.bias)
 
     def load_weights(self, state: dict) -> None:
-        """``load_state_dict``, also for checkpoints from before the motion features: their
-        ``ego_motion`` is zero, which is the model they were trained as."""
+        """``load_state_dict``, also for checkpoints from before the motion and same-token
+        features: those are zero for them, which is the model they were trained as."""
+        added = {"ego_motion.weight": self.ego_motion.weight, "same_token": getattr(self, "same_token", None)}
         missing, unexpected = self.load_state_dict(state, strict=False)
-        if unexpected or set(missing) - {"ego_motion.weight"}:
+        if unexpected or set(missing) - set(added):
             self.load_state_dict(state)  # raises, naming what does not match
-        if missing:
-            nn.init.zeros_(self.ego_motion.weight)
+        with torch.no_grad():
+            for k in missing:
+                added[k].zero_()
 
     # ---- inputs ---------------------------------------------------------------------------
 
@@ -440,13 +447,22 @@ class ENTL(nn.Module):
         prev_action = batch.get("prev_action")
         if prev_action is None:
             prev_action = torch.cat([torch.full_like(action[:, :1], tk.NUM_ACTIONS), action[:, :-1]], 1)
-        return torch.cat([self.embed_context(batch, prev_pose, prev_action),
+        prev_image = batch.get("prev_image")
+        if prev_image is None and "image" in batch:
+            prev_image = torch.cat([torch.full_like(batch["image"][:, :1], NO_TOKEN), batch["image"][:, :-1]], 1)
+        return torch.cat([self.embed_context(batch, prev_pose, prev_action, prev_image),
                           self.embed_pose_goal(pose, batch["goal"], prev_pose), self.embed_action(action)], dim=2)
 
     # One method per slot group, so a streaming step can embed a group as soon as its inputs are known.
-    def embed_context(self, batch: dict, prev_pose, prev_action) -> torch.Tensor:
-        """Group C: image tokens (``batch["image"]`` or ``batch["features"]``), p_{t-1}, a_{t-1} → (B, T, S+4, D)."""
-        img = self.frame_proj(batch["features"]) if self.config.frame_features else self.image_embed(batch["image"])
+    def embed_context(self, batch: dict, prev_pose, prev_action, prev_image=None) -> torch.Tensor:
+        """Group C: image tokens (``batch["image"]`` or ``batch["features"]``), p_{t-1}, a_{t-1} → (B, T, S+4, D).
+        ``prev_image``: I_{t-1}'s tokens (``NO_TOKEN`` where there is none), to mark tokens that stayed."""
+        if self.config.frame_features:
+            img = self.frame_proj(batch["features"])
+        else:
+            img = self.image_embed(batch["image"])
+            if prev_image is not None:
+                img = img + (batch["image"] == prev_image)[..., None] * self.same_token
         x = torch.cat([img.to(self.slot_embed.dtype), self._pose_embed(prev_pose),
                        self.action_embed(prev_action)[:, :, None]], dim=2)
         return x + self.slot_embed[:self.layout.pose]
@@ -544,7 +560,8 @@ class ENTL(nn.Module):
         """Streaming inference: logits of new frame(s) ``frame`` (B, 1, ...) after the cached ones.
 
         ``frame`` holds ``image`` (or ``features``), ``pose``, ``action``, ``goal`` of the new
-        frame and, after the first frame, ``prev_pose``/``prev_action`` (the previous frame's).
+        frame and, after the first frame, ``prev_pose``/``prev_action``/``prev_image`` (the
+        previous frame's).
         Only the new frame is encoded. The masks make a step usable before its pose and action
         are known: pose logits never depend on ``pose``/``action``/``goal`` of the same frame,
         action logits not on its ``action`` — so an agent calls ``step(..., commit=False)``
@@ -552,8 +569,9 @@ class ENTL(nn.Module):
         ``commit=True`` once the action is chosen (appending the frame to ``cache``).
         ``max_context`` slides the temporal context (see :meth:`encode`).
         """
-        if cache.frames and ("prev_pose" not in frame or "prev_action" not in frame):
-            raise ValueError("after the first frame, step() needs prev_pose and prev_action of the previous frame")
+        if cache.frames and not {"prev_pose", "prev_action", "prev_image"} <= set(frame):
+            raise ValueError("after the first frame, step() needs prev_pose, prev_action and prev_image "
+                             "of the previous frame")
         c = cache if commit else KVCache(list(cache.kv), cache.next_pos)
         return self.heads(self.encode(self.embed(frame), c, max_context=max_context), which)
 

@@ -10,7 +10,7 @@ default) a frame drawn uniformly from the episode's start up to ``s``, else ``s`
 streaming agent's context slides along an episode whose origin is its first frame, so its
 windows rarely start at the origin; training on the same kind of windows keeps every position
 bin in use and the window's first frame carries its real previous pose and action
-(``prev_pose``/``prev_action``) instead of "none", as it does for the agent.
+(``prev_pose``/``prev_action``/``prev_image``) instead of "none", as it does for the agent.
 
 The data order is a pure function of ``data_seed``: sample ``k`` of the stream is window
 ``perm_e[k % n]`` of epoch ``e = k // n``, and its HST draws come from ``(data_seed, k)``.
@@ -27,6 +27,7 @@ import torch
 
 from entl.errors import EntlError
 from entl.model import tokens as tk
+from entl.model.model import NO_TOKEN
 from entl.train.hst import hindsight_relabel
 
 
@@ -111,12 +112,15 @@ class WindowDataset:
         if s > a:  # the frame before the window exists: its pose and action are known inputs
             prev_pose = np.concatenate([tk.pose_tokens(self.pose[s - 1:s], origin=self.pose[o]), pose[:T - 1]])
             prev_action = np.concatenate([self.action[s - 1:s], action[:T - 1]])
+            prev_image = self.tokens[s - 1:s + T - 1]
         else:
             prev_pose = np.concatenate([[[tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS]], pose[:T - 1]])
             prev_action = np.concatenate([[tk.NUM_ACTIONS], action[:T - 1]])
+            prev_image = np.concatenate([np.full((1, self.tokens.shape[1]), NO_TOKEN), self.tokens[s:s + T - 1]])
         return {"image": self.tokens[s:s + T].astype(np.int64), "pose": pose[:T], "action": action[:T],
                 "goal": goal[:T], "action_label": label[:T],
-                "prev_pose": prev_pose.astype(np.int64), "prev_action": prev_action.astype(np.int64)}
+                "prev_pose": prev_pose.astype(np.int64), "prev_action": prev_action.astype(np.int64),
+                "prev_image": prev_image.astype(np.int64)}
 
     def batch(self, positions, data_seed: int) -> dict:
         """Samples at stream positions ``positions`` stacked into a batch of torch tensors."""
