@@ -15,8 +15,8 @@ def add_parser(sub) -> None:
     p.add_argument("--resolution", type=int, default=64, help="frame size: 64, 128 or 256")
     p.add_argument("--noise", default="none", help="motion noise profile: none or stochastic")
     p.add_argument("--perturb", type=float, default=0.0,
-                   help="probability per step of a random motion instead of the expert's (DART); "
-                        "the expert's action stays the label")
+                   help="probability per step of a random motion instead of the expert's (DART; a "
+                        "MoveAhead goes on until a wall blocks it); the expert's action stays the label")
     p.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds derive from it)")
     p.add_argument("--episodes-per-shard", type=int, default=None, help="episodes per shard store (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
