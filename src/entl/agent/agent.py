@@ -96,7 +96,8 @@ class StreamingPolicy:
         prev_image = prev["image"].view(1, 1, -1) if prev else torch.full_like(image, NO_TOKEN)
         m = self.model
         with torch.inference_mode(), _autocast(self.precision):
-            self.out = {"C": self.stream.context(m.embed_context({"image": image}, prev_pose, prev_action, prev_image)[0])[None]}
+            x = m.embed_context({"image": image}, prev_pose, prev_action, prev_image)
+            self.out = {"C": self.stream.context(x[0])[None]}
             if prev is not None:
                 self.last["pose_logits"] = lg = m.pose_logits(self.out["C"])[0, -1].float()
                 predicted = torch.stack([lg[0].argmax(), lg[1].argmax(), lg[2, :tk.HEADING_BINS].argmax()])

@@ -472,7 +472,8 @@ class ENTL(nn.Module):
         ``goal_embedding``: ``embed_goal(goal)`` if already computed (a streaming episode's goal
         does not change)."""
         p = self._pose_embed(pose)
-        p = torch.cat([p[..., :1, :] + self.ego_motion(motion_features(prev_pose, pose))[..., None, :], p[..., 1:, :]], -2)
+        motion = self.ego_motion(motion_features(prev_pose, pose))[..., None, :]
+        p = torch.cat([p[..., :1, :] + motion, p[..., 1:, :]], -2)
         x = torch.cat([p, self._goal_slots(pose, goal, goal_embedding)], dim=2)
         return x + self.slot_embed[self.layout.pose:self.layout.action]
 
