@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from entl.agent import Agent, StreamingPolicy
+from entl.agent.agent import advance_estimate, estimate_tokens
 from entl.errors import EntlError
 from entl.model import ENTL, ENTLConfig
 from entl.model import tokens as tk
@@ -67,15 +68,47 @@ def test_deferred_action_slots_equal_recompute():
     assert worst <= 1e-4
 
 
-def test_predicted_pose_is_fed_back_and_first_pose_is_origin():
-    policy = StreamingPolicy(random_model())
+@pytest.mark.parametrize("integrate", [False, True])
+def test_predicted_pose_is_fed_back_and_first_pose_is_origin(integrate):
+    policy = StreamingPolicy(random_model(), integrate_pose=integrate)
     policy.reset(tk.no_goal())
     policy.step(np.zeros(16, int))
     assert policy.history[0]["pose"].tolist() == [tk.ORIGIN_BIN, tk.ORIGIN_BIN, 0]
     policy.step(np.ones(16, int))
     lg = policy.last["pose_logits"]
-    assert policy.history[1]["pose"].tolist() == [int(lg[0].argmax()), int(lg[1].argmax()),
-                                                  int(lg[2, :tk.HEADING_BINS].argmax())]
+    if integrate:
+        expected = estimate_tokens(advance_estimate(policy.history[0]["pose"].double(), lg, policy.history[0]["pose"]))
+    else:
+        expected = torch.stack([lg[0].argmax(), lg[1].argmax(), lg[2, :tk.HEADING_BINS].argmax()])
+    assert policy.history[1]["pose"].tolist() == expected.tolist()
+
+
+def _peaked_logits(bins: dict) -> torch.Tensor:
+    """Pose logits (3, POS_BINS): coordinate i has equal mass on the bins ``bins[i]``, none elsewhere."""
+    lg = torch.full((3, tk.POS_BINS), -1e4)
+    for i, bs in bins.items():
+        lg[i, bs] = 0.0
+    return lg
+
+
+def test_pose_estimate_advances_by_the_expected_bin_and_keeps_fractions():
+    prev = torch.tensor([1000, 1000, 0])
+    # x: half on +2, half on +3 bins → +2.5 (a 0.25 m step); y: stays; θ: 8 and 9 bins → 8.5
+    lg = _peaked_logits({0: [1002, 1003], 1: [1000], 2: [8, 9]})
+    est = advance_estimate(torch.tensor([1000.2, 1000.0, 0.0], dtype=torch.float64), lg, prev)
+    assert est.tolist() == pytest.approx([1002.7, 1000.0, 8.5])
+    assert estimate_tokens(est).tolist() == [1003, 1000, 8]  # 8.5 rounds to even
+    # two such steps keep the 5 bins that argmax feedback (2 + 2 or 3 + 3) would lose or gain
+    est2 = advance_estimate(est, _peaked_logits({0: [1005, 1006], 1: [1000], 2: [16, 17]}), estimate_tokens(est))
+    assert est2[0].item() == pytest.approx(1005.2) and est2[2].item() == pytest.approx(17.0)
+
+
+def test_pose_estimate_heading_wraps_the_short_way():
+    prev = torch.tensor([1000, 1000, 96])
+    lg = _peaked_logits({0: [1000], 1: [1000], 2: [4]})  # 96 → 4 is +8 bins, not -92
+    est = advance_estimate(torch.tensor([1000.0, 1000.0, 96.0], dtype=torch.float64), lg, prev)
+    assert est[2].item() == pytest.approx(104.0)
+    assert estimate_tokens(est).tolist() == [1000, 1000, 4]
 
 
 def test_next_frame_depends_on_the_action():

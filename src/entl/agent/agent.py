@@ -47,10 +47,12 @@ class StreamingPolicy:
     :param model: a trained :class:`ENTL` (put in eval mode).
     :param window: frames each frame's temporal layers see (default: the model's trained window).
     :param temperature: 0 = greedy actions; > 0 samples from softmax(logits / temperature).
+    :param integrate_pose: keep the own pose estimate in fractions of a bin (see
+        :func:`advance_estimate`); False feeds back the pose head's argmax bins.
     """
 
     def __init__(self, model: ENTL, window: int | None = None, temperature: float = 0.0, seed: int = 0,
-                 precision: str = "fp32"):
+                 precision: str = "fp32", integrate_pose: bool = True):
         self.model = model.eval().requires_grad_(False)
         self.window = int(window or model.config.window)
         if self.window < 3:
@@ -58,6 +60,7 @@ class StreamingPolicy:
         self.temperature = float(temperature)
         self.rng = torch.Generator().manual_seed(seed)
         self.precision = precision
+        self.integrate_pose = integrate_pose
         self.reset(tk.no_goal())
 
     # -- episode ---------------------------------------------------------------------------
@@ -67,16 +70,17 @@ class StreamingPolicy:
             self.goal_embedding = self.model.embed_goal(self.goal)  # the same every step
         self.stream = FrameStream(self.model, self.window)
         self.t = 0
+        self.estimate = _ORIGIN.double()  # own pose in (fractional) bins
         self.history: list[dict] = []   # per step: the frame's inputs (for recompute)
         self.out: dict = {}             # encoder outputs of the last frame's groups, (1, 1, n, D)
         self.last: dict = {}
 
     def snapshot(self) -> tuple:
         """The streaming state, to branch a rollout and come back (:meth:`restore`)."""
-        return self.stream.snapshot(), self.t, list(self.history), dict(self.out), dict(self.last)
+        return self.stream.snapshot(), self.t, list(self.history), dict(self.out), dict(self.last), self.estimate
 
     def restore(self, state: tuple) -> None:
-        stream, self.t, history, out, last = state
+        stream, self.t, history, out, last, self.estimate = state
         self.stream.restore(stream)
         self.history, self.out, self.last = list(history), dict(out), dict(last)
 
@@ -100,10 +104,18 @@ class StreamingPolicy:
             self.out = {"C": self.stream.context(x[0])[None]}
             if prev is not None:
                 self.last["pose_logits"] = lg = m.pose_logits(self.out["C"])[0, -1].float()
-                predicted = torch.stack([lg[0].argmax(), lg[1].argmax(), lg[2, :tk.HEADING_BINS].argmax()])
+                if self.integrate_pose:
+                    self.estimate = advance_estimate(self.estimate, lg, prev["pose"])
+                else:
+                    self.estimate = torch.stack([lg[0].argmax(), lg[1].argmax(),
+                                                 lg[2, :tk.HEADING_BINS].argmax()]).double()
             else:
-                predicted = _ORIGIN
-            pose = _long(pose_tokens).view(3) if pose_tokens is not None else predicted
+                self.estimate = _ORIGIN.double()
+            if pose_tokens is not None:
+                pose = _long(pose_tokens).view(3)
+                self.estimate = pose.double()
+            else:
+                pose = estimate_tokens(self.estimate)
             x = m.embed_pose_goal(pose.view(1, 1, 3), self.goal, prev_pose, self.goal_embedding)
             self.out["PG"] = self.stream.pose_goal(x[0])[None]
             self.last["action_logits"] = logits = m.action_logits(self._cat("C", "PG"))[0, -1].float()
@@ -167,6 +179,39 @@ class StreamingPolicy:
             h = m.encode(m.embed({**batch, "action": blind["action"]}), max_context=self.window)[:, last]
             action = m.action_logits(h[:, :, :m.layout.action])
         return {"pose": pose[0, -1].float(), "action": action[0, -1].float()}
+
+
+POSE_WINDOW = 4  # bins either side of the pose head's mode that its expected value spans
+
+
+def advance_estimate(estimate: torch.Tensor, logits: torch.Tensor, prev_tokens: torch.Tensor) -> torch.Tensor:
+    """The own pose after one more step, in fractional bins (x, y, θ) (float64, θ unwrapped).
+
+    The pose head predicts the bin of p_t given the bin of p_{t-1}. Fed its own argmax, rounding
+    compounds: a 0.25 m step at 30° moves 2.17 bins forward, which rounds to 2 every step, so
+    the estimate falls 0.017 m short per step; a 30° turn (8.33 bins) rounds to 28.8°. Trained
+    on true bins, whose fractional offsets are spread evenly, the head's expected value moves by
+    the true motion on average. So the estimate advances by the expected bin (over the mode's
+    ±``POSE_WINDOW`` bins) minus the bin it was given, and the bin fed back is the estimate's.
+    """
+    out = estimate.clone()
+    for i, n in enumerate((tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS)):
+        lg = logits[i, :n].double()
+        mode = int(lg.argmax())
+        k = torch.arange(-POSE_WINDOW, POSE_WINDOW + 1)
+        idx = (mode + k) % n if i == 2 else (mode + k).clamp(0, n - 1)
+        p = torch.softmax(lg[idx], 0)
+        delta = mode + float((p * k).sum()) - float(prev_tokens[i])
+        if i == 2:
+            delta = (delta + n / 2) % n - n / 2  # the shorter way round
+        out[i] += delta
+    return out
+
+
+def estimate_tokens(estimate: torch.Tensor) -> torch.Tensor:
+    """Pose tokens (3,) of a fractional-bin estimate: nearest bins, θ wrapped."""
+    r = estimate.round().long()
+    return torch.stack([r[0].clamp(0, tk.POS_BINS - 1), r[1].clamp(0, tk.POS_BINS - 1), r[2] % tk.HEADING_BINS])
 
 
 def _autocast(precision: str):
@@ -252,8 +297,11 @@ class Agent:
         return self.policy.step(self.encode(rgb), pose_tokens, action)
 
     def pose(self) -> np.ndarray:
-        """The pose the agent used at its last step: (forward, left m, θ°) in the start frame."""
-        return tk.tokens_to_pose(self.policy.last["pose"].numpy())
+        """The agent's pose estimate at its last step: (forward, left m, θ°) in the start frame
+        (the true pose's bin centres with ``pose_sensor="gt"``)."""
+        e = self.policy.estimate.numpy()
+        return np.array([(e[0] - tk.ORIGIN_BIN) * tk.POS_BIN_M, (e[1] - tk.ORIGIN_BIN) * tk.POS_BIN_M,
+                         (e[2] * tk.HEADING_BIN_DEG) % 360.0])
 
     def predict_next_frame(self, action: int | None = None) -> np.ndarray:
         """Decoded RGB (H, W, 3) uint8 of the frame after the last step, for ``action``."""
