@@ -266,7 +266,8 @@ class Agent:
             raise EntlError(f"tokenizer {tok_path} ({tok.vocab_size} codes, grid {tok.grid}) does not match the model "
                             f"({config.vocab_size} codes, {config.image_tokens} tokens)")
         policy = StreamingPolicy(model, temperature=temperature, seed=seed, precision=precision)
-        return cls(policy, tok, pose_sensor=pose_sensor, name=f"entl:{run.name}")
+        name = f"entl:{run.name}" + (f"+T{temperature:g}" if temperature > 0 else "")
+        return cls(policy, tok, pose_sensor=pose_sensor, name=name)
 
     # -- env-facing API ----------------------------------------------------------------------
     def reset(self, goal=None, task: str | None = None, start_pose=None) -> None:

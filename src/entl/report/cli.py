@@ -9,6 +9,9 @@ def add_parser(sub) -> None:
     r.add_argument("--out", required=True, help="report directory")
     r.add_argument("--episodes", type=int, default=30, help="navigation episodes per task (half for localization/frames)")
     r.add_argument("--seed", type=int, default=0, help="which fixed evaluation episode set")
+    r.add_argument("--temperature", type=float, default=0.0,
+                   help="sample the agent's navigation actions at this temperature (0 = greedy); "
+                        "the greedy agent is then reported beside it")
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     r.set_defaults(func=_report)
 
@@ -20,6 +23,8 @@ def add_parser(sub) -> None:
     for name in ("train_frames", "val_frames", "workers", "tokenizer_steps", "train_steps", "batch_size", "episodes", "seed"):
         d.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(defaults, name))
     d.add_argument("--lr", type=float, default=defaults.lr, help="ENTL learning rate")
+    d.add_argument("--temperature", type=float, default=defaults.temperature,
+                   help="temperature of the agent's navigation actions in the report (0 = greedy)")
     d.add_argument("--noise", default=defaults.noise, help="motion noise of the collected tours: none or stochastic")
     d.add_argument("--perturb", type=float, default=defaults.perturb,
                    help="probability per step of a random motion in the collected tours (DART)")
@@ -29,7 +34,8 @@ def add_parser(sub) -> None:
 def _report(args) -> int:
     from entl.report.report import report
 
-    path = report(args.run, args.out, episodes=args.episodes, seed=args.seed, progress=not args.quiet)
+    path = report(args.run, args.out, episodes=args.episodes, seed=args.seed, progress=not args.quiet,
+                  temperature=args.temperature)
     print(f"report: {path}")
     return 0
 

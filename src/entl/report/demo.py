@@ -31,6 +31,10 @@ class DemoConfig:
     batch_size: int = 16
     lr: float = 1e-3
     """entl-tiny trains well at 10x the paper's 1e-4 (which is for the 96M model)"""
+    temperature: float = 0.5
+    """navigation actions are sampled at this temperature, chosen on the dev episode sets 1 and 2
+    (PointNav success, 40 val episodes: greedy 0.325, T = 0.5 0.475; set 1 alone: T = 0.3 0.40,
+    0.7 0.35, 1.0 0.35); the report evaluates on set ``seed``, shows the greedy agent too"""
     episodes: int = 20
     seed: int = 0
 
@@ -79,7 +83,8 @@ def run_demo(cfg: DemoConfig) -> Path:
                                                    "--lr", str(cfg.lr),
                                                    "--seed", str(cfg.seed), "--data-seed", str(cfg.seed), *resume])))
     _stage("evaluate + report", log, lambda: ok(entl(["report", str(run), "--out", str(rep),
-                                                      "--episodes", str(cfg.episodes), "--seed", str(cfg.seed)])))
+                                                      "--episodes", str(cfg.episodes), "--seed", str(cfg.seed),
+                                                      "--temperature", str(cfg.temperature)])))
     total = round(time.time() - started, 1)
     (out / "demo_timings.json").write_text(json.dumps({"stages": log, "total_seconds": total}, indent=2))
     print(f"\nentl demo: done in {total} s; report: {rep / 'report.md'}")

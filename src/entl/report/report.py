@@ -40,21 +40,29 @@ def _cached(out: Path, name: str, settings: dict, compute):
     return result
 
 
-def evaluate_run(run: Path, out: Path, episodes: int = 30, seed: int = 0, progress: bool = True) -> dict:
-    """All evaluations of the report, one entry per task (as ``entl eval`` writes them)."""
+def evaluate_run(run: Path, out: Path, episodes: int = 30, seed: int = 0, progress: bool = True,
+                 temperature: float = 0.0) -> dict:
+    """All evaluations of the report, one entry per task (as ``entl eval`` writes them).
+
+    ``temperature`` > 0: the agent's navigation actions are sampled (``pointnav``,
+    ``objectnav``), and the greedy agent is reported beside it (``*_greedy``)."""
     from entl.eval.cli import run_eval
 
     kw = {"split": "val", "seed": seed, "progress": progress}
     loc_eps = max(5, episodes // 2)
+    nav = {"temperature": temperature} if temperature > 0 else {}
     plan = {
-        "pointnav": ("pointnav", str(run), episodes, {}),
-        "objectnav": ("objectnav", str(run), episodes, {}),
+        "pointnav": ("pointnav", str(run), episodes, nav),
+        "objectnav": ("objectnav", str(run), episodes, nav),
         "random_pointnav": ("pointnav", "random", episodes, {}),
         "expert_pointnav": ("pointnav", "expert", episodes, {}),
         "expert_objectnav": ("objectnav", "expert", episodes, {}),
         "localization": ("localization", str(run), loc_eps, {"noise": "stochastic"}),
         "frames": ("frames", str(run), loc_eps, {}),
     }
+    if nav:
+        plan["pointnav_greedy"] = ("pointnav", str(run), episodes, {})
+        plan["objectnav_greedy"] = ("objectnav", str(run), episodes, {})
     mtime = (run / "last.pt").stat().st_mtime if (run / "last.pt").exists() else 0
     results = {}
     for name, (task, agent, n, extra) in plan.items():
@@ -73,7 +81,8 @@ def _f(x, ci=None, digits=3):
     return s
 
 
-def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None = None) -> Path:
+def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None = None,
+                 temperature: float = 0.0) -> Path:
     run, out = Path(run), Path(out)
     cfg = json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else {}
     train = cfg.get("train", {})
@@ -94,8 +103,10 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
              f"Written {time.strftime('%Y-%m-%d %H:%M')}.", ""]
     lines += ["## Navigation (paper Tables 1–2)", "",
               "| agent | task | episodes | success | SPL | distance to goal at stop (m) |", "|---|---|---|---|---|---|"]
-    for key, label in (("pointnav", "ENTL (ours)"), ("random_pointnav", "random"), ("expert_pointnav", "expert (privileged map, upper bound)"),
-                       ("objectnav", "ENTL (ours)"), ("expert_objectnav", "expert (privileged map, upper bound)")):
+    ours = f"ENTL (ours), actions sampled at temperature {temperature:g}" if temperature > 0 else "ENTL (ours)"
+    for key, label in (("pointnav", ours), ("pointnav_greedy", "ENTL, greedy actions"), ("random_pointnav", "random"),
+                       ("expert_pointnav", "expert (privileged map, upper bound)"), ("objectnav", ours),
+                       ("objectnav_greedy", "ENTL, greedy actions"), ("expert_objectnav", "expert (privileged map, upper bound)")):
         if key in r:
             x = r[key]
             lines.append(f"| {label} | {x['task']} | {x['episodes']} | {_f(x['success'], x.get('success_ci95'))} | "
@@ -130,12 +141,12 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
     return out / "report.md"
 
 
-def rollout_media(run: Path, out: Path, seed: int = 0) -> dict:
+def rollout_media(run: Path, out: Path, seed: int = 0, temperature: float = 0.0) -> dict:
     """One PointNav val episode of the agent: the map figure and a GIF."""
     from entl.agent import Agent
     from entl.envs.tasks import episode_seed, make_env
 
-    agent = Agent.from_checkpoint(run)
+    agent = Agent.from_checkpoint(run, temperature=temperature, seed=seed)
     env = make_env("pointnav", "val", seed=None)
     obs, info = env.reset(seed=episode_seed("val", seed, 0))
     agent.reset(obs["goal"], "pointnav")
@@ -155,9 +166,10 @@ def rollout_media(run: Path, out: Path, seed: int = 0) -> dict:
     return {"rollout": fig, "video": vid}
 
 
-def report(run: str | Path, out: str | Path, episodes: int = 30, seed: int = 0, progress: bool = True) -> Path:
+def report(run: str | Path, out: str | Path, episodes: int = 30, seed: int = 0, progress: bool = True,
+           temperature: float = 0.0) -> Path:
     run, out = Path(run), Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    results = evaluate_run(run, out, episodes=episodes, seed=seed, progress=progress)
-    media = rollout_media(run, out, seed=seed)
-    return write_report(run, out, results, media)
+    results = evaluate_run(run, out, episodes=episodes, seed=seed, progress=progress, temperature=temperature)
+    media = rollout_media(run, out, seed=seed, temperature=temperature)
+    return write_report(run, out, results, media, temperature=temperature)

@@ -1,0 +1,65 @@
+"""The report's evaluation plan and tables, with `entl eval` replaced by a recorder."""
+
+import json
+
+from entl.report import report as rep
+
+
+def _fake_eval(calls):
+    def run_eval(agent, task, **kw):
+        calls.append((agent, task, kw.get("temperature", 0.0)))
+        nav = {"task": task, "episodes": kw["episodes"], "success": 0.5 if kw.get("temperature") else 0.25,
+               "success_ci95": 0.1, "spl": 0.4, "spl_ci95": 0.1, "distance_to_goal": 1.0, "distance_to_goal_ci95": 0.2}
+        if task == "localization":
+            return {"task": task, "steps": 50, "noise": kw["noise"], "error_mean": 0.3, "error_ci95": 0.1,
+                    "error_std": 0.2, "dead_reckoning_error_mean": 0.4, "dead_reckoning_error_ci95": 0.1,
+                    "dead_reckoning_error_std": 0.2}
+        if task == "frames":
+            keys = ("ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim",
+                    "repeat_last_tokenized_ssim", "tokenizer_ssim")
+            x = {k: 0.5 for k in keys} | {k + "_ci95": 0.01 for k in keys}
+            return x | {"task": task, "episodes": kw["episodes"], "context": 8, "repeat_last_ssim_5step": 0.4,
+                        "repeat_last_tokenized_ssim_5step": 0.4, "tokenizer_ssim_5step": 0.6,
+                        "token_accuracy_1step": 0.3, "copy_last_token_accuracy": 0.2}
+        return nav
+    return run_eval
+
+
+def test_sampled_agent_is_reported_beside_the_greedy_one_and_results_are_reused(tmp_path, monkeypatch):
+    import entl.eval.cli
+
+    calls = []
+    monkeypatch.setattr(entl.eval.cli, "run_eval", _fake_eval(calls))
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"train": {"preset": "entl-tiny", "steps": 10, "batch_size": 2}}))
+    results = rep.evaluate_run(run, tmp_path / "rep", episodes=4, progress=False, temperature=0.5)
+    assert set(results) >= {"pointnav", "pointnav_greedy", "objectnav", "objectnav_greedy", "localization", "frames"}
+    assert (str(run), "pointnav", 0.5) in calls and (str(run), "pointnav", 0.0) in calls
+    assert results["pointnav"]["success"] == 0.5 and results["pointnav_greedy"]["success"] == 0.25
+
+    n = len(calls)
+    rep.evaluate_run(run, tmp_path / "rep", episodes=4, progress=False, temperature=0.5)
+    assert len(calls) == n  # same settings: nothing is evaluated again
+    rep.evaluate_run(run, tmp_path / "rep", episodes=4, progress=False, temperature=0.7)
+    assert {c for c in calls[n:]} == {(str(run), "pointnav", 0.7), (str(run), "objectnav", 0.7)}
+
+    md = rep.write_report(run, tmp_path / "rep", results, temperature=0.5).read_text()
+    assert "| ENTL (ours), actions sampled at temperature 0.5 | pointnav | 4 | 0.500 ± 0.100" in md
+    assert "| ENTL, greedy actions | pointnav | 4 | 0.250 ± 0.100" in md
+    saved = json.loads((tmp_path / "rep" / "results.json").read_text())
+    assert saved["pointnav"]["success"] == 0.5 and "_settings" not in saved["pointnav"]
+
+
+def test_greedy_report_has_one_entl_row_per_task(tmp_path, monkeypatch):
+    import entl.eval.cli
+
+    calls = []
+    monkeypatch.setattr(entl.eval.cli, "run_eval", _fake_eval(calls))
+    run = tmp_path / "run"
+    run.mkdir()
+    results = rep.evaluate_run(run, tmp_path / "rep", episodes=4, progress=False)
+    assert "pointnav_greedy" not in results and all(c[2] == 0.0 for c in calls)
+    md = rep.write_report(run, tmp_path / "rep", results).read_text()
+    assert md.count("| ENTL (ours) | pointnav |") == md.count("| ENTL (ours) | objectnav |") == 1
+    assert "greedy actions" not in md
