@@ -122,3 +122,29 @@ def test_leg_starts_come_from_the_recorded_target_and_skip_episode_starts():
               "target": target}
     ds = WindowDataset(np.zeros((n, 4)), arrays, [0, 6], [6, 12], window=3)
     assert np.flatnonzero(ds.leg_start).tolist() == [2, 5, 9]
+
+
+def test_objectnav_with_targets_keeps_the_legs_goal_past_other_objects():
+    # leg 1 heads for category 2 (reached at t=3), leg 2 for category 0 (reached at t=7);
+    # category 1 is in view at t=1 and t=5, on the way
+    T = 8
+    target = np.array([2, 2, 2, 2, 0, 0, 0, 0])
+    vis = np.zeros((T, 3), bool)
+    vis[3, 2] = vis[7, 0] = True
+    vis[1, 1] = vis[5, 1] = True
+    act = np.array([F, L, F, R, F, F, L, F])
+    seen = set()
+    for seed in range(40):
+        goal, label = hindsight_relabel(vis, poses(T), act, np.random.default_rng(seed), task=OBJ,
+                                        target=target, incidental=0.5)
+        assert (goal[:, 0] == OBJ).all()
+        for t in (0, 2, 4, 6):  # nothing in view: the leg's goal, the expert's action
+            assert goal[t, 1] == target[t] and label[t] == act[t]
+        for t in (3, 7):  # the target in view: stop
+            assert goal[t, 1] == target[t] and label[t] == STOP
+        for t in (1, 5):  # another category in view: stop for it, or go on to the leg's target
+            assert (goal[t, 1], label[t]) in {(1, STOP), (target[t], act[t])}
+            seen.add(int(label[t] == STOP))
+    assert seen == {0, 1}  # both happen
+    never = hindsight_relabel(vis, poses(T), act, np.random.default_rng(0), task=OBJ, target=target, incidental=0.0)
+    assert never[1].tolist() == [F, L, F, STOP, F, F, L, STOP]

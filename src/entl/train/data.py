@@ -37,7 +37,7 @@ class WindowDataset:
     :param tokens: (N, S) or (N, h, w) image tokens aligned to global frame indices.
     :param arrays: per-frame ``action`` (N,), ``pose`` (N, ≥3), ``visible`` (N, C), optional
         ``target`` (N,) (the category the expert heads for: where it changes, a leg of the tour
-        ends, and HST does not let a PointNav goal reach across it).
+        ends, and HST does not let a PointNav goal reach across it; it is the ObjectNav goal).
     :param episode_starts/episode_ends: global frame ranges of the episodes.
     :param hst: relabel goals/labels (else: goal = none, labels = recorded actions).
     """
@@ -54,6 +54,7 @@ class WindowDataset:
         self.visible = np.asarray(arrays["visible"], bool)
         n = len(self.action)
         target = arrays.get("target")
+        self.target = None if target is None else np.asarray(target, np.int64)
         self.leg_start = np.zeros(n, bool)
         if target is not None:
             self.leg_start[1:] = np.asarray(target)[1:] != np.asarray(target)[:-1]
@@ -106,7 +107,8 @@ class WindowDataset:
         expert = self.expert_action[s:ext]
         if self.hst:
             goal, label = hindsight_relabel(self.visible[s:ext], pose, expert, rng,
-                                            max_gap=self.pointnav_gap, leg_start=self.leg_start[s:ext])
+                                            max_gap=self.pointnav_gap, leg_start=self.leg_start[s:ext],
+                                            target=None if self.target is None else self.target[s:ext])
         else:
             goal, label = np.zeros((ext - s, tk.GOAL_LEN), np.int64), expert
         if s > a:  # the frame before the window exists: its pose and action are known inputs

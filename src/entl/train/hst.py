@@ -18,6 +18,15 @@ inputs I, p, a). Each sequence is relabelled for one task, as an evaluation epis
   that reach across a leg's end would label "head for the next object" where the goal lies
   elsewhere, and teach the policy to ignore the goal.
 
+* ObjectNav with ``target`` (the category the tour's expert heads for, per frame): a leg's
+  states get its target as goal, and the states where the target category is visible are its
+  stop states (the leg's end is one). A state where only *other* categories are visible is,
+  with probability ``incidental``, a stop state for one of them (superposition); otherwise it
+  keeps the leg's goal and the expert's action. Without ``target``, every visible state stops
+  and the states before it take its category: the data then never shows an object in view
+  that is not the goal, and the policy learns to stop at the first object it sees, whatever
+  the goal. The leg's goal is also the one the expert's actions head for.
+
 Every other state gets the goal of the next stop state after it and keeps its action label;
 states after the last stop state get no goal ``(TASK_NONE, 0, 0)``. A PointNav state already
 within ``stop_radius`` bins of its goal is a valid goal state too and is labelled ``Stop``
@@ -36,7 +45,8 @@ TASKS = (tk.TASK_POINTNAV, tk.TASK_OBJECTNAV)
 
 def hindsight_relabel(visible: np.ndarray, pose_tokens: np.ndarray, action: np.ndarray,
                       rng: np.random.Generator, *, task: int | None = None, max_gap: int = 100,
-                      stop_radius: float = 1.5, leg_start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      stop_radius: float = 1.5, leg_start: np.ndarray | None = None,
+                      target: np.ndarray | None = None, incidental: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """Relabel one sequence for one task.
 
     :param visible: (T, C) bool, valid ObjectNav goal state per category.
@@ -48,6 +58,9 @@ def hindsight_relabel(visible: np.ndarray, pose_tokens: np.ndarray, action: np.n
     :param stop_radius: PointNav: a state this close to its goal (in 0.1 m bins) is a stop state.
     :param leg_start: PointNav: (T,) bool, the states where the expert reached a target (the
         first state of its next leg); they become stop states.
+    :param target: ObjectNav: (T,) category index the expert heads for at each state.
+    :param incidental: ObjectNav with ``target``: probability that a state seeing only other
+        categories is relabelled as a stop state for one of them.
     :return: ``goal`` (T, GOAL_LEN) int64 and ``action_label`` (T,) int64.
     """
     visible = np.asarray(visible, bool)
@@ -62,9 +75,17 @@ def hindsight_relabel(visible: np.ndarray, pose_tokens: np.ndarray, action: np.n
     label = action.copy()
 
     if task == tk.TASK_OBJECTNAV:
-        stop = visible.any(axis=1)
         # uniform choice among the visible categories: argmax of random scores over them
         scores = np.where(visible, rng.random(visible.shape), -1.0)
+        if target is not None:
+            target = np.asarray(target, np.int64)
+            goal[:, 0], goal[:, 1] = tk.TASK_OBJECTNAV, target
+            stop = visible[np.arange(T), target]
+            other = ~stop & visible.any(axis=1) & (rng.random(T) < incidental)
+            goal[other, 1] = scores.argmax(axis=1)[other]
+            label[stop | other] = tk.STOP
+            return goal, label
+        stop = visible.any(axis=1)
         goal[stop, 0] = tk.TASK_OBJECTNAV
         goal[stop, 1] = scores.argmax(axis=1)[stop]
     else:
