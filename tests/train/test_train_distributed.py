@@ -56,3 +56,18 @@ def test_kill_9_mid_run_resumes_to_the_same_weights(tiny_data, tmp_path):
     a = torch.load(tmp_path / "killed" / "last.pt", weights_only=True)["model"]
     b = torch.load(tmp_path / "straight" / "last.pt", weights_only=True)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.expensive
+def test_compiled_training_follows_eager_and_saves_plain_weights(tiny_data, tmp_path):
+    from entl.cli import main
+    from entl.train.checkpoint import load_checkpoint
+
+    assert main(["train", *common(tiny_data, tmp_path / "eager")]) == 0
+    assert main(["train", *common(tiny_data, tmp_path / "compiled"), "--compile"]) == 0
+    eager, compiled = train_losses(tmp_path / "eager"), train_losses(tmp_path / "compiled")
+    assert len(compiled) == 4
+    for a, b in zip(compiled, eager):
+        assert abs(a - b) <= 1e-3 * abs(b)
+    state = load_checkpoint(tmp_path / "compiled" / "last.pt")["model"]
+    assert not any(k.startswith("_orig_mod") for k in state)

@@ -5,7 +5,10 @@
 * ``peak_bf16_tflops``: the best of a few large bf16 matmuls in this process, right before the
   steps (on a shared machine the figure moves with the load; both use the same threads).
 * ``mfu``: the model's matmul FLOPs per step (``ENTL.flops_per_frame``) / step time / peak.
-* ``bf16_speedup``: fp32 step time / bf16 step time.
+* ``bf16_speedup``: fp32 step time / bf16 step time (both eager).
+* ``--compile``: the bf16 steps also run under ``torch.compile`` (as ``entl train --compile``);
+  ``mfu``, ``frames_per_s`` and ``tokens_per_s`` are then the compiled step's, beside
+  ``mfu_eager``, ``compile_speedup`` (eager / compiled step time) and ``compile_s``.
 * ``joint_over_divided_time`` / ``_memory``: one bf16 training step at ``--joint-window``
   frames with every encoder layer attending jointly over all T·N tokens of the window
   (a block-causal mask, rotary time positions) vs the divided model, each measured in a
@@ -44,6 +47,7 @@ def add_arguments(p) -> None:
     p.add_argument("--no-fp32", action="store_true", help="skip the fp32 steps (no bf16_speedup)")
     p.add_argument("--no-joint", action="store_true", help="skip the divided vs joint comparison")
     p.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    p.add_argument("--compile", action="store_true", help="also time the step under torch.compile (minutes to compile)")
 
 
 def peak_bf16_tflops(n: int = 2048, reps: int = 8) -> float:
@@ -75,8 +79,9 @@ def joint_encode(model: ENTL, x: torch.Tensor) -> torch.Tensor:
     return model.ln_enc(h.view(B, T, N, D))
 
 
-def _stepper(model: ENTL, batch: dict, precision: str, joint: bool = False):
+def _stepper(model: ENTL, batch: dict, precision: str, joint: bool = False, compiled: bool = False):
     opt = model.configure_optimizer(1e-4)
+    forward = torch.compile(model) if compiled else model
     ctx = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if precision == "bf16" else contextlib.nullcontext
 
     def step():
@@ -86,7 +91,7 @@ def _stepper(model: ENTL, batch: dict, precision: str, joint: bool = False):
                 losses = model.losses(logits, batch)
                 loss = sum(losses.values())
             else:
-                loss = model(batch).loss
+                loss = forward(batch).loss
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
@@ -165,6 +170,17 @@ def run(args) -> dict:
         "peak_bf16_tflops": peak,
         "mfu": flops / t_bf16 / (peak * 1e12),
     }
+    if args.compile:
+        torch.manual_seed(0)
+        step = _stepper(ENTL(model.config), batch, "bf16", compiled=True)
+        t = time.perf_counter()
+        step()  # compiles
+        compile_s = time.perf_counter() - t
+        t_comp = time_steps(step, args.steps)
+        result.update(compiled=True, step_s_bf16_eager=t_bf16, step_s_bf16=t_comp, compile_s=compile_s,
+                      compile_speedup=t_bf16 / t_comp, mfu_eager=result["mfu"], frames_per_s=B * T / t_comp,
+                      tokens_per_s=B * T * model.layout.N / t_comp, achieved_tflops=flops / t_comp / 1e12,
+                      mfu=flops / t_comp / (peak * 1e12))
     if not args.no_fp32:
         torch.manual_seed(0)
         model32 = ENTL(model.config)

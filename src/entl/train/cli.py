@@ -54,6 +54,8 @@ def add_parser(sub) -> None:
     p.add_argument("--keep-every", type=int, default=1000, help="steps between kept RUN/ckpt-STEP.pt")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=int, help="torch CPU threads (on a shared machine 1 avoids spin-waiting)")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the training step (about 1.3x faster entl-50m steps after minutes of compiling)")
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --steps")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -79,7 +81,7 @@ def run(args) -> int:
         pose_loss_weight=args.pose_loss_weight, action_loss_weight=args.action_loss_weight,
         val_data=absolute(args.val_data), val_every=args.val_every, val_windows=args.val_windows,
         log_every=args.log_every, save_every=args.save_every, keep_every=args.keep_every,
-        device=args.device, quiet=args.quiet)
+        device=args.device, compile=args.compile, quiet=args.quiet)
     tokens = np.load(args.tokens) if args.tokens else None
     val_tokens = np.load(args.val_tokens) if args.val_tokens else None
     if args.val_data and tokens is not None and val_tokens is None:

@@ -93,6 +93,10 @@ class TrainConfig(WindowTrainingConfig):
     action_loss_weight: float = 1.0
     keep_every: int = 1000
     """steps between kept periodic checkpoints ckpt-STEP.pt"""
+    compile: bool = False
+    """``torch.compile`` the training forward: fused elementwise kernels make an ``entl-50m``
+    bf16 step about 1.3× faster on CPU, after a couple of minutes of compilation (a C++
+    compiler is needed); worth it for long runs of the large presets"""
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
@@ -165,6 +169,8 @@ class Trainer:
         if self.world > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.ddp = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
+        if cfg.compile:  # checkpoints keep saving self.model, the module compiled code runs
+            self.ddp = torch.compile(self.ddp)
 
     @staticmethod
     def window_for(cfg: TrainConfig) -> int:
