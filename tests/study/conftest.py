@@ -29,13 +29,13 @@ def tiny_inputs(tmp_path_factory, make_dataset):
 
 @pytest.fixture
 def fake_eval(monkeypatch):
-    """Replace run_eval; returns the list of (run, task, split, episodes) it was asked for."""
+    """Replace run_eval; returns the list of (run, task, split, episodes, temperature) it was asked for."""
     import entl.eval.cli
 
     calls = []
 
     def run_eval(agent, task, *, split="val", episodes=30, seed=0, progress=True, threads=1, **kw):
-        calls.append((agent, task, split, episodes))
+        calls.append((agent, task, split, episodes, kw.get("temperature", 0.0)))
         cell = json.loads((Path(agent) / "config.json").read_text())["train"]
         x = 0.1 * cell["seed"] + 0.01 * cell.get("data_seed", 0)
         if task in ("pointnav", "objectnav"):

@@ -110,6 +110,19 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
     assert (out / "study.md").exists() and _trainings(calls) == []
 
 
+def test_navigation_temperature_reaches_the_evaluations_and_is_part_of_their_settings(tiny_inputs, tmp_path, fake_eval):
+    out = tmp_path / "study"
+    cfg = _config(tiny_inputs, out, steps=1)
+    sampled = dataclasses.replace(cfg, preset=dataclasses.replace(cfg.preset, temperature=0.5), seeds=1, rows=("entl",))
+    run_study(sampled)
+    assert {(e[1], e[4]) for e in fake_eval} == {("pointnav", 0.5), ("objectnav", 0.5), ("localization", 0.0),
+                                                 ("frames", 0.0)}
+    assert "actions sampled at temperature 0.5" in (out / "study.md").read_text()
+    fake_eval.clear()
+    run_study(dataclasses.replace(sampled, preset=dataclasses.replace(cfg.preset, temperature=0.0)))
+    assert sorted({(e[1], e[4]) for e in fake_eval}) == [("objectnav", 0.0), ("pointnav", 0.0)]  # only these redone
+
+
 def test_cli_errors_are_one_line(tmp_path, capsys):
     assert main(["study", "--out", str(tmp_path / "none"), "--aggregate-only"]) == 2
     assert main(["study", "--out", str(tmp_path / "x")]) == 2

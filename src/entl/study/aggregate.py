@@ -190,7 +190,9 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
              f"a cell with one finished seed shows its value alone, (n = k) marks a figure over fewer seeds than the row "
              f"has, and {MISSING} marks a cell not run (or not finished). "
              f"Evaluation: fixed episode sets (eval seed 0) in unseen `val` and `shift` houses, "
-             f"{preset.get('episodes', '?')} navigation episodes per task and split; training used the `train` houses. "
+             f"{preset.get('episodes', '?')} navigation episodes per task and split"
+             + (f", actions sampled at temperature {preset['temperature']:g}" if preset.get("temperature") else ", greedy actions")
+             + "; training used the `train` houses. "
              "*frames* = frames each run trained on (steps × batch × window, the window frames seen; env steps for PPO)."
              + ppo_note, ""]
     for title, task in (("Table 1: PointNav", "pointnav"), ("Table 2: ObjectNav", "objectnav")):

@@ -62,6 +62,8 @@ class StudyPreset:
     warmup: int = 100
     episodes: int = 20
     """navigation episodes per (task, split); localization and frames use half (at least 2)"""
+    temperature: float = 0.0
+    """learned agents sample their navigation actions at this temperature (0 = greedy)"""
     rows: tuple[str, ...] = ()
     """rows run when ``--rows`` is not given"""
     sensitivity: tuple[str, ...] = ("data", "model")
@@ -89,7 +91,7 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
     # the demo's recipe on every row: several hours on a 2-core CPU machine with 3 seeds. PPO gets only
     # 1x ENTL's frames here (about 75 min per seed at ~90 frames/s); the gpu preset gives it 10x.
     StudyPreset("cpu", train_frames=120000, val_frames=3000, workers=2, tokenizer_steps=1000, steps=1600,
-                batch_size=16, lr=1e-3, episodes=20,
+                batch_size=16, lr=1e-3, episodes=20, temperature=0.5,  # the demo's (`entl demo --help`)
                 rows=("entl", *ABLATION_ROWS, "entl-10m", "il-lstm", "decision-transformer", "ppo"),
                 ppo_frames_multiple=1.0, row_args={"entl-10m": ("--lr", "3e-4")}),
     StudyPreset("gpu", train_frames=200000, val_frames=20000, workers=8, tokenizer_steps=4000, model="entl-10m",

@@ -216,8 +216,12 @@ class Study:
 
     def run_eval(self, run: Path, task: str, split: str, target: int, where: str, info: dict, info_path: Path) -> None:
         path = run / "eval" / f"{task}-{split}.json"
-        episodes = self.p.episodes if task in ("pointnav", "objectnav") else self.p.aux_episodes
+        nav = task in ("pointnav", "objectnav")
+        episodes = self.p.episodes if nav else self.p.aux_episodes
         settings = {"task": task, "split": split, "episodes": episodes, "seed": EVAL_SEED, "trained": target}
+        temperature = self.p.temperature if nav else 0.0
+        if temperature:  # absent when greedy, so results evaluated before the setting stay valid
+            settings["temperature"] = temperature
         if path.exists():
             try:
                 if json.loads(path.read_text()).get("study") == settings:
@@ -229,7 +233,7 @@ class Study:
         self._say(f"== {where}: eval {task}/{split}, {episodes} episodes ==")
         t = time.time()
         result = run_eval(str(run), task, split=split, episodes=episodes, seed=EVAL_SEED,
-                          progress=not self.cfg.quiet, threads=self.p.threads)
+                          progress=not self.cfg.quiet, threads=self.p.threads, temperature=temperature)
         result = {k: v for k, v in result.items() if k != "examples"}
         result["study"] = settings
         path.parent.mkdir(parents=True, exist_ok=True)
