@@ -55,7 +55,7 @@ def add_parser(sub) -> None:
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=int, help="torch CPU threads (on a shared machine 1 avoids spin-waiting)")
     p.add_argument("--compile", action="store_true",
-                   help="torch.compile the training step (about 1.3x faster entl-50m steps after minutes of compiling)")
+                   help="torch.compile the training step (1.1-1.3x faster steps on CPU after minutes of compiling)")
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --steps")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

@@ -94,9 +94,10 @@ class TrainConfig(WindowTrainingConfig):
     keep_every: int = 1000
     """steps between kept periodic checkpoints ckpt-STEP.pt"""
     compile: bool = False
-    """``torch.compile`` the training forward: fused elementwise kernels make an ``entl-50m``
-    bf16 step about 1.3× faster on CPU, after a couple of minutes of compilation (a C++
-    compiler is needed); worth it for long runs of the large presets"""
+    """``torch.compile`` the training forward: fused elementwise kernels made bf16 steps on
+    this 2-core CPU 1.31× faster for ``entl-tiny`` and about 1.1× for ``entl-50m`` (`entl
+    bench train --compile`), after one to three minutes of compilation (a C++ compiler is
+    needed); worth it for long runs"""
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
