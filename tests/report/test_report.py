@@ -41,6 +41,12 @@ def test_sampled_agent_is_reported_beside_the_greedy_one_and_results_are_reused(
     n = len(calls)
     rep.evaluate_run(run, tmp_path / "rep", episodes=4, progress=False, temperature=0.5)
     assert len(calls) == n  # same settings: nothing is evaluated again
+    saved = json.loads((tmp_path / "rep" / "eval" / "pointnav.json").read_text())
+    assert saved["_settings"]["code"] == rep.code_version()
+    monkeypatch.setattr(rep, "code_version", lambda: "other")  # another version of the package
+    rep.evaluate_run(run, tmp_path / "rep", episodes=4, progress=False, temperature=0.5)
+    assert len(calls) == 2 * n
+    n = len(calls)
     rep.evaluate_run(run, tmp_path / "rep", episodes=4, progress=False, temperature=0.7)
     assert {c for c in calls[n:]} == {(str(run), "pointnav", 0.7), (str(run), "objectnav", 0.7)}
 

@@ -1,13 +1,16 @@
 """``entl report RUN --out DIR``: evaluate a trained run the paper's way and write report.md.
 
 Every figure comes from ``entl eval`` on fixed episode sets (re-used from ``DIR/eval/*.json``
-when a previous report already computed it with the same settings), beside its baselines:
+when a previous report already computed it with the same settings, checkpoint and package
+source), beside its baselines:
 the random agent and the expert for navigation, dead reckoning for localization, and
 repeat-last-frame (raw and tokenized) and the tokenizer's ceiling for frame prediction.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -15,6 +18,17 @@ from pathlib import Path
 import numpy as np
 
 from entl.report import figures
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> str:
+    """A digest of the installed package's source: an evaluation from other code is not reused."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def _cached(out: Path, name: str, settings: dict, compute):
@@ -66,7 +80,8 @@ def evaluate_run(run: Path, out: Path, episodes: int = 30, seed: int = 0, progre
     mtime = (run / "last.pt").stat().st_mtime if (run / "last.pt").exists() else 0
     results = {}
     for name, (task, agent, n, extra) in plan.items():
-        settings = {"task": task, "agent": agent, "episodes": n, "seed": seed, "run_mtime": mtime, **extra}
+        settings = {"task": task, "agent": agent, "episodes": n, "seed": seed, "run_mtime": mtime,
+                    "code": code_version(), **extra}
         results[name] = _cached(out, name, settings,
                                 lambda task=task, agent=agent, n=n, extra=extra: run_eval(agent, task, episodes=n, **kw, **extra))
     return results
