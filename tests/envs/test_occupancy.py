@@ -49,3 +49,17 @@ def test_lookup_at_cell_centre_is_the_field(reach):
     field = occ.distance_field(np.array([[1.5, 1.5]]))
     rc = np.argwhere(occ.free)[10]
     assert occ.lookup(field, occ.cell_center(rc), reach=reach) == pytest.approx(field[rc[0], rc[1]], abs=1e-9)
+
+
+def test_lookup_of_a_point_pressed_against_a_wall_is_finite():
+    # the agent can stand closer to a wall than the inflated grid's clearance: no free cell lies
+    # within the default reach (0.2 m), and the distance must still be the detour's, not infinite
+    walls = np.array(box(0, 10, 0, 10) + [[[5, 0], [5, 8]]], float)
+    occ = Occupancy.build(walls, [(0, 10, 0, 10)], np.zeros((0, 3)), 0.2)
+    field = occ.distance_field(np.array([[7.0, 1.0]]))
+    free_edge, pressed = np.array([4.7, 1.0]), np.array([4.97, 1.0])
+    assert occ.is_free(free_edge) and not np.isfinite(occ._lookup(field, pressed, 2))
+    d, d_edge = float(occ.lookup(field, pressed)), float(occ.lookup(field, free_edge))
+    # within the hop to the free cells 0.27-0.35 m away of the edge's distance (the detour of
+    # ~15 m), never the 2 m of a hop through the wall to the goal's side
+    assert abs(d - d_edge) <= 0.35 and d > 15

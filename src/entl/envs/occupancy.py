@@ -179,7 +179,20 @@ class Occupancy:
         return dijkstra(base + extra, directed=True, indices=n)[:n].reshape(nz, nx)
 
     def lookup(self, field_: np.ndarray, xz: np.ndarray, reach: int = 2) -> np.ndarray:
-        """Distance at continuous points (..., 2): min over nearby free cells of D(cell) + hop."""
+        """Distance at continuous points (..., 2): min over nearby free cells of D(cell) + hop.
+
+        A point with no reachable cell within ``reach`` cells (the agent can end up pressed into
+        a corner that the inflated grid marks occupied) is looked up again 3× as far out, among
+        the cells it sees without a wall in between, so a reported distance is finite wherever
+        the goal is reachable at all and never hops through a wall.
+        """
+        out = self._lookup(field_, xz, reach)
+        far = ~np.isfinite(out)
+        if far.any():
+            out = np.where(far, self._lookup(field_, xz, 3 * reach, through_walls=False), out)
+        return out
+
+    def _lookup(self, field_: np.ndarray, xz: np.ndarray, reach: int, through_walls: bool = True) -> np.ndarray:
         xz = np.asarray(xz, float)
         flat = xz.reshape(-1, 2)
         nz, nx = self.shape
@@ -190,7 +203,12 @@ class Occupancy:
         r = np.clip(rc[..., 0], 0, nz - 1)
         c = np.clip(rc[..., 1], 0, nx - 1)
         val = np.where(ok, field_[r, c], np.inf)
-        hop = np.linalg.norm(self.cell_center(np.stack([r, c], -1)) - flat[:, None], axis=-1)
+        centres = self.cell_center(np.stack([r, c], -1))                          # (M, O, 2)
+        if not through_walls:
+            starts = np.broadcast_to(flat[:, None], centres.shape).reshape(-1, 2)
+            crossed = segments_cross(starts, centres.reshape(-1, 2), self.walls).reshape(val.shape)
+            val = np.where(crossed, np.inf, val)
+        hop = np.linalg.norm(centres - flat[:, None], axis=-1)
         return (val + hop).min(axis=1).reshape(xz.shape[:-1])
 
 
