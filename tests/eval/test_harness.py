@@ -1,5 +1,7 @@
 """The evaluation harness: fixed episode sets, the expert succeeds, the random agent does not."""
 
+import pytest
+
 from entl.eval.agents import ExpertAgent, RandomAgent
 from entl.eval.harness import evaluate
 
@@ -15,3 +17,27 @@ def test_expert_succeeds_and_episode_set_is_fixed():
 def test_expert_objectnav_and_random_pointnav():
     assert evaluate(ExpertAgent(), "objectnav", "shift", episodes=2, progress=False)["success"] == 1.0
     assert evaluate(RandomAgent(0), "pointnav", "val", episodes=5, progress=False)["success"] <= 0.2
+
+
+def test_a_stop_without_a_path_on_the_grid_is_counted_not_averaged(monkeypatch):
+    import numpy as np
+
+    import entl.envs.tasks as tasks
+
+    class Turner:  # turns in place until the step limit
+        name, episode = "turner", -1
+
+        def reset(self, env, obs, info):
+            self.episode += 1
+
+        def act(self, obs, info):
+            return 2
+
+    agent, geodesic = Turner(), tasks.PointNavEnv._geodesic
+    # in the first episode the agent stands where the inflated grid has no path to the goal
+    monkeypatch.setattr(tasks.PointNavEnv, "_geodesic",
+                        lambda env: np.inf if env.steps > 0 and agent.episode == 0 else geodesic(env))
+    r = evaluate(agent, "pointnav", "val", episodes=3, seed=3, progress=False, max_steps=3)
+    assert r["per_episode"][0]["distance_to_goal"] is None and r["no_path_at_stop"] == 1
+    rest = [e["distance_to_goal"] for e in r["per_episode"][1:]]
+    assert None not in rest and r["distance_to_goal"] == pytest.approx(sum(rest) / 2)

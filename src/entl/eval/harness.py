@@ -39,7 +39,7 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
         rows.append({"episode": i, "house": int(env.house), "success": bool(info["success"]),
                      "shortest_path_length": float(info["shortest_path_length"]),
                      "path_length": float(info["path_length"]),
-                     "distance_to_goal": float(info["geodesic_distance"]), "steps": steps})
+                     "distance_to_goal": _distance(info["geodesic_distance"]), "steps": steps})
     env.close()
     s = np.array([r["success"] for r in rows], float)
     terms = spl_terms(s, [r["shortest_path_length"] for r in rows], [r["path_length"] for r in rows])
@@ -47,16 +47,25 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
         r["spl"] = float(t)
     sr, sr_ci = mean_ci(s)
     sp, sp_ci = mean_ci(terms)
-    dist, dist_ci = mean_ci([r["distance_to_goal"] for r in rows])
+    # the mean over the episodes whose stop has a path on the grid; the others are counted
+    reached = [r["distance_to_goal"] for r in rows if r["distance_to_goal"] is not None]
+    dist, dist_ci = mean_ci(reached) if reached else (float("nan"), float("nan"))
     return {
         "task": task, "split": split, "agent": getattr(agent, "name", str(agent)), "noise": noise,
         "seed": seed, "episodes": len(rows),
         "success": sr, "success_ci95": sr_ci, "spl": sp, "spl_ci95": sp_ci,
         "distance_to_goal": dist, "distance_to_goal_ci95": dist_ci,
+        "no_path_at_stop": len(rows) - len(reached),
         "mean_steps": float(np.mean([r["steps"] for r in rows])),
         "seconds": round(time.time() - started, 2),
         "per_episode": rows,
     }
+
+
+def _distance(geodesic: float) -> float | None:
+    """Geodesic distance at the stop; None where the agent stands in a pocket that the
+    inflated grid does not connect to the goal (it squeezed past an obstacle the grid closes)."""
+    return float(geodesic) if np.isfinite(geodesic) else None
 
 
 def format_table(result: dict) -> str:
