@@ -77,7 +77,9 @@ def test_predicted_pose_is_fed_back_and_first_pose_is_origin(integrate):
     policy.step(np.ones(16, int))
     lg = policy.last["pose_logits"]
     if integrate:
-        expected = estimate_tokens(advance_estimate(policy.history[0]["pose"].double(), lg, policy.history[0]["pose"]))
+        first = policy.history[0]
+        expected = estimate_tokens(advance_estimate(first["pose"].double(), lg, first["pose"], int(first["action"]),
+                                                    policy.head_weight))
     else:
         expected = torch.stack([lg[0].argmax(), lg[1].argmax(), lg[2, :tk.HEADING_BINS].argmax()])
     assert policy.history[1]["pose"].tolist() == expected.tolist()
@@ -136,3 +138,45 @@ def test_missing_or_incompatible_run_is_a_clear_error(tmp_path):
     (tmp_path / "last.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(EntlError, match="damaged"):
         Agent.from_checkpoint(tmp_path)
+
+
+def test_commanded_motion_with_the_head_telling_a_blocked_move():
+    from entl.envs.world import MOVE_AHEAD, ROTATE_LEFT
+
+    start = torch.tensor([1000.0, 1000.0, 0.0], dtype=torch.float64)
+    prev = torch.tensor([1000, 1000, 0])
+    moved = _peaked_logits({0: [1002, 1003], 1: [1000], 2: [0]})
+    # head_weight 0: the commanded 0.25 m (2.5 bins) exactly, not the head's read of it
+    est = advance_estimate(start, _peaked_logits({0: [1002], 1: [1000], 2: [0]}), prev, MOVE_AHEAD, 0.0)
+    assert est.tolist() == pytest.approx([1002.5, 1000.0, 0.0])
+    # half weight: halfway to the head's +2 bins
+    est = advance_estimate(start, _peaked_logits({0: [1002], 1: [1000], 2: [0]}), prev, MOVE_AHEAD, 0.5)
+    assert est.tolist() == pytest.approx([1002.25, 1000.0, 0.0])
+    # the head sees no motion: blocked, the estimate stays
+    est = advance_estimate(start, _peaked_logits({0: [1000], 1: [1000], 2: [0]}), prev, MOVE_AHEAD, 0.0)
+    assert est.tolist() == pytest.approx([1000.0, 1000.0, 0.0])
+    # at 90°, a move is along +y; a turn is 30° (8.33 bins) whatever the head's rounding
+    north = torch.tensor([1000.0, 1000.0, 25.0], dtype=torch.float64)
+    est = advance_estimate(north, _peaked_logits({0: [1000], 1: [1002, 1003], 2: [25]}), torch.tensor([1000, 1000, 25]),
+                           MOVE_AHEAD, 0.0)
+    assert est.tolist() == pytest.approx([1000.0, 1002.5, 25.0])
+    est = advance_estimate(start, _peaked_logits({0: [1000], 1: [1000], 2: [8]}), prev, ROTATE_LEFT, 0.0)
+    assert est[2].item() == pytest.approx(30 / tk.HEADING_BIN_DEG)
+    # weight 1 is the head alone (the expected bin), as without an action
+    assert advance_estimate(start, moved, prev, MOVE_AHEAD, 1.0).tolist() == advance_estimate(start, moved, prev).tolist()
+
+
+def test_a_head_torn_between_forward_and_back_does_not_stop_a_move():
+    from entl.envs.world import MOVE_AHEAD
+
+    # forward (+2) and backward (-2) bins equally likely: the head's mean says "no motion", but
+    # only moving ahead (2.5 bins) or staying (0) are possible, and staying has no mass
+    lg = _peaked_logits({0: [998, 1002], 1: [1000], 2: [0]})
+    start = torch.tensor([1000.0, 1000.0, 0.0], dtype=torch.float64)
+    est = advance_estimate(start, lg, torch.tensor([1000, 1000, 0]), MOVE_AHEAD, 0.0)
+    assert est[0].item() == pytest.approx(1002.5)
+
+
+def test_head_weight_must_be_a_weight():
+    with pytest.raises(ValueError, match="head_weight"):
+        StreamingPolicy(random_model(), head_weight=1.5)

@@ -5,13 +5,17 @@ import json
 from entl.report import report as rep
 
 
-def _fake_eval(calls):
+def _fake_eval(calls, weights=None):
+    weights = [] if weights is None else weights
+
     def run_eval(agent, task, **kw):
         calls.append((agent, task, kw.get("temperature", 0.0)))
+        weights.append((task, kw.get("head_weight")))
         nav = {"task": task, "episodes": kw["episodes"], "success": 0.5 if kw.get("temperature") else 0.25,
                "success_ci95": 0.1, "spl": 0.4, "spl_ci95": 0.1, "distance_to_goal": 1.0, "distance_to_goal_ci95": 0.2}
         if task == "localization":
-            return {"task": task, "steps": 50, "noise": kw["noise"], "error_mean": 0.3, "error_ci95": 0.1,
+            return {"task": task, "steps": 50, "noise": kw["noise"], "error_mean": 0.2 + 0.1 * (kw.get("head_weight") or 0),
+                    "error_ci95": 0.1,
                     "error_std": 0.2, "dead_reckoning_error_mean": 0.4, "dead_reckoning_error_ci95": 0.1,
                     "dead_reckoning_error_std": 0.2}
         if task == "frames":
@@ -69,3 +73,16 @@ def test_greedy_report_has_one_entl_row_per_task(tmp_path, monkeypatch):
     md = rep.write_report(run, tmp_path / "rep", results).read_text()
     assert md.count("| ENTL (ours) | pointnav |") == md.count("| ENTL (ours) | objectnav |") == 1
     assert "greedy actions" not in md
+
+
+def test_localization_is_reported_with_the_pose_head_alone_beside_it(tmp_path, monkeypatch):
+    import entl.eval.cli
+
+    calls, weights = [], []
+    monkeypatch.setattr(entl.eval.cli, "run_eval", _fake_eval(calls, weights))
+    run = tmp_path / "run"
+    run.mkdir()
+    results = rep.evaluate_run(run, tmp_path / "rep", episodes=4, progress=False)
+    assert [w for t, w in weights if t == "localization"] == [None, 1.0]  # the default, then the head alone
+    md = rep.write_report(run, tmp_path / "rep", results).read_text()
+    assert "| ENTL (ours) | 0.200 ± 0.100 |" in md and "| ENTL, pose head alone | 0.300 ± 0.100 |" in md

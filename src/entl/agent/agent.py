@@ -49,10 +49,13 @@ class StreamingPolicy:
     :param temperature: 0 = greedy actions; > 0 samples from softmax(logits / temperature).
     :param integrate_pose: keep the own pose estimate in fractions of a bin (see
         :func:`advance_estimate`); False feeds back the pose head's argmax bins.
+    :param head_weight: how much of the pose head's motion the estimate takes against the
+        commanded one (:func:`advance_estimate`): 1 = the head alone, 0 = the commanded motion,
+        with the head deciding whether a move was blocked.
     """
 
     def __init__(self, model: ENTL, window: int | None = None, temperature: float = 0.0, seed: int = 0,
-                 precision: str = "fp32", integrate_pose: bool = True):
+                 precision: str = "fp32", integrate_pose: bool = True, head_weight: float | None = None):
         self.model = model.eval().requires_grad_(False)
         self.window = int(window or model.config.window)
         if self.window < 3:
@@ -61,6 +64,9 @@ class StreamingPolicy:
         self.rng = torch.Generator().manual_seed(seed)
         self.precision = precision
         self.integrate_pose = integrate_pose
+        self.head_weight = HEAD_WEIGHT if head_weight is None else float(head_weight)
+        if not 0.0 <= self.head_weight <= 1.0:
+            raise ValueError(f"head_weight is a weight in [0, 1], got {head_weight}")
         self.reset(tk.no_goal())
 
     # -- episode ---------------------------------------------------------------------------
@@ -105,7 +111,8 @@ class StreamingPolicy:
             if prev is not None:
                 self.last["pose_logits"] = lg = m.pose_logits(self.out["C"])[0, -1].float()
                 if self.integrate_pose:
-                    self.estimate = advance_estimate(self.estimate, lg, prev["pose"])
+                    self.estimate = advance_estimate(self.estimate, lg, prev["pose"], int(prev["action"]),
+                                                     self.head_weight)
                 else:
                     self.estimate = torch.stack([lg[0].argmax(), lg[1].argmax(),
                                                  lg[2, :tk.HEADING_BINS].argmax()]).double()
@@ -182,30 +189,88 @@ class StreamingPolicy:
 
 
 POSE_WINDOW = 4  # bins either side of the pose head's mode that its expected value spans
+# bins either side of a motion hypothesis where the head's mass is counted (x/y) and where its
+# correction is read (x/y, θ): a stochastic step is off by ~0.03 m (0.3 bins), a turn by 2° (0.6)
+HYPOTHESIS_BINS, CORRECTION_BINS = 1, (2, 2, 3)
+# the default of StreamingPolicy's head_weight: on the dev episode sets (val, seeds 1-3) the
+# demo's model navigated better with 0 than with the head alone (PointNav 0.50 vs 0.42 over 60
+# episodes) and localized no worse (stochastic motion, 40 trajectories: 0.385 vs 0.404 m)
+HEAD_WEIGHT = 0.0
 
 
-def advance_estimate(estimate: torch.Tensor, logits: torch.Tensor, prev_tokens: torch.Tensor) -> torch.Tensor:
+def odometry_delta(action: int, heading_bins: float) -> np.ndarray:
+    """The commanded motion of ``action`` from heading ``heading_bins``, in bins (x, y, θ)."""
+    from entl.envs.world import MOVE_AHEAD, MOVE_BACK, ROTATE_LEFT, ROTATE_RIGHT, STEP, TURN
+
+    th = np.radians(heading_bins * tk.HEADING_BIN_DEG)
+    if action in (MOVE_AHEAD, MOVE_BACK):
+        s = (STEP if action == MOVE_AHEAD else -STEP) / tk.POS_BIN_M
+        return np.array([s * np.cos(th), s * np.sin(th), 0.0])
+    if action in (ROTATE_LEFT, ROTATE_RIGHT):
+        return np.array([0.0, 0.0, (TURN if action == ROTATE_LEFT else -TURN) / tk.HEADING_BIN_DEG])
+    return np.zeros(3)
+
+
+def _bins(i: int, centre: float, half: int) -> torch.Tensor:
+    n = tk.HEADING_BINS if i == 2 else tk.POS_BINS
+    k = torch.arange(-half, half + 1) + int(round(centre))
+    return k % n if i == 2 else k.clamp(0, n - 1)
+
+
+def _expected(lg: torch.Tensor, i: int, centre: float, half: int) -> float:
+    """The head's expected bin over ``centre ± half`` (θ: unwrapped next to ``centre``)."""
+    idx = _bins(i, centre, half)
+    p = torch.softmax(lg[idx], 0)
+    return round(centre) + float((p * torch.arange(-half, half + 1, dtype=p.dtype)).sum())
+
+
+def _wrap(delta: float) -> float:
+    n = tk.HEADING_BINS
+    return (delta + n / 2) % n - n / 2  # the shorter way round
+
+
+def advance_estimate(estimate: torch.Tensor, logits: torch.Tensor, prev_tokens: torch.Tensor,
+                     action: int | None = None, head_weight: float = 1.0) -> torch.Tensor:
     """The own pose after one more step, in fractional bins (x, y, θ) (float64, θ unwrapped).
 
     The pose head predicts the bin of p_t given the bin of p_{t-1}. Fed its own argmax, rounding
     compounds: a 0.25 m step at 30° moves 2.17 bins forward, which rounds to 2 every step, so
     the estimate falls 0.017 m short per step; a 30° turn (8.33 bins) rounds to 28.8°. Trained
     on true bins, whose fractional offsets are spread evenly, the head's expected value moves by
-    the true motion on average. So the estimate advances by the expected bin (over the mode's
-    ±``POSE_WINDOW`` bins) minus the bin it was given, and the bin fed back is the estimate's.
+    the true motion on average. So the estimate advances by the expected bin minus the bin it
+    was given, and the bin fed back is the estimate's.
+
+    Without ``action`` (or with ``head_weight`` 1) that expected bin is taken over the mode's
+    ±``POSE_WINDOW`` bins: the head alone. With the action taken at t-1, the head instead
+    decides between what the action can have done — moved by its nominal size, or, for a move,
+    not at all (blocked by a wall) — by its probability mass near each, and the estimate
+    advances by that motion plus ``head_weight`` × the head's correction to it (its expected
+    bin near the motion). A head reads its motion to about 0.02 m a step, against none at all
+    for the commanded motion where moves are exact; where they are noisy, the head's
+    correction is what the images add to dead reckoning.
     """
-    out = estimate.clone()
-    for i, n in enumerate((tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS)):
-        lg = logits[i, :n].double()
-        mode = int(lg.argmax())
-        k = torch.arange(-POSE_WINDOW, POSE_WINDOW + 1)
-        idx = (mode + k) % n if i == 2 else (mode + k).clamp(0, n - 1)
-        p = torch.softmax(lg[idx], 0)
-        delta = mode + float((p * k).sum()) - float(prev_tokens[i])
-        if i == 2:
-            delta = (delta + n / 2) % n - n / 2  # the shorter way round
-        out[i] += delta
-    return out
+    lg = [logits[i, :n].double() for i, n in enumerate((tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS))]
+    given = [float(v) for v in prev_tokens[:3]]
+    if action is None or head_weight >= 1:
+        head = []
+        for i in range(3):
+            d = _expected(lg[i], i, float(lg[i].argmax()), POSE_WINDOW) - given[i]
+            head.append(_wrap(d) if i == 2 else d)
+        return estimate + torch.tensor(head, dtype=torch.float64)
+    nominal = odometry_delta(int(action), float(estimate[2]))
+    motions = [nominal]
+    if nominal[:2].any():
+        motions.append(np.zeros(3))  # blocked
+
+    def mass(m):
+        return np.prod([float(torch.softmax(lg[i], 0)[_bins(i, given[i] + m[i], HYPOTHESIS_BINS)].sum()) for i in (0, 1)])
+
+    motion = max(motions, key=mass)
+    out = motion.copy()
+    for i in range(3):
+        d = _expected(lg[i], i, given[i] + motion[i], CORRECTION_BINS[i]) - given[i]
+        out[i] += head_weight * ((_wrap(d - motion[i])) if i == 2 else d - motion[i])
+    return estimate + torch.from_numpy(out)
 
 
 def estimate_tokens(estimate: torch.Tensor) -> torch.Tensor:
@@ -241,7 +306,8 @@ class Agent:
 
     @classmethod
     def from_checkpoint(cls, run: str | Path, *, pose_sensor: str = "none", temperature: float = 0.0,
-                        seed: int = 0, precision: str = "fp32", tokenizer: str | None = None) -> "Agent":
+                        seed: int = 0, precision: str = "fp32", tokenizer: str | None = None,
+                        head_weight: float | None = None) -> "Agent":
         """Load ``RUN/last.pt`` (a directory or the checkpoint file itself) and its tokenizer."""
         from entl.tokenizer import Tokenizer
         from entl.train.checkpoint import load_checkpoint
@@ -265,8 +331,11 @@ class Agent:
         if tok.vocab_size != config.vocab_size or math.prod(tok.grid) != config.image_tokens:
             raise EntlError(f"tokenizer {tok_path} ({tok.vocab_size} codes, grid {tok.grid}) does not match the model "
                             f"({config.vocab_size} codes, {config.image_tokens} tokens)")
-        policy = StreamingPolicy(model, temperature=temperature, seed=seed, precision=precision)
+        policy = StreamingPolicy(model, temperature=temperature, seed=seed, precision=precision,
+                                 head_weight=head_weight)
         name = f"entl:{run.name}" + (f"+T{temperature:g}" if temperature > 0 else "")
+        if head_weight is not None and head_weight != HEAD_WEIGHT:
+            name += f"+hw{head_weight:g}"
         return cls(policy, tok, pose_sensor=pose_sensor, name=name)
 
     # -- env-facing API ----------------------------------------------------------------------

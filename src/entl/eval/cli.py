@@ -20,6 +20,9 @@ def add_parser(sub) -> None:
                    help="motion noise profile: none or stochastic (default: none; stochastic for localization)")
     p.add_argument("--pose-sensor", default="none", help="learned agents: none (own predicted pose) or gt")
     p.add_argument("--temperature", type=float, default=0.0, help="learned agents: 0 = greedy actions")
+    p.add_argument("--pose-head-weight", type=float, default=None,
+                   help="ENTL runs: weight of the pose head's motion against the commanded one in the own "
+                        "pose estimate (1 = the head alone, 0 = commanded motion, the head telling blocked moves)")
     p.add_argument("--tokenizer", default=None, help="learned agents: tokenizer file, if not where training left it")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads for learned agents (one frame per step: 1 is fastest for small models)")
@@ -39,7 +42,7 @@ def _eval(args) -> int:
     result = run_eval(args.agent, args.task, split=args.split, episodes=args.episodes, seed=args.seed,
                       noise=args.noise, resolution=args.resolution, progress=not args.quiet,
                       pose_sensor=args.pose_sensor, temperature=args.temperature, threads=args.threads,
-                      tokenizer=args.tokenizer)
+                      tokenizer=args.tokenizer, head_weight=args.pose_head_weight)
     print(format_result(result))
     if args.json_out:
         write_result(result, args.json_out)
@@ -48,7 +51,7 @@ def _eval(args) -> int:
 
 def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, noise=None, resolution=64,
              progress=True, pose_sensor="none", temperature=0.0, threads: int | None = 1,
-             tokenizer: str | None = None) -> dict:
+             tokenizer: str | None = None, head_weight: float | None = None) -> dict:
     """The Python API behind ``entl eval``: one task's result dict."""
     from entl.eval.agents import make_agent
 
@@ -62,6 +65,8 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
 
         opts = ({"pose_sensor": pose_sensor, "temperature": temperature, "tokenizer": tokenizer}
                 if agent_spec not in ("expert", "random") else {})
+        if head_weight is not None:
+            opts["head_weight"] = head_weight
         agent = make_agent(agent_spec, task, seed=seed, **opts)
         return evaluate(agent, task, split=split, episodes=episodes, seed=seed, noise=noise or "none",
                         resolution=resolution, progress=progress)
@@ -75,7 +80,8 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
     if task == "localization":
         from entl.eval.localization import evaluate_localization
 
-        return evaluate_localization(Agent.from_checkpoint(agent_spec, tokenizer=tokenizer), split=split, episodes=episodes, seed=seed,
+        agent = Agent.from_checkpoint(agent_spec, tokenizer=tokenizer, head_weight=head_weight)
+        return evaluate_localization(agent, split=split, episodes=episodes, seed=seed,
                                      noise=noise or "stochastic", progress=progress)
     from entl.eval.frames import evaluate_frames
 

@@ -72,6 +72,7 @@ def evaluate_run(run: Path, out: Path, episodes: int = 30, seed: int = 0, progre
         "expert_pointnav": ("pointnav", "expert", episodes, {}),
         "expert_objectnav": ("objectnav", "expert", episodes, {}),
         "localization": ("localization", str(run), loc_eps, {"noise": "stochastic"}),
+        "localization_head": ("localization", str(run), loc_eps, {"noise": "stochastic", "head_weight": 1.0}),
         "frames": ("frames", str(run), loc_eps, {}),
     }
     if nav:
@@ -130,9 +131,15 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
         x = r["localization"]
         lines += ["", f"## Localization ({x['steps']}-step trajectories, `{x['noise']}` motion, no pose sensor)", "",
                   "| method | final position error mean (m) | std (m) |", "|---|---|---|",
-                  f"| ENTL (ours) | {_f(x['error_mean'], x['error_ci95'])} | {_f(x['error_std'])} |",
-                  f"| dead reckoning from commanded actions | {_f(x['dead_reckoning_error_mean'], x['dead_reckoning_error_ci95'])} | "
-                  f"{_f(x['dead_reckoning_error_std'])} |"]
+                  f"| ENTL (ours) | {_f(x['error_mean'], x['error_ci95'])} | {_f(x['error_std'])} |"]
+        if "localization_head" in r:
+            h = r["localization_head"]
+            lines.append(f"| ENTL, pose head alone | {_f(h['error_mean'], h['error_ci95'])} | {_f(h['error_std'])} |")
+        lines += [f"| dead reckoning from commanded actions | {_f(x['dead_reckoning_error_mean'], x['dead_reckoning_error_ci95'])} | "
+                  f"{_f(x['dead_reckoning_error_std'])} |", "",
+                  "ENTL's estimate advances by each action's commanded motion, or not at all where its pose head "
+                  "sees that a move was blocked; the pose head alone integrates the head's own reading of each "
+                  "step. Dead reckoning integrates the commanded motion, blind to blocked moves."]
     if "frames" in r:
         x = r["frames"]
         lines += ["", f"## Future-frame prediction (SSIM, {x['episodes']} trajectories, context {x['context']} frames)", "",
