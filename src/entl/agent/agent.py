@@ -194,7 +194,8 @@ POSE_WINDOW = 4  # bins either side of the pose head's mode that its expected va
 HYPOTHESIS_BINS, CORRECTION_BINS = 1, (2, 2, 3)
 # the default of StreamingPolicy's head_weight: on the dev episode sets (val, seeds 1-3) the
 # demo's model navigated better with 0 than with the head alone (PointNav 0.50 vs 0.42 over 60
-# episodes) and localized no worse (stochastic motion, 40 trajectories: 0.385 vs 0.404 m)
+# episodes) and localized no worse (stochastic motion, 40 trajectories: 0.385 vs 0.404 m; dead
+# reckoning 0.386 m)
 HEAD_WEIGHT = 0.0
 
 
@@ -262,8 +263,10 @@ def advance_estimate(estimate: torch.Tensor, logits: torch.Tensor, prev_tokens: 
     if nominal[:2].any():
         motions.append(np.zeros(3))  # blocked
 
-    def mass(m):
-        return np.prod([float(torch.softmax(lg[i], 0)[_bins(i, given[i] + m[i], HYPOTHESIS_BINS)].sum()) for i in (0, 1)])
+    p = [torch.softmax(lg[i], 0) for i in (0, 1)]
+
+    def mass(m):  # the head's probability that x and y lie near the motion's end
+        return np.prod([float(p[i][_bins(i, given[i] + m[i], HYPOTHESIS_BINS)].sum()) for i in (0, 1)])
 
     motion = max(motions, key=mass)
     out = motion.copy()
