@@ -49,6 +49,8 @@ def test_rerun_adds_nothing_and_other_settings_refused(reference):
     m = collect(reference, frames=10**6, max_shards=3, **KW)
     assert checksums(reference) == [s["checksum"] for s in m["shards"]]
     assert json.loads(before)["frames"] == m["frames"]
+    # unchanged byte for byte: tokenized views are keyed by the manifest's checksum
+    assert (Path(reference) / "manifest.json").read_text() == before
     with pytest.raises(EntlError, match="noise"):
         collect(reference, frames=10, noise="stochastic", **{k: v for k, v in KW.items()})
 

@@ -180,6 +180,13 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     bar.close()
     n, total = prefix()
     shards = [entries[i] for i in range(n)]
+    old = root / MANIFEST
+    if old.is_file():
+        previous = json.loads(old.read_text())
+        if previous.get("shards") == shards:
+            # nothing new: the manifest stays as it was, byte for byte, so the tokenized views
+            # keyed by its checksum stay valid (a new collect_seconds would make them stale)
+            return previous
     manifest = {
         "shards": shards,
         "frames": sum(s["frames"] for s in shards),
