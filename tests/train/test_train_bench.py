@@ -15,6 +15,9 @@ def test_bench_train_keys(capsys):
     for k in ("frames_per_s", "tokens_per_s", "peak_bf16_tflops", "mfu", "bf16_speedup"):
         assert isinstance(r[k], float) and r[k] > 0, k
     assert r["tokens_per_s"] == pytest.approx(r["frames_per_s"] * r["tokens_per_frame"])
+    # the peak is the best of the bursts before and after the steps, and the MFU is against it
+    assert len(r["peak_bf16_tflops_samples"]) == 2 and r["peak_bf16_tflops"] == max(r["peak_bf16_tflops_samples"])
+    assert r["mfu"] == pytest.approx(r["achieved_tflops"] / r["peak_bf16_tflops"])
 
 
 @pytest.mark.parametrize("joint", [False, True])

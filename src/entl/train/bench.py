@@ -2,8 +2,10 @@
 
 * ``frames_per_s`` / ``tokens_per_s``: full training steps (forward, backward, clip, AdamW) on
   an ``example_batch`` under bf16 autocast; tokens are all N slots of a frame.
-* ``peak_bf16_tflops``: the best of a few large bf16 matmuls in this process, right before the
-  steps (on a shared machine the figure moves with the load; both use the same threads).
+* ``peak_bf16_tflops``: the best of a few large bf16 matmuls in this process, measured right
+  before and right after the timed steps (both use the same threads). On this kind of virtual
+  machine one short burst can read 3× below another a few seconds apart, and an MFU against
+  such a low reading would be far too high; ``peak_bf16_tflops_samples`` lists each burst's best.
 * ``mfu``: the model's matmul FLOPs per step (``ENTL.flops_per_frame``) / step time / peak.
 * ``bf16_speedup``: fp32 step time / bf16 step time (both eager).
 * ``--compile``: the bf16 steps also run under ``torch.compile`` (as ``entl train --compile``);
@@ -158,8 +160,10 @@ def run(args) -> dict:
     model = ENTL(ENTLConfig.preset(args.preset, window=max(T, cfg.window)))
     batch = ENTL.example_batch(model.config, B, T)
     flops = model.flops_per_frame(T) * B * T
-    peak = peak_bf16_tflops()
+    peaks = [peak_bf16_tflops()]
     t_bf16 = time_steps(_stepper(model, batch, "bf16"), args.steps)
+    peaks.append(peak_bf16_tflops())
+    peak = max(peaks)
     result = {
         "preset": args.preset, "params": model.param_counts()["params"], "batch_size": B, "window": T,
         "tokens_per_frame": model.layout.N, "threads": torch.get_num_threads(),
@@ -168,6 +172,7 @@ def run(args) -> dict:
         "tokens_per_s": B * T * model.layout.N / t_bf16,
         "achieved_tflops": flops / t_bf16 / 1e12,
         "peak_bf16_tflops": peak,
+        "peak_bf16_tflops_samples": peaks,
         "mfu": flops / t_bf16 / (peak * 1e12),
     }
     if args.compile:
