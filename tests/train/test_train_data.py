@@ -70,3 +70,45 @@ def test_errors(tiny_data):
         WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=100)
     with pytest.raises(EntlError, match="tokens cover"):
         WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"][:5], window=8)
+
+
+def test_policy_driven_episodes_keep_their_goal_and_expert_labels(tiny_data, tmp_path):
+    import json
+
+    from entl.data import EpisodeBuffer, publish_shard
+    from entl.data.collect import FORMAT
+
+    # one policy-driven episode (entl collect --policy): a point goal, the expert's labels
+    rng = np.random.default_rng(5)
+    n = 20
+    pose = np.zeros((n, 4), np.float32)
+    pose[:, 0], pose[:, 2] = np.arange(n) * 0.25, 90.0
+    expert = rng.integers(0, 4, n).astype(np.int8)
+    ep = {"rgb": np.zeros((n, 4, 4, 3), np.uint8), "action": np.full(n, 2, np.int8), "expert_action": expert,
+          "pose": pose, "visible": np.zeros((n, 3), bool), "target": np.full(n, -1, np.int16),
+          "point_goal": np.tile(np.float32([3.0, 1.0]), (n, 1))}
+    buf = EpisodeBuffer()
+    buf.add_episode(ep, scene_seed=0, episode_seed=0, target_order=[])
+    entry = publish_shard(tmp_path, 0, buf, {"split": "train"})
+    (tmp_path / "manifest.json").write_text(json.dumps({"shards": [entry], "frames": n, "episodes": 1}))
+    (tmp_path / "collection.json").write_text(json.dumps({"format": FORMAT, "categories": ["ball", "box", "key"],
+                                                          "resolution": 4}))
+    tokens = rng.integers(0, 16, (n, 2, 2))
+    tours = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8)
+    both = WindowDataset.from_dirs([tiny_data["data"], tmp_path], [tiny_data["tokens"], tokens], window=8)
+    assert len(both) == len(tours) + (n - 7)
+    for i in (0, 10, len(tours) - 1):  # the tours' windows are what they were alone
+        a, b = tours.window_at(i, np.random.default_rng(i)), both.window_at(i, np.random.default_rng(i))
+        assert all(np.array_equal(a[k], b[k]) for k in a)
+    for i in range(len(tours), len(both)):
+        w = both.window_at(i, np.random.default_rng(i))
+        s = int(both.starts[i]) - len(tours.action)
+        assert np.array_equal(w["action_label"], expert[s:s + 8])  # never relabelled
+        # the goal, in the frame of the window's origin: the origin's pose tokens say where that is
+        origin = next(o for o in range(0, s + 1)
+                      if np.array_equal(tk.pose_tokens(pose[s:s + 8], origin=pose[o]), w["pose"]))
+        assert (w["goal"] == tk.pointnav_goal_world([3.0, 1.0], pose[origin])).all()
+        assert np.array_equal(w["image"], tokens.reshape(n, -1)[s:s + 8])
+    with pytest.raises(ValueError, match="point_goal"):
+        buf.add_episode({k: v for k, v in ep.items() if k != "point_goal"}, scene_seed=1, episode_seed=1,
+                        target_order=[])

@@ -90,6 +90,9 @@ def test_existing_run_and_damaged_checkpoint(tiny_data, tmp_path):
     assert (out / "last.pt").read_bytes() == b"\x00garbage"  # never overwritten
     with pytest.raises(EntlError, match="does not exist"):
         train(cfg(tiny_data, tmp_path / "new", steps=2), resume=True, tokens=tiny_data["tokens"])
+    with pytest.raises(ValueError, match="--extra-data needs --tokenizer"):  # its view of each directory
+        train(cfg(tiny_data, tmp_path / "extra", steps=2, extra_data=[str(tiny_data["val_data"])]),
+              tokens=tiny_data["tokens"])
 
 
 def test_cli_bf16_loss_weights_no_hst(tiny_data, tmp_path, capsys):

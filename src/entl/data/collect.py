@@ -30,6 +30,24 @@ READABLE_FORMATS = (2, 3)  # the arrays are the same; only how perturbed tours w
 EPISODES_PER_SHARD = 2
 # settings that define a collection; a rerun must match them (``frames`` may grow)
 KEYS = ("format", "split", "resolution", "noise", "perturb", "seed", "episodes_per_shard", "min_episode_len")
+# and those of a policy-driven collection (``--policy``), present only in one
+POLICY_KEYS = ("policy", "policy_checksum", "temperature", "expert_prob", "max_steps")
+
+
+def policy_settings(policy: str | os.PathLike, temperature: float = 0.5, expert_prob: float = 0.0,
+                    max_steps: int = 300) -> dict:
+    """The settings of a policy-driven collection: the ENTL run that drives (its ``last.pt``,
+    by path and checksum), its action temperature, DAgger's β and the episode length cap."""
+    path = Path(policy)
+    path = (path / "last.pt" if path.is_dir() else path).resolve()
+    if not path.is_file():
+        raise EntlError(f"--policy {policy}: no trained ENTL run there (expected {path}); train one with `entl train`")
+    if not 0.0 <= expert_prob < 1.0:
+        raise ValueError(f"--expert-prob is a probability per step in [0, 1), got {expert_prob}")
+    if max_steps < 2:
+        raise ValueError(f"--max-steps must be at least 2, got {max_steps}")
+    return {"policy": str(path), "policy_checksum": hashlib.sha256(path.read_bytes()).hexdigest()[:16],
+            "temperature": float(temperature), "expert_prob": float(expert_prob), "max_steps": int(max_steps)}
 
 
 def collection_settings(split: str, resolution: int, noise: str, seed: int,
@@ -59,6 +77,35 @@ _WORLD = None
 _PROGRESS = None
 
 
+_AGENT = None  # (policy path, Agent) of a policy-driven collection, loaded once per process
+
+
+def _policy_agent(settings: dict):
+    global _AGENT
+    if _AGENT is None or _AGENT[0] != settings["policy"]:
+        import torch
+
+        from entl.agent import Agent
+
+        torch.set_num_threads(1)  # one per collection process: workers run side by side
+        _AGENT = (settings["policy"], Agent.from_checkpoint(settings["policy"], temperature=settings["temperature"]))
+    return _AGENT[1]
+
+
+def _episode(world, rng: np.random.Generator, settings: dict, seed: int) -> dict | None:
+    """One episode of a collection: an expert tour, or a policy-driven PointNav episode."""
+    if "policy" in settings:
+        from entl.expert.dagger import run_dagger_episode
+
+        agent = _policy_agent(settings)
+        agent.policy.rng.manual_seed(seed)  # the policy's samples depend on the episode only
+        return run_dagger_episode(world, rng, agent, settings["noise"], max_steps=settings["max_steps"],
+                                  expert_prob=settings["expert_prob"])
+    from entl.expert.tour import run_tour
+
+    return run_tour(world, rng, settings["noise"], min_steps=settings["min_episode_len"], perturb=settings["perturb"])
+
+
 def _init_worker(resolution: int, progress_queue) -> None:
     global _WORLD, _PROGRESS
     from entl.envs.world import HouseWorld
@@ -71,7 +118,6 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
     """Collect and publish shard ``shard``; returns its manifest entry."""
     from entl.envs.house import generate_house
     from entl.envs.tasks import HOUSE_POOL
-    from entl.expert.tour import run_tour
 
     world = world or _WORLD
     started = time.time()
@@ -84,8 +130,7 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
         rng = np.random.default_rng(seed)
         house = int(rng.integers(HOUSE_POOL[settings["split"]]))
         world.load(generate_house(settings["split"], house))
-        ep = run_tour(world, rng, settings["noise"], min_steps=settings["min_episode_len"],
-                      perturb=settings["perturb"])
+        ep = _episode(world, rng, settings, seed)
         if ep is None:
             continue  # a house with nothing reachable to see: the next seed replaces it
         buf.add_episode(ep, scene_seed=world.spec.seed, episode_seed=seed, target_order=ep["target_order"])
@@ -94,7 +139,8 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
             on_episode(len(ep["action"]))
         elif _PROGRESS is not None:
             _PROGRESS.put(len(ep["action"]))
-    attrs = {k: settings[k] for k in KEYS} | {"categories": settings["categories"], "shard": shard}
+    attrs = {k: settings[k] for k in KEYS + POLICY_KEYS if k in settings} | {"categories": settings["categories"],
+                                                                             "shard": shard}
     entry = publish_shard(root, shard, buf, attrs, extra={"started": started, "seconds": time.time() - started})
     return entry
 
@@ -112,17 +158,20 @@ def check_settings(root: Path, settings: dict) -> None:
             raise EntlError(f"{root} holds shards but no {SETTINGS}; use an empty directory")
         return
     old = json.loads(path.read_text())
-    for k in KEYS:
-        if old.get(k) != settings[k]:
+    for k in KEYS + POLICY_KEYS:
+        if old.get(k) != settings.get(k):
             raise EntlError(f"{root} was collected with {k}={old.get(k)!r}, not {settings[k]!r}; "
                             f"use the same settings to resume, or another --out directory")
 
 
 def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = "train", resolution: int = 64,
             noise: str = "none", seed: int = 0, episodes_per_shard: int = EPISODES_PER_SHARD,
-            progress: bool = True, max_shards: int | None = None, perturb: float = 0.0) -> dict:
+            progress: bool = True, max_shards: int | None = None, perturb: float = 0.0,
+            policy: dict | None = None) -> dict:
     """Collect expert tours into ``out`` until it holds at least ``frames`` frames.
 
+    :param policy: :func:`policy_settings`: a trained agent drives PointNav episodes instead,
+        labelled by the expert (:mod:`entl.expert.dagger`).
     :returns: the manifest (``shards``, ``frames``, ``episodes``, ``min_episode_len``).
     """
     if frames <= 0:
@@ -130,7 +179,8 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     if workers <= 0:
         raise ValueError(f"--workers must be positive, got {workers}")
     root = Path(out)
-    settings = collection_settings(split, resolution, noise, seed, episodes_per_shard, perturb=perturb)
+    settings = collection_settings(split, resolution, noise, seed, episodes_per_shard, perturb=perturb,
+                                   **({"min_episode_len": 1} if policy else {})) | (policy or {})
     root.mkdir(parents=True, exist_ok=True)
     check_settings(root, settings)
     atomic_write_json(root / SETTINGS, settings)

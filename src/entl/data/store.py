@@ -8,7 +8,9 @@ A shard holds whole episodes. Per frame ``t`` (arrays of length N = frames in th
   ``action`` only where the collection perturbed the expert, ``--perturb``)
 * ``pose``     (N, 4) float32      x, y (m), heading θ (deg), camera pitch (deg), world frame
 * ``visible``  (N, C) bool         per category: in view, unoccluded, within 1.5 m
-* ``target``   (N,) int16          category the expert is heading for at t
+* ``target``   (N,) int16          category the expert is heading for at t (-1: none)
+* ``point_goal`` (N, 2) float32    only in policy-driven collections (``entl collect --policy``):
+  the PointNav goal (x, y m, world frame) the expert labels head for
 
 Per episode (length E): ``episode_ends`` (exclusive end index of each episode, int64),
 ``scene_seed``, ``episode_seed`` (int64); the group's attributes carry the settings and
@@ -32,6 +34,8 @@ import numpy as np
 from entl.errors import EntlError
 
 FRAME_ARRAYS = ("rgb", "action", "expert_action", "pose", "visible", "target")
+OPTIONAL_FRAME_ARRAYS = ("point_goal",)  # in a shard only when every one of its episodes has them
+SMALL_ARRAYS = ("action", "expert_action", "pose", "visible", "target") + OPTIONAL_FRAME_ARRAYS
 EPISODE_ARRAYS = ("episode_ends", "scene_seed", "episode_seed")
 MANIFEST = "manifest.json"
 SETTINGS = "collection.json"
@@ -46,7 +50,7 @@ def shard_name(index: int) -> str:
 class EpisodeBuffer:
     """Frames of finished episodes held in memory until the shard is written."""
 
-    frames: dict[str, list] = field(default_factory=lambda: {k: [] for k in FRAME_ARRAYS})
+    frames: dict[str, list] = field(default_factory=lambda: {k: [] for k in FRAME_ARRAYS + OPTIONAL_FRAME_ARRAYS})
     episode_ends: list[int] = field(default_factory=list)
     scene_seed: list[int] = field(default_factory=list)
     episode_seed: list[int] = field(default_factory=list)
@@ -58,9 +62,15 @@ class EpisodeBuffer:
 
     def add_episode(self, episode: dict, *, scene_seed: int, episode_seed: int, target_order) -> None:
         n = len(episode["action"])
-        for k in FRAME_ARRAYS:
+        for k in FRAME_ARRAYS + OPTIONAL_FRAME_ARRAYS:
+            if k not in episode and k in OPTIONAL_FRAME_ARRAYS:
+                if self.frames[k]:
+                    raise ValueError(f"episode lacks {k!r}, which the earlier episodes of this shard have")
+                continue
             if len(episode[k]) != n:
                 raise ValueError(f"episode array {k!r} has {len(episode[k])} frames, expected {n}")
+            if k in OPTIONAL_FRAME_ARRAYS and self.episode_ends and not self.frames[k]:
+                raise ValueError(f"episode has {k!r}, which the earlier episodes of this shard lack")
             self.frames[k].append(np.asarray(episode[k]))
         self.episode_ends.append(self.num_frames + n)
         self.scene_seed.append(int(scene_seed))
@@ -95,7 +105,7 @@ def publish_shard(root: str | os.PathLike, index: int, buf: EpisodeBuffer, attrs
     if tmp.exists():
         shutil.rmtree(tmp)
     group = zarr.open_group(str(tmp), mode="w", zarr_format=3)
-    for k in FRAME_ARRAYS:
+    for k in FRAME_ARRAYS + tuple(k for k in OPTIONAL_FRAME_ARRAYS if buf.frames[k]):
         data = np.concatenate(buf.frames[k], axis=0)
         chunks = (RGB_CHUNK,) + data.shape[1:] if k == "rgb" else (max(1, len(data)),) + data.shape[1:]
         arr = group.create_array(k, shape=data.shape, dtype=data.dtype, chunks=chunks, compressors=_codec())
@@ -135,6 +145,7 @@ def read_shard(path: str | os.PathLike) -> dict:
     try:
         group = zarr.open_group(str(path), mode="r", zarr_format=3)
         out = {k: group[k] for k in FRAME_ARRAYS + EPISODE_ARRAYS}
+        out.update({k: group[k] for k in OPTIONAL_FRAME_ARRAYS if k in group})
     except Exception as exc:  # zarr raises many types for damaged stores
         raise EntlError(f"shard {path} is corrupt or truncated ({type(exc).__name__}: {exc}); "
                         f"run `entl data verify {Path(path).parent}` and re-run the collection") from exc
@@ -175,7 +186,7 @@ class Dataset:
         self.episode_ends = np.concatenate(ends) if ends else np.zeros(0, np.int64)
         self.episode_starts = np.concatenate([[0], self.episode_ends[:-1]]).astype(np.int64)
         self._small = {k: np.concatenate([np.asarray(s[k][...]) for s in self.shards])
-                       for k in ("action", "expert_action", "pose", "visible", "target")} if self.shards else {}
+                       for k in SMALL_ARRAYS if all(k in s for s in self.shards)} if self.shards else {}
         self.scene_seed = np.concatenate([np.asarray(s["scene_seed"][...]) for s in self.shards])
         self.episode_seed = np.concatenate([np.asarray(s["episode_seed"][...]) for s in self.shards])
 
@@ -201,6 +212,10 @@ class Dataset:
     def array(self, name: str) -> np.ndarray:
         """All frames of a small array (``action``, ``expert_action``, ``pose``, ``visible``, ``target``)."""
         return self._small[name]
+
+    def optional_array(self, name: str) -> np.ndarray | None:
+        """All frames of an array of :data:`OPTIONAL_FRAME_ARRAYS`, or None where the dataset has none."""
+        return self._small.get(name)
 
     def rgb(self, start: int, stop: int) -> np.ndarray:
         """Frames ``[start, stop)`` in global frame indices (may span shards)."""

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from entl.data.store import FRAME_ARRAYS, MANIFEST, SETTINGS, _tree_checksum, read_shard
+from entl.data.store import FRAME_ARRAYS, MANIFEST, OPTIONAL_FRAME_ARRAYS, SETTINGS, _tree_checksum, read_shard
 from entl.errors import EntlError
 
 
@@ -58,7 +58,7 @@ def verify(root: str | Path) -> list[str]:
         try:
             shard = read_shard(path)
             n = int(np.asarray(shard["episode_ends"][...])[-1])
-            for k in FRAME_ARRAYS:
+            for k in FRAME_ARRAYS + tuple(k for k in OPTIONAL_FRAME_ARRAYS if k in shard):
                 arr = np.asarray(shard[k][...])  # decodes every chunk
                 if len(arr) != n:
                     raise ValueError(f"array {k} has {len(arr)} frames, episode_ends says {n}")

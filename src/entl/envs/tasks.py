@@ -46,6 +46,23 @@ def episode_seed(split: str, seed: int, index: int) -> int:
     return int.from_bytes(digest[:8], "little") >> 1
 
 
+def sample_point_goal(world, rng: np.random.Generator) -> np.ndarray | None:
+    """A free cell (x, z) at a geodesic distance in ``POINTNAV_RANGE`` from the agent, or None."""
+    occ = world.occupancy
+    d = occ.distance_field(world.agent_xz()[None])[occ.free]
+    ok = np.flatnonzero((d >= POINTNAV_RANGE[0]) & (d <= POINTNAV_RANGE[1]))
+    if len(ok) == 0:
+        return None
+    return occ.free_points()[ok[int(rng.integers(len(ok)))]]
+
+
+def goal_offset_in(pose, goal_xz) -> np.ndarray:
+    """(forward, left) metres of the world point ``goal_xz`` (x, z) in the frame of ``pose`` (x, y, θ°)."""
+    dx, dy = goal_xz[0] - pose[0], -goal_xz[1] - pose[1]
+    th = math.radians(float(pose[2]))
+    return np.array([math.cos(th) * dx + math.sin(th) * dy, -math.sin(th) * dx + math.cos(th) * dy], np.float32)
+
+
 class NavEnv(gym.Env):
     """Shared machinery of the two tasks (subclasses define the goal)."""
 
@@ -148,23 +165,16 @@ class PointNavEnv(NavEnv):
     def _sample_goal(self, rng) -> bool:
         from entl.expert.planner import PointGoal
 
-        occ = self.world.occupancy
-        start_field = occ.distance_field(self.world.agent_xz()[None])
-        d = start_field[occ.free]
-        ok = np.flatnonzero((d >= POINTNAV_RANGE[0]) & (d <= POINTNAV_RANGE[1]))
-        if len(ok) == 0:
+        goal = sample_point_goal(self.world, rng)
+        if goal is None:
             return False
-        goal = occ.free_points()[ok[int(rng.integers(len(ok)))]]
         self.goal_xz = goal
         self.expert_goal = PointGoal(self.world, goal)
         return True
 
     def _goal_obs(self) -> np.ndarray:
         # offset in the start frame: forward along the start heading, left perpendicular
-        start = self.start_pose if hasattr(self, "start_pose") else self.world.pose()
-        dx, dy = self.goal_xz[0] - start[0], -self.goal_xz[1] - start[1]
-        th = math.radians(float(start[2]))
-        return np.array([math.cos(th) * dx + math.sin(th) * dy, -math.sin(th) * dx + math.cos(th) * dy], np.float32)
+        return goal_offset_in(self.start_pose if hasattr(self, "start_pose") else self.world.pose(), self.goal_xz)
 
     def _success(self) -> bool:
         return float(np.linalg.norm(self.world.agent_xz() - self.goal_xz)) <= POINT_SUCCESS_RADIUS

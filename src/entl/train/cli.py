@@ -22,6 +22,9 @@ def add_parser(sub) -> None:
     p = sub.add_parser("train", help="train ENTL (single process or under torchrun)")
     p.add_argument("--data", required=True, help="dataset directory (entl collect)")
     p.add_argument("--tokenizer", help="tokenizer file whose tokenized view of --data is used")
+    p.add_argument("--extra-data", action="append", default=[], metavar="DIR",
+                   help="another dataset directory to train on as well, e.g. policy-driven episodes "
+                        "(`entl collect --policy`), tokenized with the same tokenizer (repeatable)")
     p.add_argument("--tokens", help="image tokens as a .npy array (N, h, w) instead of --tokenizer")
     p.add_argument("--val-data", help="validation dataset directory (same tokenizer)")
     p.add_argument("--val-tokens", help="validation tokens .npy (with --tokens)")
@@ -74,6 +77,7 @@ def run(args) -> int:
 
     cfg = TrainConfig(
         data=absolute(args.data), out=args.out, tokenizer=absolute(args.tokenizer), preset=args.preset, model=dict(args.set),
+        extra_data=[absolute(d) for d in args.extra_data],
         steps=args.steps, stop_at=args.stop_at, batch_size=args.batch_size, window=args.window,
         seed=args.seed, data_seed=args.data_seed, precision=args.precision, lr=args.lr,
         min_lr_ratio=args.min_lr_ratio, warmup=args.warmup, weight_decay=args.weight_decay,

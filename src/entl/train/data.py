@@ -40,6 +40,10 @@ class WindowDataset:
         ends, and HST does not let a PointNav goal reach across it; it is the ObjectNav goal).
     :param episode_starts/episode_ends: global frame ranges of the episodes.
     :param hst: relabel goals/labels (else: goal = none, labels = recorded actions).
+
+    Frames with a finite ``point_goal`` (N, 2) (policy-driven collections, ``entl collect
+    --policy``) are not relabelled: their goal is that PointNav goal, their label the expert's
+    action towards it.
     """
 
     def __init__(self, tokens: np.ndarray, arrays: dict, episode_starts, episode_ends, *, window: int,
@@ -53,6 +57,8 @@ class WindowDataset:
         self.pose = np.asarray(arrays["pose"], np.float64)
         self.visible = np.asarray(arrays["visible"], bool)
         n = len(self.action)
+        point_goal = arrays.get("point_goal")
+        self.point_goal = None if point_goal is None else np.asarray(point_goal, np.float64).reshape(n, 2)
         target = arrays.get("target")
         self.target = None if target is None else np.asarray(target, np.int64)
         self.leg_start = np.zeros(n, bool)
@@ -81,12 +87,30 @@ class WindowDataset:
     @classmethod
     def from_dir(cls, root: str | os.PathLike, tokens: np.ndarray, **kw) -> "WindowDataset":
         """Windows of an ``entl.data.Dataset`` directory with its (tokenized-view) tokens."""
+        return cls.from_dirs([root], [tokens], **kw)
+
+    @classmethod
+    def from_dirs(cls, roots, tokens: list, **kw) -> "WindowDataset":
+        """Windows of several dataset directories (e.g. expert tours and policy-driven episodes)
+        as one dataset, each with its tokens from the same tokenizer."""
         from entl.data import Dataset
 
-        ds = Dataset(root)
-        arrays = {k: ds.array(k) for k in ("action", "expert_action", "pose", "visible", "target")}
-        w = cls(tokens, arrays, ds.episode_starts, ds.episode_ends, **kw)
-        w.categories = ds.categories
+        sets = [Dataset(r) for r in roots]
+        for r, ds in zip(roots[1:], sets[1:]):
+            if ds.categories != sets[0].categories:
+                raise EntlError(f"{r} has other object categories than {roots[0]}; collect both with this entl")
+        arrays = {k: np.concatenate([ds.array(k) for ds in sets])
+                  for k in ("action", "expert_action", "pose", "visible", "target")}
+        if any(ds.optional_array("point_goal") is not None for ds in sets):
+            arrays["point_goal"] = np.concatenate([
+                g if (g := ds.optional_array("point_goal")) is not None else np.full((ds.frames, 2), np.nan)
+                for ds in sets])
+        offsets = np.cumsum([0] + [ds.frames for ds in sets])
+        toks = [np.asarray(t) for t in tokens]
+        toks = np.concatenate([t.reshape(len(t), -1) for t in toks]) if len(toks) > 1 else toks[0]
+        w = cls(toks, arrays, np.concatenate([ds.episode_starts + o for ds, o in zip(sets, offsets)]),
+                np.concatenate([ds.episode_ends + o for ds, o in zip(sets, offsets)]), **kw)
+        w.categories = sets[0].categories
         return w
 
     def __len__(self) -> int:
@@ -105,7 +129,11 @@ class WindowDataset:
         pose = tk.pose_tokens(self.pose[s:ext], origin=self.pose[o])
         action = self.action[s:ext]
         expert = self.expert_action[s:ext]
-        if self.hst:
+        if self.point_goal is not None and np.isfinite(self.point_goal[s]).all():
+            # a policy-driven episode: one goal throughout, the expert's actions towards it
+            goal = np.tile(tk.pointnav_goal_world(self.point_goal[s], self.pose[o]), (ext - s, 1))
+            label = expert
+        elif self.hst:
             goal, label = hindsight_relabel(self.visible[s:ext], pose, expert, rng,
                                             max_gap=self.pointnav_gap, leg_start=self.leg_start[s:ext],
                                             target=None if self.target is None else self.target[s:ext])

@@ -83,6 +83,9 @@ class TrainConfig(WindowTrainingConfig):
     """run directory: config.json, metrics.jsonl, tb/, last.pt, ckpt-*.pt"""
     tokenizer: str | None = None
     """tokenizer file; its tokenized view of ``data`` gives the image tokens"""
+    extra_data: list = field(default_factory=list)
+    """more dataset directories trained on with ``data`` (e.g. policy-driven episodes, ``entl
+    collect --policy``), each tokenized with the same tokenizer"""
     preset: str = "entl-tiny"
     model: dict = field(default_factory=dict)
     """ENTLConfig overrides (``--set d_model=64``)"""
@@ -150,8 +153,11 @@ class Trainer:
             if not cfg.tokenizer:
                 raise ValueError("give --tokenizer FILE (or --tokens FILE.npy) for the image tokens")
             tokens = load_tokens(cfg.data, cfg.tokenizer)
-        self.data = WindowDataset.from_dir(cfg.data, tokens, window=self.window_for(cfg), hst=cfg.hst,
-                                           random_origin=cfg.random_origin)
+        if cfg.extra_data and not cfg.tokenizer:
+            raise ValueError("--extra-data needs --tokenizer (its tokenized view of each directory)")
+        extra = [load_tokens(d, cfg.tokenizer) for d in cfg.extra_data]
+        self.data = WindowDataset.from_dirs([cfg.data, *cfg.extra_data], [tokens, *extra],
+                                            window=self.window_for(cfg), hst=cfg.hst, random_origin=cfg.random_origin)
         self.val = None
         if cfg.val_data:
             if val_tokens is None:

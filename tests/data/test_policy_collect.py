@@ -1,0 +1,88 @@
+"""Policy-driven collection (DAgger): the policy's actions taken, the expert's recorded as labels."""
+
+import numpy as np
+import pytest
+import torch
+
+from entl.data import Dataset
+from entl.data.collect import collect, policy_settings
+from entl.envs.house import generate_house
+from entl.envs.world import MOVE_AHEAD, ROTATE_LEFT, STOP
+from entl.errors import EntlError
+from entl.expert.dagger import NO_TARGET, run_dagger_episode
+
+
+class ScriptedAgent:
+    """Stands in for ``entl.agent.Agent``: proposes ``proposal`` every step, logs what it committed."""
+
+    def __init__(self, proposal):
+        self.proposal = proposal
+        self.policy = self
+        self.rng = torch.Generator()
+        self.committed: list[int] = []
+
+    def reset(self, goal, task):
+        assert task == "pointnav" and np.shape(goal) == (2,)
+        self.goal, self.committed = np.asarray(goal), []
+
+    def snapshot(self):
+        return len(self.committed)
+
+    def restore(self, n):
+        del self.committed[n:]
+
+    def act(self, rgb, action=None):
+        a = self.proposal if action is None else int(action)
+        self.committed.append(a)
+        return a
+
+
+def episode(world, agent, seed=0, **kw):
+    rng = np.random.default_rng(seed)
+    world.load(generate_house("train", int(rng.integers(1000))))
+    return run_dagger_episode(world, rng, agent, **kw)
+
+
+def test_a_policy_that_only_stops_follows_the_expert_to_the_goal(world):
+    agent = ScriptedAgent(STOP)
+    ep = episode(world, agent, max_steps=400)
+    # its premature Stops are replaced by the expert's action, so it walks the expert's path
+    assert np.array_equal(ep["action"], ep["expert_action"]) and ep["action"][-1] == STOP
+    assert agent.committed == ep["action"][:-1].tolist()  # the agent's history holds what was taken
+    goal = ep["point_goal"]
+    assert (goal == goal[0]).all() and (ep["target"] == NO_TARGET).all()
+    assert np.hypot(*(ep["pose"][-1, :2] - goal[0])) < 0.2  # the goal is in the poses' (x, y) frame
+    assert len(ep["action"]) > 6  # PointNav goals lie 1.5 m or more away
+
+
+def test_the_policy_drives_and_the_expert_labels(world):
+    ep = episode(world, ScriptedAgent(ROTATE_LEFT), seed=1, max_steps=30)
+    assert len(ep["action"]) == 30 and (ep["action"] == ROTATE_LEFT).all()
+    assert (ep["pose"][:, :2] == ep["pose"][0, :2]).all()  # spinning on the spot
+    assert (ep["expert_action"] == MOVE_AHEAD).any()        # facing the path, the expert would go
+
+
+def test_expert_prob_mixes_in_the_expert(world):
+    ep = episode(world, ScriptedAgent(ROTATE_LEFT), seed=1, max_steps=60, expert_prob=0.5)
+    took_expert = (ep["action"] == ep["expert_action"]) & (ep["expert_action"] != ROTATE_LEFT)
+    assert took_expert.any() and (ep["action"] == ROTATE_LEFT).any()
+
+
+def test_collect_with_a_policy(tmp_path, monkeypatch):
+    import entl.data.collect as C
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "last.pt").write_bytes(b"weights")
+    monkeypatch.setattr(C, "_policy_agent", lambda settings: ScriptedAgent(STOP))
+    out = tmp_path / "dagger"
+    m = collect(out, frames=30, split="train", seed=0, episodes_per_shard=1, progress=False,
+                policy=policy_settings(run, expert_prob=0.0))
+    ds = Dataset(out)
+    assert ds.frames == m["frames"] >= 30 and ds.optional_array("point_goal").shape == (ds.frames, 2)
+    assert np.array_equal(ds.array("action"), ds.array("expert_action"))
+    with pytest.raises(EntlError, match="expert_prob"):
+        collect(out, frames=30, split="train", seed=0, episodes_per_shard=1, progress=False,
+                policy=policy_settings(run, expert_prob=0.5))
+    with pytest.raises(EntlError, match="no trained ENTL run"):
+        policy_settings(tmp_path / "nothing")
