@@ -23,6 +23,7 @@ import numpy as np
 from entl.envs.tasks import goal_offset_in, sample_point_goal
 from entl.envs.world import STOP
 from entl.expert.planner import PointGoal, expert_action
+from entl.expert.tour import episode_arrays
 
 NO_TARGET = -1  # ``target`` of frames that head for a point, not an object
 
@@ -66,13 +67,5 @@ def run_dagger_episode(world, rng: np.random.Generator, agent, noise: str = "non
         world.apply(action, noise, noise_rng)
     n = len(frames["action"])
     goal_xy = np.array([goal_xz[0], -goal_xz[1]], np.float32)  # world (x, y), as poses are
-    return {
-        "rgb": np.stack(frames["rgb"]).astype(np.uint8),
-        "action": np.asarray(frames["action"], np.int8),
-        "expert_action": np.asarray(frames["expert_action"], np.int8),
-        "pose": np.stack(frames["pose"]).astype(np.float32),
-        "visible": np.stack(frames["visible"]).astype(bool),
-        "target": np.full(n, NO_TARGET, np.int16),
-        "point_goal": np.tile(goal_xy, (n, 1)),
-        "target_order": [],
-    }
+    return episode_arrays(frames | {"target": [NO_TARGET] * n}) | {"point_goal": np.tile(goal_xy, (n, 1)),
+                                                                   "target_order": []}

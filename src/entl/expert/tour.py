@@ -102,6 +102,11 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
     frames["pose"].append(world.pose())
     frames["visible"].append(world.visible())
     frames["target"].append(int(world.object_category[order[-1]]))
+    return episode_arrays(frames) | {"target_order": order}
+
+
+def episode_arrays(frames: dict) -> dict:
+    """Per-frame lists ``rgb, action, expert_action, pose, visible, target`` → the store's arrays."""
     return {
         "rgb": np.stack(frames["rgb"]).astype(np.uint8),
         "action": np.asarray(frames["action"], np.int8),
@@ -109,5 +114,4 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
         "pose": np.stack(frames["pose"]).astype(np.float32),
         "visible": np.stack(frames["visible"]).astype(bool),
         "target": np.asarray(frames["target"], np.int16),
-        "target_order": order,
     }
