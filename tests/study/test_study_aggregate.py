@@ -119,3 +119,18 @@ def test_markdown_says_when_a_figure_covers_fewer_seeds_than_its_row():
     md = render_markdown(build_study(cells, rows=["entl"], seeds=3, preset={"name": "cpu", "model": "entl-tiny"}))
     row = next(ln for ln in md.splitlines() if ln.startswith("| ENTL `entl-tiny`") and "0.300" in ln)
     assert "| 3 |" in row and "(n = 2)" in row
+
+
+def test_a_cell_still_training_is_not_counted(tmp_path):
+    import json
+
+    from entl.study.aggregate import load_cells
+
+    done, training = tmp_path / "runs" / "entl" / "seed-0", tmp_path / "runs" / "entl" / "seed-1"
+    for d in (done, training):
+        d.mkdir(parents=True)
+        (d / "config.json").write_text(json.dumps({"train": {"steps": 10, "batch_size": 2, "window": 4}}))
+    (done / "eval").mkdir()
+    (done / "eval" / "pointnav-val.json").write_text(json.dumps({"success": 0.5, "spl": 0.4}))
+    cells = load_cells(tmp_path)
+    assert [(c["model_seed"], c["results"]["pointnav-val"]["success"]) for c in cells] == [(0, 0.5)]

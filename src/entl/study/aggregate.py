@@ -325,10 +325,11 @@ def load_cell(row: str, cell_dir: Path) -> dict | None:
 
 
 def load_cells(out) -> list[dict]:
-    """Every cell under ``out/runs/<row>/<seed-k | model-m-data-d>``."""
+    """Every evaluated cell under ``out/runs/<row>/<seed-k | model-m-data-d>`` (a cell still
+    training, or trained but not yet evaluated, adds no figure, so the tables do not count it)."""
     cells = []
     for row_dir in sorted(Path(out, "runs").glob("*")):
         for cell_dir in sorted(row_dir.glob("*")):
-            if cell_dir.is_dir() and (c := load_cell(row_dir.name, cell_dir)) is not None:
+            if cell_dir.is_dir() and (c := load_cell(row_dir.name, cell_dir)) is not None and c["results"]:
                 cells.append(c)
     return cells
