@@ -84,5 +84,7 @@ def test_collect_with_a_policy(tmp_path, monkeypatch):
     with pytest.raises(EntlError, match="expert_prob"):
         collect(out, frames=30, split="train", seed=0, episodes_per_shard=1, progress=False,
                 policy=policy_settings(run, expert_prob=0.5))
+    with pytest.raises(EntlError, match="policy"):  # expert tours into a policy-driven collection
+        collect(out, frames=30, split="train", seed=0, episodes_per_shard=1, progress=False)
     with pytest.raises(EntlError, match="no trained ENTL run"):
         policy_settings(tmp_path / "nothing")

@@ -160,7 +160,7 @@ def check_settings(root: Path, settings: dict) -> None:
     old = json.loads(path.read_text())
     for k in KEYS + POLICY_KEYS:
         if old.get(k) != settings.get(k):
-            raise EntlError(f"{root} was collected with {k}={old.get(k)!r}, not {settings[k]!r}; "
+            raise EntlError(f"{root} was collected with {k}={old.get(k)!r}, not {settings.get(k)!r}; "
                             f"use the same settings to resume, or another --out directory")
 
 
