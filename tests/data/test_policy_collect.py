@@ -1,15 +1,17 @@
-"""Policy-driven collection (DAgger): the policy's actions taken, the expert's recorded as labels."""
+"""Policy-driven collection (DAgger): the policy's actions taken, the expert's recorded as labels;
+and PointNav episodes of the exploring expert."""
 
 import numpy as np
 import pytest
 import torch
 
 from entl.data import Dataset
-from entl.data.collect import collect, policy_settings
+from entl.data.collect import collect, explore_settings, policy_settings
 from entl.envs.house import generate_house
 from entl.envs.world import MOVE_AHEAD, ROTATE_LEFT, STOP
 from entl.errors import EntlError
-from entl.expert.dagger import NO_TARGET, run_dagger_episode
+from entl.expert.dagger import run_dagger_episode
+from entl.expert.explore import NO_TARGET, run_explore_episode
 
 
 class ScriptedAgent:
@@ -88,3 +90,36 @@ def test_collect_with_a_policy(tmp_path, monkeypatch):
         collect(out, frames=30, split="train", seed=0, episodes_per_shard=1, progress=False)
     with pytest.raises(EntlError, match="no trained ENTL run"):
         policy_settings(tmp_path / "nothing")
+
+
+def test_exploring_expert_episodes_end_at_their_goal(world):
+    rng = np.random.default_rng(3)
+    world.load(generate_house("train", int(rng.integers(1000))))
+    ep = run_explore_episode(world, rng, max_steps=400)
+    assert ep["action"][-1] == STOP and np.array_equal(ep["action"], ep["expert_action"])
+    assert np.hypot(*(ep["pose"][-1, :2] - ep["point_goal"][0])) < 0.2
+    rng = np.random.default_rng(3)
+    world.load(generate_house("train", int(rng.integers(1000))))
+    perturbed = run_explore_episode(world, rng, max_steps=400, perturb=0.3)
+    assert (perturbed["action"] != perturbed["expert_action"]).any() and perturbed["action"][-1] == STOP
+    assert np.array_equal(perturbed["point_goal"][0], ep["point_goal"][0])  # the same episode, perturbed
+
+
+def test_dagger_with_the_exploring_expert_as_labeller(world):
+    agent = ScriptedAgent(STOP)
+    ep = episode(world, agent, seed=3, max_steps=400, expert="explore")
+    assert np.array_equal(ep["action"], ep["expert_action"]) and ep["action"][-1] == STOP
+    assert np.hypot(*(ep["pose"][-1, :2] - ep["point_goal"][0])) < 0.2
+
+
+def test_collect_exploring_expert_episodes(tmp_path):
+    out = tmp_path / "explore"
+    m = collect(out, frames=30, split="train", seed=0, episodes_per_shard=1, progress=False, perturb=0.2,
+                explore=explore_settings(max_steps=200))
+    ds = Dataset(out)
+    assert ds.frames == m["frames"] >= 30 and np.isfinite(ds.optional_array("point_goal")).all()
+    assert ds.settings["expert"] == "explore" and ds.settings["perturb"] == 0.2
+    with pytest.raises(EntlError, match="expert"):  # expert tours into an exploring collection
+        collect(out, frames=30, split="train", seed=0, episodes_per_shard=1, progress=False, perturb=0.2)
+    with pytest.raises(ValueError, match="max-steps"):
+        explore_settings(max_steps=1)

@@ -7,6 +7,7 @@ import pytest
 
 from entl.envs.occupancy import Occupancy
 from entl.envs.world import MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, STEP, STOP, TURN
+from entl.expert.explore import ExploringPointExpert, SeenMap
 from entl.expert.planner import PointGoal, expert_action
 
 
@@ -73,3 +74,42 @@ def test_u_shaped_corridor():
     assert drive(w, g)
     geodesic = float(w.occupancy.lookup(g.field, np.array([1.0, 1.0])))
     assert w.path <= geodesic * 1.08 + STEP
+
+
+# -- the exploring expert: plans over what it has seen ---------------------------------------
+def test_seen_map_sees_what_is_in_view_and_nothing_behind_a_wall():
+    walls = box(0, 10, 0, 10) + [[[5, 0], [5, 10]]]  # a solid wall at x = 5
+    occ = Occupancy.build(np.asarray(walls, float), [(0, 10, 0, 10)], np.zeros((0, 3)), 0.2, margin=0.08)
+    seen = SeenMap(occ)
+    assert seen.observe(np.array([2.0, 5.0]), 0.0)  # facing +x: the wall's blocked cells came into view
+
+    def cell(x, z):
+        return tuple(occ.to_cell(np.array([x, z])))
+
+    assert seen.seen[cell(4.0, 5.0)] and seen.belief.free[cell(4.0, 5.0)]         # free, in view
+    assert seen.seen[cell(4.9, 5.0)] and not seen.belief.free[cell(4.9, 5.0)]     # the wall, in view
+    assert not seen.seen[cell(6.0, 5.0)] and seen.belief.free[cell(6.0, 5.0)]     # behind it: unknown, free
+    assert not seen.seen[cell(2.0, 8.0)]                                         # outside the field of view
+    assert seen.seen[cell(1.7, 5.0)]                                             # beside the agent
+    assert not seen.observe(np.array([2.0, 5.0]), 0.0)  # the same view again changes nothing
+
+
+def test_the_exploring_expert_heads_for_the_goal_then_searches_round_the_wall():
+    # a wall at x = 5 whose only doorway is at the far end, z in [8.5, 9.5]
+    walls = box(0, 10, 0, 10) + [[[5, 0], [5, 8.5]], [[5, 9.5], [5, 10]]]
+    start, goal = (0.5, 2.0), (8.0, 2.0)
+    planner = GridWorld(walls, [(0, 10, 0, 10)], start, heading=0.0)
+    explorer = GridWorld(walls, [(0, 10, 0, 10)], start, heading=0.0)
+    g = PointGoal(planner, goal)
+    e = ExploringPointExpert(explorer, goal)
+    # the wall is out of range: the explorer goes straight for the goal, the planner for the door
+    assert e(explorer) == MOVE_AHEAD and expert_action(planner, g) != MOVE_AHEAD
+    assert drive(planner, g)
+    for _ in range(1000):
+        a = e(explorer)
+        if a == STOP:
+            break
+        explorer.apply(a)  # asserts it never walks into a wall
+    assert np.linalg.norm(explorer.xz - goal) < 0.2
+    # the search costs a detour, but it finds the door without dithering
+    assert planner.path < explorer.path < planner.path * 1.6

@@ -21,10 +21,13 @@ def add_parser(sub) -> None:
     p.add_argument("--episodes-per-shard", type=int, default=None, help="episodes per shard store (default 2)")
     p.add_argument("--policy", help="an ENTL run that drives PointNav episodes instead of expert tours; the "
                                     "expert's action at each state it reaches is the label (DAgger)")
+    p.add_argument("--explore", action="store_true",
+                   help="PointNav episodes of the exploring expert, which plans over only what it has seen, "
+                        "instead of tours; with --policy it labels the policy's episodes")
     p.add_argument("--temperature", type=float, default=0.5, help="with --policy: its action temperature")
     p.add_argument("--expert-prob", type=float, default=0.0,
                    help="with --policy: probability per step of taking the expert's action instead (DAgger's beta)")
-    p.add_argument("--max-steps", type=int, default=300, help="with --policy: frames per episode at most")
+    p.add_argument("--max-steps", type=int, default=300, help="with --policy or --explore: frames per episode at most")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_collect)
 
@@ -41,14 +44,15 @@ def add_parser(sub) -> None:
 
 
 def _collect(args) -> int:
-    from entl.data.collect import EPISODES_PER_SHARD, collect, policy_settings
+    from entl.data.collect import EPISODES_PER_SHARD, collect, explore_settings, policy_settings
 
     if args.policy and args.perturb:
-        raise ValueError("--perturb perturbs expert tours; with --policy the policy drives (see --expert-prob)")
+        raise ValueError("--perturb perturbs the expert; with --policy the policy drives (see --expert-prob)")
     policy = policy_settings(args.policy, args.temperature, args.expert_prob, args.max_steps) if args.policy else None
+    explore = explore_settings(args.max_steps) if args.explore else None
     m = collect(args.out, args.frames, workers=args.workers, split=args.split, resolution=args.resolution,
                 noise=args.noise, perturb=args.perturb, seed=args.seed, episodes_per_shard=args.episodes_per_shard or EPISODES_PER_SHARD,
-                progress=not args.quiet, policy=policy)
+                progress=not args.quiet, policy=policy, explore=explore)
     print(f"{args.out}: {m['frames']} frames, {m['episodes']} episodes, {len(m['shards'])} shards, "
           f"shortest episode {m['min_episode_len']} steps")
     return 0

@@ -30,8 +30,9 @@ READABLE_FORMATS = (2, 3)  # the arrays are the same; only how perturbed tours w
 EPISODES_PER_SHARD = 2
 # settings that define a collection; a rerun must match them (``frames`` may grow)
 KEYS = ("format", "split", "resolution", "noise", "perturb", "seed", "episodes_per_shard", "min_episode_len")
-# and those of a policy-driven collection (``--policy``), present only in one
-POLICY_KEYS = ("policy", "policy_checksum", "temperature", "expert_prob", "max_steps")
+# and those of a policy-driven collection (``--policy``) or of the exploring expert
+# (``--explore``, as ``expert``), present only in one
+POLICY_KEYS = ("policy", "policy_checksum", "temperature", "expert_prob", "max_steps", "expert")
 
 
 def policy_settings(policy: str | os.PathLike, temperature: float = 0.5, expert_prob: float = 0.0,
@@ -48,6 +49,14 @@ def policy_settings(policy: str | os.PathLike, temperature: float = 0.5, expert_
         raise ValueError(f"--max-steps must be at least 2, got {max_steps}")
     return {"policy": str(path), "policy_checksum": hashlib.sha256(path.read_bytes()).hexdigest()[:16],
             "temperature": float(temperature), "expert_prob": float(expert_prob), "max_steps": int(max_steps)}
+
+
+def explore_settings(max_steps: int = 300) -> dict:
+    """The settings of PointNav episodes labelled (and, without a policy, driven) by the
+    exploring expert (:mod:`entl.expert.explore`)."""
+    if max_steps < 2:
+        raise ValueError(f"--max-steps must be at least 2, got {max_steps}")
+    return {"expert": "explore", "max_steps": int(max_steps)}
 
 
 def collection_settings(split: str, resolution: int, noise: str, seed: int,
@@ -93,14 +102,21 @@ def _policy_agent(settings: dict):
 
 
 def _episode(world, rng: np.random.Generator, settings: dict, seed: int) -> dict | None:
-    """One episode of a collection: an expert tour, or a policy-driven PointNav episode."""
+    """One episode of a collection: an expert tour, a policy-driven PointNav episode, or one of
+    the exploring expert."""
+    expert = settings.get("expert", "planner")
     if "policy" in settings:
         from entl.expert.dagger import run_dagger_episode
 
         agent = _policy_agent(settings)
         agent.policy.rng.manual_seed(seed)  # the policy's samples depend on the episode only
         return run_dagger_episode(world, rng, agent, settings["noise"], max_steps=settings["max_steps"],
-                                  expert_prob=settings["expert_prob"])
+                                  expert_prob=settings["expert_prob"], expert=expert)
+    if expert == "explore":
+        from entl.expert.explore import run_explore_episode
+
+        return run_explore_episode(world, rng, settings["noise"], max_steps=settings["max_steps"],
+                                   perturb=settings["perturb"])
     from entl.expert.tour import run_tour
 
     return run_tour(world, rng, settings["noise"], min_steps=settings["min_episode_len"], perturb=settings["perturb"])
@@ -167,11 +183,13 @@ def check_settings(root: Path, settings: dict) -> None:
 def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = "train", resolution: int = 64,
             noise: str = "none", seed: int = 0, episodes_per_shard: int = EPISODES_PER_SHARD,
             progress: bool = True, max_shards: int | None = None, perturb: float = 0.0,
-            policy: dict | None = None) -> dict:
+            policy: dict | None = None, explore: dict | None = None) -> dict:
     """Collect expert tours into ``out`` until it holds at least ``frames`` frames.
 
     :param policy: :func:`policy_settings`: a trained agent drives PointNav episodes instead,
         labelled by the expert (:mod:`entl.expert.dagger`).
+    :param explore: :func:`explore_settings`: the exploring expert drives PointNav episodes
+        instead (or, with ``policy``, labels them).
     :returns: the manifest (``shards``, ``frames``, ``episodes``, ``min_episode_len``).
     """
     if frames <= 0:
@@ -180,7 +198,8 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
         raise ValueError(f"--workers must be positive, got {workers}")
     root = Path(out)
     settings = collection_settings(split, resolution, noise, seed, episodes_per_shard, perturb=perturb,
-                                   **({"min_episode_len": 1} if policy else {})) | (policy or {})
+                                   **({"min_episode_len": 1} if policy or explore else {})
+                                   ) | (explore or {}) | (policy or {})
     root.mkdir(parents=True, exist_ok=True)
     check_settings(root, settings)
     atomic_write_json(root / SETTINGS, settings)

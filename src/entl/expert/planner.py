@@ -23,9 +23,10 @@ _TURNS = np.abs(_K)
 class PointGoal:
     """Reach a point (x, z in MiniWorld coordinates) and stop within ``POINT_STOP_RADIUS``."""
 
-    def __init__(self, world, xz):
+    def __init__(self, world, xz, occupancy=None):
+        """:param occupancy: the map to plan on (default: the house's true map)."""
         self.xz = np.asarray(xz, float)
-        self.field = world.occupancy.distance_field(self.xz[None])
+        self.field = (world.occupancy if occupancy is None else occupancy).distance_field(self.xz[None])
 
     def reached(self, world) -> bool:
         return float(np.linalg.norm(world.agent_xz() - self.xz)) < POINT_STOP_RADIUS
@@ -62,10 +63,11 @@ def reachable(world, goal) -> bool:
     return bool(np.isfinite(world.occupancy.lookup(goal.field, world.agent_xz())))
 
 
-def expert_action(world, goal, reached: bool | None = None) -> int:
+def expert_action(world, goal, reached: bool | None = None, occupancy=None) -> int:
     """The next action towards ``goal`` from the agent's current true pose (Stop when reached).
 
     :param reached: whether the goal is already reached, when the caller knows (saves a test).
+    :param occupancy: the map ``goal.field`` was planned on (default: the house's true map).
     """
     if goal.reached(world) if reached is None else reached:
         return STOP
@@ -76,7 +78,7 @@ def expert_action(world, goal, reached: bool | None = None) -> int:
     xz = world.agent_xz()
     dirs = world.agent.dir + np.radians(TURN) * _K
     nxt = xz[None] + STEP * np.stack([np.cos(dirs), -np.sin(dirs)], -1)   # (12, 2) in (x, z)
-    occ = world.occupancy
+    occ = world.occupancy if occupancy is None else occupancy
     cost = occ.lookup(goal.field, nxt) + TURN_COST * _TURNS
     cost[~occ.is_free(nxt)] = np.inf
     if not np.isfinite(cost).any():

@@ -36,6 +36,32 @@ RUN_STEPS = 8  # longest run of a MoveAhead perturbation (it ends earlier at a w
 PERTURBATIONS = (MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT)
 
 
+class Perturbation:
+    """DART perturbations of an expert's actions (see the module docstring).
+
+    :param rng: draws the perturbations; None (with ``p`` = 0) never perturbs and draws nothing.
+    """
+
+    def __init__(self, rng: np.random.Generator | None, p: float):
+        self.rng, self.p = rng, p
+        self.run = 0  # MoveAhead perturbation moves still to go
+
+    def __call__(self, expert: int) -> int:
+        """The action to take when the expert chose ``expert``."""
+        if self.run > 0:
+            self.run -= 1
+            return MOVE_AHEAD
+        if self.rng is not None and self.rng.random() < self.p:
+            action = PERTURBATIONS[int(self.rng.integers(len(PERTURBATIONS)))]
+            self.run = RUN_STEPS - 1 if action == MOVE_AHEAD else 0
+            return action
+        return expert
+
+    def blocked(self) -> None:
+        """The last move was blocked: a run ends here, and the expert takes over."""
+        self.run = 0
+
+
 def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: int = MIN_STEPS,
              max_steps: int = MAX_STEPS, perturb: float = 0.0) -> dict | None:
     """Drive the expert through the loaded house; ``None`` when the house has nothing to tour.
@@ -49,14 +75,13 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
     world.set_agent(start[0], start[1], float(rng.uniform(-math.pi, math.pi)))
     noise_rng = np.random.default_rng(int(rng.integers(2**63)))
     # drawn only when perturbing, so unperturbed tours stay what they were
-    perturb_rng = np.random.default_rng(int(rng.integers(2**63))) if perturb > 0 else None
+    perturbation = Perturbation(np.random.default_rng(int(rng.integers(2**63))) if perturb > 0 else None, perturb)
     n = len(world.object_xz)
     goals: dict[int, ViewGoal] = {}
     frames = {k: [] for k in ("rgb", "action", "expert_action", "pose", "visible", "target")}
     order: list[int] = []
     queue = [int(i) for i in rng.permutation(n)]
     target_steps = 0
-    run = 0  # MoveAhead perturbation moves still to go
     while len(frames["action"]) < max_steps:
         if not queue:
             if len(frames["action"]) >= min_steps or not order:
@@ -78,12 +103,8 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
             queue.pop(0)
             goals.pop(target)
             continue
-        expert = action = expert_action(world, goal, reached=False)
-        if run > 0:
-            action, run = MOVE_AHEAD, run - 1
-        elif perturb_rng is not None and perturb_rng.random() < perturb:
-            action = PERTURBATIONS[int(perturb_rng.integers(len(PERTURBATIONS)))]
-            run = RUN_STEPS - 1 if action == MOVE_AHEAD else 0
+        expert = expert_action(world, goal, reached=False)
+        action = perturbation(expert)
         frames["rgb"].append(world.render_rgb())
         frames["action"].append(action)
         frames["expert_action"].append(expert)
@@ -91,7 +112,7 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
         frames["visible"].append(visible_categories(seen, world.object_category, len(CATEGORIES)))
         frames["target"].append(int(world.object_category[target]))
         if not world.apply(action, noise, noise_rng):
-            run = 0  # blocked: the run ends here, and the planner takes over
+            perturbation.blocked()
         target_steps += 1
     if not order:
         return None

@@ -1,0 +1,145 @@
+"""The exploring expert for PointNav: it plans over what it has seen, nothing more.
+
+The planner of :mod:`entl.expert.planner` reads the whole map, so it goes the right way round
+a wall before it has ever seen the wall. A map-less policy cannot copy that: trained on such
+paths it heads for the goal, meets a wall it cannot see past, and times out. This expert keeps
+a map of what it has seen and plans under the free-space assumption (a cell never seen counts
+as free; Koenig & Likhachev's D* Lite setting): it heads straight for the goal, and when a
+wall comes into view it plans round the part it has seen, through a doorway in view or past
+the wall's unseen end. That is a search a policy can learn from its own frames (DESIGN §2,
+the exploring expert).
+
+A cell is seen when its centre lies within ``SEE_RANGE`` in the horizontal field of view with
+no wall between camera and centre, or within ``NEAR`` of the agent, walls or not (it would
+bump into it; a cell there beyond a wall lies within the wall's inflation, so only blocked
+cells are learnt that way). Seen cells take their true occupancy; the belief only ever loses free cells,
+so the plan is recomputed only when a step reveals a blocked cell.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from entl.envs.occupancy import Occupancy, segments_cross
+from entl.envs.tasks import sample_point_goal
+from entl.envs.world import FOV, STOP
+from entl.expert.planner import PointGoal, expert_action
+from entl.expert.tour import Perturbation, episode_arrays
+
+NO_TARGET = -1   # ``target`` of frames that head for a point, not an object
+
+SEE_RANGE = 4.0  # metres: walls farther off are too few pixels at 64×64 to plan round
+NEAR = 0.5       # metres: the agent knows its immediate surroundings in every direction
+
+
+class SeenMap:
+    """What the agent has seen of ``occupancy``, and the optimistic map it plans on."""
+
+    def __init__(self, occupancy: Occupancy, fov_deg: float = FOV):
+        self.truth = occupancy
+        self.half_fov = np.radians(fov_deg / 2)
+        self.seen = np.zeros(occupancy.shape, bool)
+        self.centres = occupancy.cell_center(np.argwhere(np.ones(occupancy.shape, bool))).reshape(*occupancy.shape, 2)
+        self.belief = Occupancy(np.ones(occupancy.shape, bool), occupancy.origin, occupancy.walls)
+
+    def observe(self, xz: np.ndarray, heading_rad: float) -> bool:
+        """Mark the cells in view from ``xz`` (MiniWorld ``dir`` heading) as seen.
+
+        :returns: whether a blocked cell was revealed (the belief changed).
+        """
+        d = self.centres - np.asarray(xz, float)
+        dist = np.hypot(d[..., 0], d[..., 1])
+        bearing = (np.arctan2(-d[..., 1], d[..., 0]) - heading_rad + np.pi) % (2 * np.pi) - np.pi
+        near = np.flatnonzero(~self.seen & (dist <= NEAR))
+        idx = np.flatnonzero(~self.seen & (dist > NEAR) & (dist <= SEE_RANGE) & (np.abs(bearing) <= self.half_fov))
+        pts = self.centres.reshape(-1, 2)[idx]
+        idx = np.concatenate([near, idx[~segments_cross(np.repeat(np.asarray(xz, float)[None], len(idx), 0), pts,
+                                                         self.truth.walls)]])
+        self.seen.flat[idx] = True
+        blocked = idx[~self.truth.free.flat[idx]]
+        if len(blocked) == 0:
+            return False
+        free = self.belief.free.copy()
+        free.flat[blocked] = False
+        self.belief = Occupancy(free, self.truth.origin, self.truth.walls)
+        return True
+
+
+class ExploringPointExpert:
+    """Labels a PointNav episode: each call observes, replans if needed, and returns the action."""
+
+    def __init__(self, world, goal_xz: np.ndarray):
+        self.seen = SeenMap(world.occupancy)
+        self.goal_xz = np.asarray(goal_xz, float)
+        self.goal: PointGoal | None = None
+        self.replans = 0
+
+    def __call__(self, world) -> int:
+        if self.seen.observe(world.agent_xz(), world.agent.dir) or self.goal is None:
+            self.goal = PointGoal(world, self.goal_xz, occupancy=self.seen.belief)
+            self.replans += 1
+        return expert_action(world, self.goal, occupancy=self.seen.belief)
+
+
+class PlannerPointExpert:
+    """The omniscient planner's PointNav labels, behind the same interface."""
+
+    def __init__(self, world, goal_xz: np.ndarray):
+        self.goal = PointGoal(world, goal_xz)
+
+    def __call__(self, world) -> int:
+        return expert_action(world, self.goal)
+
+
+POINT_EXPERTS = {"planner": PlannerPointExpert, "explore": ExploringPointExpert}
+
+
+# -- PointNav episodes --------------------------------------------------------------------------
+def start_point_episode(world, rng: np.random.Generator) -> np.ndarray | None:
+    """Put the agent at a random free start, heading anywhere; its PointNav goal (x, z), or None
+    when the house has no goal in PointNav's distance range from there."""
+    free = world.occupancy.free_points()
+    start = free[int(rng.integers(len(free)))]
+    world.set_agent(start[0], start[1], float(rng.uniform(-math.pi, math.pi)))
+    return sample_point_goal(world, rng)
+
+
+def point_episode_arrays(frames: dict, goal_xz: np.ndarray) -> dict:
+    """Per-frame lists ``rgb, action, expert_action, pose, visible`` → the store's arrays, with
+    ``point_goal`` in the poses' world (x, y) frame."""
+    n = len(frames["action"])
+    goal_xy = np.array([goal_xz[0], -goal_xz[1]], np.float32)
+    return episode_arrays(frames | {"target": [NO_TARGET] * n}) | {"point_goal": np.tile(goal_xy, (n, 1)),
+                                                                   "target_order": []}
+
+
+def run_explore_episode(world, rng: np.random.Generator, noise: str = "none", max_steps: int = 300,
+                        perturb: float = 0.0) -> dict | None:
+    """One PointNav episode in the loaded house, driven by the exploring expert.
+
+    With ``perturb`` > 0 its actions are perturbed as tours are (DART); the expert's action
+    stays the label. Returns per-frame ``rgb, action, expert_action, pose, visible, target,
+    point_goal``, or None when the house has no goal in range of the drawn start.
+    """
+    goal_xz = start_point_episode(world, rng)
+    if goal_xz is None:
+        return None
+    noise_rng = np.random.default_rng(int(rng.integers(2**63)))
+    perturbation = Perturbation(np.random.default_rng(int(rng.integers(2**63))) if perturb > 0 else None, perturb)
+    expert = ExploringPointExpert(world, goal_xz)
+    frames = {k: [] for k in ("rgb", "action", "expert_action", "pose", "visible")}
+    for _ in range(max_steps):
+        label = expert(world)
+        action = STOP if label == STOP else perturbation(label)
+        frames["rgb"].append(world.render_rgb())
+        frames["action"].append(action)
+        frames["expert_action"].append(label)
+        frames["pose"].append(world.pose())
+        frames["visible"].append(world.visible())
+        if action == STOP:
+            break
+        if not world.apply(action, noise, noise_rng):
+            perturbation.blocked()
+    return point_episode_arrays(frames, goal_xz)
