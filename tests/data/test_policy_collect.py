@@ -11,7 +11,7 @@ from entl.envs.house import generate_house
 from entl.envs.world import MOVE_AHEAD, ROTATE_LEFT, STOP
 from entl.errors import EntlError
 from entl.expert.dagger import run_dagger_episode
-from entl.expert.explore import NO_TARGET, run_explore_episode
+from entl.expert.explore import NO_TARGET, run_explore_episode, run_explore_objectnav_episode
 
 
 class ScriptedAgent:
@@ -123,3 +123,30 @@ def test_collect_exploring_expert_episodes(tmp_path):
         collect(out, frames=30, split="train", seed=0, episodes_per_shard=1, progress=False, perturb=0.2)
     with pytest.raises(ValueError, match="max-steps"):
         explore_settings(max_steps=1)
+
+
+def test_exploring_objectnav_episodes_end_seeing_their_category(world):
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        world.load(generate_house("train", int(rng.integers(1000))))
+        ep = run_explore_objectnav_episode(world, rng, max_steps=400)
+        if ep is None:
+            continue
+        c = int(ep["object_goal"][0])
+        assert ep["action"][-1] == STOP and ep["visible"][-1, c] and (ep["object_goal"] == c).all()
+        assert (ep["target"] == c).all() and len(ep["action"]) > 1
+        return
+    pytest.fail("no ObjectNav episode in 3 houses")
+
+
+def test_collect_exploring_objectnav_episodes(tmp_path):
+    out = tmp_path / "explore-on"
+    collect(out, frames=20, split="train", seed=0, episodes_per_shard=1, progress=False,
+            explore=explore_settings("objectnav", max_steps=300))
+    ds = Dataset(out)
+    assert ds.settings["task"] == "objectnav" and (ds.optional_array("object_goal") >= 0).all()
+    assert ds.optional_array("point_goal") is None
+    with pytest.raises(ValueError, match="PointNav episodes only"):
+        collect(tmp_path / "x", frames=20, split="train", policy={"policy": "p"}, explore=explore_settings("objectnav"))
+    with pytest.raises(ValueError, match="task"):
+        explore_settings("roomnav")

@@ -113,3 +113,17 @@ def test_the_exploring_expert_heads_for_the_goal_then_searches_round_the_wall():
     assert np.linalg.norm(explorer.xz - goal) < 0.2
     # the search costs a detour, but it finds the door without dithering
     assert planner.path < explorer.path < planner.path * 1.6
+
+
+def test_frontier_is_the_seen_free_edge_of_the_unseen():
+    occ = Occupancy.build(np.asarray(box(0, 10, 0, 10), float), [(0, 10, 0, 10)], np.zeros((0, 3)), 0.2, margin=0.08)
+    seen = SeenMap(occ)
+    seen.observe(np.array([2.0, 5.0]), 0.0)
+    f = seen.frontier(np.array([2.0, 5.0]))
+    assert f.any() and (seen.seen & occ.free)[f].all()  # seen, free
+    d = np.hypot(*(seen.centres - [2.0, 5.0]).transpose(2, 0, 1))
+    assert d[f].min() > 1.0  # none within FRONTIER_MIN: turning will reveal those
+    # the far edge of the view cone (4 m out) is frontier; the inside of the cone is not
+    assert f[tuple(occ.to_cell(np.array([5.95, 5.0])))] and not f[tuple(occ.to_cell(np.array([4.0, 5.0])))]
+    seen.seen[:] = True
+    assert not seen.frontier(np.array([2.0, 5.0])).any()  # all seen: nothing left to explore

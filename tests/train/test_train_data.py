@@ -72,27 +72,35 @@ def test_errors(tiny_data):
         WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"][:5], window=8)
 
 
-def test_policy_driven_episodes_keep_their_goal_and_expert_labels(tiny_data, tmp_path):
+def _goal_episode_dir(root, n: int, rng, **goal) -> tuple[dict, np.ndarray]:
+    """A dataset directory of one episode with a kept goal (``point_goal`` or ``object_goal``)
+    and random expert labels: what ``entl collect --policy`` / ``--explore`` write."""
     import json
 
     from entl.data import EpisodeBuffer, publish_shard
     from entl.data.collect import FORMAT
 
-    # one policy-driven episode (entl collect --policy): a point goal, the expert's labels
-    rng = np.random.default_rng(5)
-    n = 20
     pose = np.zeros((n, 4), np.float32)
     pose[:, 0], pose[:, 2] = np.arange(n) * 0.25, 90.0
     expert = rng.integers(0, 4, n).astype(np.int8)
     ep = {"rgb": np.zeros((n, 4, 4, 3), np.uint8), "action": np.full(n, 2, np.int8), "expert_action": expert,
-          "pose": pose, "visible": np.zeros((n, 3), bool), "target": np.full(n, -1, np.int16),
-          "point_goal": np.tile(np.float32([3.0, 1.0]), (n, 1))}
+          "pose": pose, "visible": np.zeros((n, 3), bool), "target": np.full(n, -1, np.int16), **goal}
     buf = EpisodeBuffer()
     buf.add_episode(ep, scene_seed=0, episode_seed=0, target_order=[])
-    entry = publish_shard(tmp_path, 0, buf, {"split": "train"})
-    (tmp_path / "manifest.json").write_text(json.dumps({"shards": [entry], "frames": n, "episodes": 1}))
-    (tmp_path / "collection.json").write_text(json.dumps({"format": FORMAT, "categories": ["ball", "box", "key"],
-                                                          "resolution": 4}))
+    root.mkdir(exist_ok=True)
+    entry = publish_shard(root, 0, buf, {"split": "train"})
+    (root / "manifest.json").write_text(json.dumps({"shards": [entry], "frames": n, "episodes": 1}))
+    (root / "collection.json").write_text(json.dumps({"format": FORMAT, "categories": ["ball", "box", "key"],
+                                                      "resolution": 4}))
+    return ep, buf
+
+
+def test_policy_driven_episodes_keep_their_goal_and_expert_labels(tiny_data, tmp_path):
+    # one policy-driven episode (entl collect --policy): a point goal, the expert's labels
+    rng = np.random.default_rng(5)
+    n = 20
+    ep, buf = _goal_episode_dir(tmp_path, n, rng, point_goal=np.tile(np.float32([3.0, 1.0]), (n, 1)))
+    pose, expert = ep["pose"], ep["expert_action"]
     tokens = rng.integers(0, 16, (n, 2, 2))
     tours = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8)
     both = WindowDataset.from_dirs([tiny_data["data"], tmp_path], [tiny_data["tokens"], tokens], window=8)
@@ -112,3 +120,26 @@ def test_policy_driven_episodes_keep_their_goal_and_expert_labels(tiny_data, tmp
     with pytest.raises(ValueError, match="point_goal"):
         buf.add_episode({k: v for k, v in ep.items() if k != "point_goal"}, scene_seed=1, episode_seed=1,
                         target_order=[])
+
+
+def test_exploring_objectnav_episodes_keep_their_category_and_expert_labels(tiny_data, tmp_path):
+    rng = np.random.default_rng(6)
+    n = 12
+    point, _ = _goal_episode_dir(tmp_path / "point", n, rng, point_goal=np.tile(np.float32([3.0, 1.0]), (n, 1)))
+    obj, _ = _goal_episode_dir(tmp_path / "object", n, rng, object_goal=np.full(n, 2, np.int16))
+    tokens = [rng.integers(0, 16, (n, 2, 2)) for _ in range(2)]
+    tours = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8)
+    alls = WindowDataset.from_dirs([tiny_data["data"], tmp_path / "point", tmp_path / "object"],
+                                   [tiny_data["tokens"], *tokens], window=8)
+    assert len(alls) == len(tours) + 2 * (n - 7)
+    a, b = tours.window_at(3, np.random.default_rng(3)), alls.window_at(3, np.random.default_rng(3))
+    assert all(np.array_equal(a[k], b[k]) for k in a)  # tours: relabelled as before
+    for i in range(len(tours), len(alls)):
+        w = alls.window_at(i, np.random.default_rng(i))
+        s = int(alls.starts[i]) - len(tours.action)
+        if s < n:  # the PointNav episode
+            assert (w["goal"][:, 0] == tk.TASK_POINTNAV).all() and np.array_equal(w["action_label"], point["expert_action"][s:s + 8])
+        else:
+            s -= n
+            assert (w["goal"] == tk.objectnav_goal(2)).all()
+            assert np.array_equal(w["action_label"], obj["expert_action"][s:s + 8])

@@ -21,9 +21,10 @@ def add_parser(sub) -> None:
     p.add_argument("--episodes-per-shard", type=int, default=None, help="episodes per shard store (default 2)")
     p.add_argument("--policy", help="an ENTL run that drives PointNav episodes instead of expert tours; the "
                                     "expert's action at each state it reaches is the label (DAgger)")
-    p.add_argument("--explore", action="store_true",
-                   help="PointNav episodes of the exploring expert, which plans over only what it has seen, "
-                        "instead of tours; with --policy it labels the policy's episodes")
+    p.add_argument("--explore", nargs="?", const="pointnav", metavar="TASK",
+                   help="episodes of TASK (pointnav, the default, or objectnav) driven by the exploring expert, "
+                        "which plans over only what it has seen, instead of tours; with --policy it labels "
+                        "the policy's PointNav episodes")
     p.add_argument("--temperature", type=float, default=0.5, help="with --policy: its action temperature")
     p.add_argument("--expert-prob", type=float, default=0.0,
                    help="with --policy: probability per step of taking the expert's action instead (DAgger's beta)")
@@ -49,7 +50,7 @@ def _collect(args) -> int:
     if args.policy and args.perturb:
         raise ValueError("--perturb perturbs the expert; with --policy the policy drives (see --expert-prob)")
     policy = policy_settings(args.policy, args.temperature, args.expert_prob, args.max_steps) if args.policy else None
-    explore = explore_settings(args.max_steps) if args.explore else None
+    explore = explore_settings(args.explore, args.max_steps) if args.explore else None
     m = collect(args.out, args.frames, workers=args.workers, split=args.split, resolution=args.resolution,
                 noise=args.noise, perturb=args.perturb, seed=args.seed, episodes_per_shard=args.episodes_per_shard or EPISODES_PER_SHARD,
                 progress=not args.quiet, policy=policy, explore=explore)

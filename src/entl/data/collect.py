@@ -31,8 +31,8 @@ EPISODES_PER_SHARD = 2
 # settings that define a collection; a rerun must match them (``frames`` may grow)
 KEYS = ("format", "split", "resolution", "noise", "perturb", "seed", "episodes_per_shard", "min_episode_len")
 # and those of a policy-driven collection (``--policy``) or of the exploring expert
-# (``--explore``, as ``expert``), present only in one
-POLICY_KEYS = ("policy", "policy_checksum", "temperature", "expert_prob", "max_steps", "expert")
+# (``--explore``: ``expert``, ``task``), present only in one
+POLICY_KEYS = ("policy", "policy_checksum", "temperature", "expert_prob", "max_steps", "expert", "task")
 
 
 def policy_settings(policy: str | os.PathLike, temperature: float = 0.5, expert_prob: float = 0.0,
@@ -51,12 +51,13 @@ def policy_settings(policy: str | os.PathLike, temperature: float = 0.5, expert_
             "temperature": float(temperature), "expert_prob": float(expert_prob), "max_steps": int(max_steps)}
 
 
-def explore_settings(max_steps: int = 300) -> dict:
-    """The settings of PointNav episodes labelled (and, without a policy, driven) by the
-    exploring expert (:mod:`entl.expert.explore`)."""
+def explore_settings(task: str = "pointnav", max_steps: int = 300) -> dict:
+    """The settings of ``task`` episodes labelled (and, without a policy, driven) by the
+    exploring expert (:mod:`entl.expert.explore`); a policy drives PointNav episodes only."""
+    check_choice("--explore task", task, ("pointnav", "objectnav"))
     if max_steps < 2:
         raise ValueError(f"--max-steps must be at least 2, got {max_steps}")
-    return {"expert": "explore", "max_steps": int(max_steps)}
+    return {"expert": "explore", "task": task, "max_steps": int(max_steps)}
 
 
 def collection_settings(split: str, resolution: int, noise: str, seed: int,
@@ -113,10 +114,10 @@ def _episode(world, rng: np.random.Generator, settings: dict, seed: int) -> dict
         return run_dagger_episode(world, rng, agent, settings["noise"], max_steps=settings["max_steps"],
                                   expert_prob=settings["expert_prob"], expert=expert)
     if expert == "explore":
-        from entl.expert.explore import run_explore_episode
+        from entl.expert.explore import run_explore_episode, run_explore_objectnav_episode
 
-        return run_explore_episode(world, rng, settings["noise"], max_steps=settings["max_steps"],
-                                   perturb=settings["perturb"])
+        run = run_explore_objectnav_episode if settings["task"] == "objectnav" else run_explore_episode
+        return run(world, rng, settings["noise"], max_steps=settings["max_steps"], perturb=settings["perturb"])
     from entl.expert.tour import run_tour
 
     return run_tour(world, rng, settings["noise"], min_steps=settings["min_episode_len"], perturb=settings["perturb"])
@@ -188,14 +189,16 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
 
     :param policy: :func:`policy_settings`: a trained agent drives PointNav episodes instead,
         labelled by the expert (:mod:`entl.expert.dagger`).
-    :param explore: :func:`explore_settings`: the exploring expert drives PointNav episodes
-        instead (or, with ``policy``, labels them).
+    :param explore: :func:`explore_settings`: the exploring expert drives PointNav or ObjectNav
+        episodes instead (or, with ``policy``, labels its PointNav episodes).
     :returns: the manifest (``shards``, ``frames``, ``episodes``, ``min_episode_len``).
     """
     if frames <= 0:
         raise ValueError(f"--frames must be positive, got {frames}")
     if workers <= 0:
         raise ValueError(f"--workers must be positive, got {workers}")
+    if policy and explore and explore["task"] != "pointnav":
+        raise ValueError("a policy drives PointNav episodes only; use --explore pointnav with --policy")
     root = Path(out)
     settings = collection_settings(split, resolution, noise, seed, episodes_per_shard, perturb=perturb,
                                    **({"min_episode_len": 1} if policy or explore else {})

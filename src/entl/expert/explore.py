@@ -1,4 +1,4 @@
-"""The exploring expert for PointNav: it plans over what it has seen, nothing more.
+"""The exploring expert: it plans over what it has seen, nothing more (PointNav and ObjectNav).
 
 The planner of :mod:`entl.expert.planner` reads the whole map, so it goes the right way round
 a wall before it has ever seen the wall. A map-less policy cannot copy that: trained on such
@@ -8,6 +8,11 @@ as free; Koenig & Likhachev's D* Lite setting): it heads straight for the goal, 
 wall comes into view it plans round the part it has seen, through a doorway in view or past
 the wall's unseen end. That is a search a policy can learn from its own frames (DESIGN §2,
 the exploring expert).
+
+For ObjectNav it explores the nearest frontier (a seen free cell next to an unseen one, more
+than ``FRONTIER_MIN`` away) until an instance of the goal category comes into view within
+``SEE_RANGE``, then takes the shortest path over the seen map to where that instance counts as
+found, and stops. The omniscient tours walk straight to objects they could not have seen.
 
 A cell is seen when its centre lies within ``SEE_RANGE`` in the horizontal field of view with
 no wall between camera and centre, or within ``NEAR`` of the agent, walls or not (it would
@@ -24,14 +29,16 @@ import numpy as np
 
 from entl.envs.occupancy import Occupancy, segments_cross
 from entl.envs.tasks import sample_point_goal
-from entl.envs.world import FOV, STOP
-from entl.expert.planner import PointGoal, expert_action
+from entl.envs.visibility import GOAL_RADIUS, visible_instances
+from entl.envs.world import CAM_HEIGHT, FOV, STOP
+from entl.expert.planner import PointGoal, ViewGoal, expert_action
 from entl.expert.tour import Perturbation, episode_arrays
 
 NO_TARGET = -1   # ``target`` of frames that head for a point, not an object
 
 SEE_RANGE = 4.0  # metres: walls farther off are too few pixels at 64×64 to plan round
 NEAR = 0.5       # metres: the agent knows its immediate surroundings in every direction
+FRONTIER_MIN = 1.0  # metres: nearer frontiers are left to the view as the agent turns and moves
 
 
 class SeenMap:
@@ -67,6 +74,16 @@ class SeenMap:
         return True
 
 
+    def frontier(self, xz: np.ndarray) -> np.ndarray:
+        """Seen free cells with an unseen 4-neighbour, more than ``FRONTIER_MIN`` from ``xz``
+        (all of them when none is that far): bool (nz, nx)."""
+        unseen = np.pad(~self.seen, 1, constant_values=False)
+        beside = unseen[:-2, 1:-1] | unseen[2:, 1:-1] | unseen[1:-1, :-2] | unseen[1:-1, 2:]
+        out = self.seen & self.truth.free & beside
+        far = out & (np.hypot(*(self.centres - np.asarray(xz, float)).transpose(2, 0, 1)) > FRONTIER_MIN)
+        return far if far.any() else out
+
+
 class ExploringPointExpert:
     """Labels a PointNav episode: each call observes, replans if needed, and returns the action."""
 
@@ -81,6 +98,46 @@ class ExploringPointExpert:
             self.goal = PointGoal(world, self.goal_xz, occupancy=self.seen.belief)
             self.replans += 1
         return expert_action(world, self.goal, occupancy=self.seen.belief)
+
+
+class ExploringObjectExpert:
+    """Labels an ObjectNav episode: frontier exploration until an instance of ``category`` is in
+    view, then the shortest path over the seen map to where it counts as found (Stop there).
+
+    ``None`` is returned when the whole reachable house is seen and no instance was found."""
+
+    def __init__(self, world, category: int):
+        self.seen = SeenMap(world.occupancy)
+        self.wanted = world.object_category == category
+        self.spotted = np.zeros(len(self.wanted), bool)
+        self.goal: ViewGoal | None = None
+        # the frontier cell being explored: kept until it is no frontier any more, so the
+        # expert does not swing between frontiers that each step's view re-ranks
+        self.target: tuple | None = None
+        self.target_goal: PointGoal | None = None
+
+    def __call__(self, world) -> int | None:
+        changed = self.seen.observe(world.agent_xz(), world.agent.dir)
+        in_view = visible_instances(world.agent_xz(), world.agent.dir, world.agent.cam_pitch, CAM_HEIGHT, FOV,
+                                    world.object_xz, world.object_height, world.occupancy.walls, radius=SEE_RANGE)
+        new = in_view & self.wanted & ~self.spotted
+        if new.any() or (changed and self.goal is not None):
+            self.spotted |= new
+            self.goal = ViewGoal(world, np.flatnonzero(self.spotted), occupancy=self.seen.belief)
+        if self.goal is not None:
+            return expert_action(world, self.goal, occupancy=self.seen.belief)
+        frontier = self.seen.frontier(world.agent_xz())
+        if self.target is None or not frontier[self.target]:
+            here = self.seen.belief.distance_field(world.agent_xz()[None])
+            d = np.where(frontier, here, np.inf)
+            if not np.isfinite(d).any():
+                return None
+            self.target = np.unravel_index(int(np.argmin(d)), d.shape)
+            changed = True
+        if changed or self.target_goal is None:
+            xz = self.seen.centres[self.target]
+            self.target_goal = PointGoal(world, xz, occupancy=self.seen.belief)
+        return expert_action(world, self.target_goal, occupancy=self.seen.belief)
 
 
 class PlannerPointExpert:
@@ -143,3 +200,51 @@ def run_explore_episode(world, rng: np.random.Generator, noise: str = "none", ma
         if not world.apply(action, noise, noise_rng):
             perturbation.blocked()
     return point_episode_arrays(frames, goal_xz)
+
+
+def sample_object_goal(world, rng: np.random.Generator) -> int | None:
+    """A category present in the house whose nearest instance is more than 1 m of path from
+    the agent (as ObjectNav's episodes are drawn), or None."""
+    for c in rng.permutation(np.unique(world.object_category)):
+        goal = ViewGoal(world, np.flatnonzero(world.object_category == c), max_dist=GOAL_RADIUS)
+        d = float(world.occupancy.lookup(goal.field, world.agent_xz()))
+        if np.isfinite(d) and d > 1.0:
+            return int(c)
+    return None
+
+
+def run_explore_objectnav_episode(world, rng: np.random.Generator, noise: str = "none", max_steps: int = 300,
+                                  perturb: float = 0.0) -> dict | None:
+    """One ObjectNav episode in the loaded house, driven by the exploring expert (perturbed as
+    tours are with ``perturb`` > 0). Per-frame ``rgb, action, expert_action, pose, visible,
+    target`` and ``object_goal`` (the category), or None when no category is in range or the
+    expert found none within ``max_steps``."""
+    free = world.occupancy.free_points()
+    start = free[int(rng.integers(len(free)))]
+    world.set_agent(start[0], start[1], float(rng.uniform(-math.pi, math.pi)))
+    category = sample_object_goal(world, rng)
+    if category is None:
+        return None
+    noise_rng = np.random.default_rng(int(rng.integers(2**63)))
+    perturbation = Perturbation(np.random.default_rng(int(rng.integers(2**63))) if perturb > 0 else None, perturb)
+    expert = ExploringObjectExpert(world, category)
+    frames = {k: [] for k in ("rgb", "action", "expert_action", "pose", "visible")}
+    for _ in range(max_steps):
+        label = expert(world)
+        if label is None:
+            return None  # nothing left to explore: no demonstration of finding it
+        action = STOP if label == STOP else perturbation(label)
+        frames["rgb"].append(world.render_rgb())
+        frames["action"].append(action)
+        frames["expert_action"].append(label)
+        frames["pose"].append(world.pose())
+        frames["visible"].append(world.visible())
+        if action == STOP:
+            break
+        if not world.apply(action, noise, noise_rng):
+            perturbation.blocked()
+    if frames["action"][-1] != STOP:
+        return None
+    n = len(frames["action"])
+    return episode_arrays(frames | {"target": [category] * n}) | {"object_goal": np.full(n, category, np.int16),
+                                                                  "target_order": []}

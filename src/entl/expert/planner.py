@@ -38,10 +38,11 @@ class PointGoal:
 class ViewGoal:
     """See one of the object instances ``instances`` (in view, unoccluded, within 1.5 m)."""
 
-    def __init__(self, world, instances, max_dist: float = 1.45):
+    def __init__(self, world, instances, max_dist: float = 1.45, occupancy=None):
+        """:param occupancy: the map to plan on (default: the house's true map)."""
         self.instances = np.atleast_1d(np.asarray(instances, int))
         self.region = world.view_region(self.instances, max_dist)
-        self.field = world.occupancy.region_field(self.region)
+        self.field = (world.occupancy if occupancy is None else occupancy).region_field(self.region)
 
     def reached(self, world) -> bool:
         return bool(world.visible_instances()[self.instances].any())

@@ -41,9 +41,9 @@ class WindowDataset:
     :param episode_starts/episode_ends: global frame ranges of the episodes.
     :param hst: relabel goals/labels (else: goal = none, labels = recorded actions).
 
-    Frames with a finite ``point_goal`` (N, 2) (policy-driven collections, ``entl collect
-    --policy``) are not relabelled: their goal is that PointNav goal, their label the expert's
-    action towards it.
+    Frames with a finite ``point_goal`` (N, 2) or an ``object_goal`` (N,) ≥ 0 (policy-driven
+    collections and the exploring expert's, ``entl collect --policy`` / ``--explore``) are not
+    relabelled: their goal is that PointNav goal or category, their label the expert's action.
     """
 
     def __init__(self, tokens: np.ndarray, arrays: dict, episode_starts, episode_ends, *, window: int,
@@ -59,6 +59,8 @@ class WindowDataset:
         n = len(self.action)
         point_goal = arrays.get("point_goal")
         self.point_goal = None if point_goal is None else np.asarray(point_goal, np.float64).reshape(n, 2)
+        object_goal = arrays.get("object_goal")
+        self.object_goal = None if object_goal is None else np.asarray(object_goal, np.int64).reshape(n)
         target = arrays.get("target")
         self.target = None if target is None else np.asarray(target, np.int64)
         self.leg_start = np.zeros(n, bool)
@@ -101,10 +103,11 @@ class WindowDataset:
                 raise EntlError(f"{r} has other object categories than {roots[0]}; collect both with this entl")
         arrays = {k: np.concatenate([ds.array(k) for ds in sets])
                   for k in ("action", "expert_action", "pose", "visible", "target")}
-        if any(ds.optional_array("point_goal") is not None for ds in sets):
-            arrays["point_goal"] = np.concatenate([
-                g if (g := ds.optional_array("point_goal")) is not None else np.full((ds.frames, 2), np.nan)
-                for ds in sets])
+        for name, none in (("point_goal", np.full(2, np.nan)), ("object_goal", -1)):  # none: no such goal
+            if any(ds.optional_array(name) is not None for ds in sets):
+                arrays[name] = np.concatenate([
+                    g if (g := ds.optional_array(name)) is not None else np.broadcast_to(none, (ds.frames, *np.shape(none)))
+                    for ds in sets])
         offsets = np.cumsum([0] + [ds.frames for ds in sets])
         toks = [np.asarray(t) for t in tokens]
         toks = np.concatenate([t.reshape(len(t), -1) for t in toks]) if len(toks) > 1 else toks[0]
@@ -132,6 +135,9 @@ class WindowDataset:
         if self.point_goal is not None and np.isfinite(self.point_goal[s]).all():
             # a policy-driven episode: one goal throughout, the expert's actions towards it
             goal = np.tile(tk.pointnav_goal_world(self.point_goal[s], self.pose[o]), (ext - s, 1))
+            label = expert
+        elif self.object_goal is not None and self.object_goal[s] >= 0:
+            goal = np.tile(tk.objectnav_goal(self.object_goal[s]), (ext - s, 1))  # the exploring expert's search
             label = expert
         elif self.hst:
             goal, label = hindsight_relabel(self.visible[s:ext], pose, expert, rng,
