@@ -157,10 +157,15 @@ POINT_EXPERTS = {"planner": PlannerPointExpert, "explore": ExploringPointExpert}
 def start_point_episode(world, rng: np.random.Generator) -> np.ndarray | None:
     """Put the agent at a random free start, heading anywhere; its PointNav goal (x, z), or None
     when the house has no goal in PointNav's distance range from there."""
+    random_start(world, rng)
+    return sample_point_goal(world, rng)
+
+
+def random_start(world, rng: np.random.Generator) -> None:
+    """Put the agent at a random free cell of the loaded house, heading anywhere."""
     free = world.occupancy.free_points()
     start = free[int(rng.integers(len(free)))]
     world.set_agent(start[0], start[1], float(rng.uniform(-math.pi, math.pi)))
-    return sample_point_goal(world, rng)
 
 
 def point_episode_arrays(frames: dict, goal_xz: np.ndarray) -> dict:
@@ -183,22 +188,7 @@ def run_explore_episode(world, rng: np.random.Generator, noise: str = "none", ma
     goal_xz = start_point_episode(world, rng)
     if goal_xz is None:
         return None
-    noise_rng = np.random.default_rng(int(rng.integers(2**63)))
-    perturbation = Perturbation(np.random.default_rng(int(rng.integers(2**63))) if perturb > 0 else None, perturb)
-    expert = ExploringPointExpert(world, goal_xz)
-    frames = {k: [] for k in ("rgb", "action", "expert_action", "pose", "visible")}
-    for _ in range(max_steps):
-        label = expert(world)
-        action = STOP if label == STOP else perturbation(label)
-        frames["rgb"].append(world.render_rgb())
-        frames["action"].append(action)
-        frames["expert_action"].append(label)
-        frames["pose"].append(world.pose())
-        frames["visible"].append(world.visible())
-        if action == STOP:
-            break
-        if not world.apply(action, noise, noise_rng):
-            perturbation.blocked()
+    frames = _drive(world, rng, ExploringPointExpert(world, goal_xz), noise, max_steps, perturb)
     return point_episode_arrays(frames, goal_xz)
 
 
@@ -219,20 +209,29 @@ def run_explore_objectnav_episode(world, rng: np.random.Generator, noise: str = 
     tours are with ``perturb`` > 0). Per-frame ``rgb, action, expert_action, pose, visible,
     target`` and ``object_goal`` (the category), or None when no category is in range or the
     expert found none within ``max_steps``."""
-    free = world.occupancy.free_points()
-    start = free[int(rng.integers(len(free)))]
-    world.set_agent(start[0], start[1], float(rng.uniform(-math.pi, math.pi)))
+    random_start(world, rng)
     category = sample_object_goal(world, rng)
     if category is None:
         return None
+    frames = _drive(world, rng, ExploringObjectExpert(world, category), noise, max_steps, perturb)
+    if frames is None or frames["action"][-1] != STOP:
+        return None  # no demonstration of finding it
+    n = len(frames["action"])
+    return episode_arrays(frames | {"target": [category] * n}) | {"object_goal": np.full(n, category, np.int16),
+                                                                  "target_order": []}
+
+
+def _drive(world, rng: np.random.Generator, expert, noise: str, max_steps: int, perturb: float) -> dict | None:
+    """Run ``expert`` (perturbed with probability ``perturb``) until it stops or for ``max_steps``
+    frames: per-frame lists ``rgb, action, expert_action, pose, visible``; None when the expert
+    gives up (an ObjectNav house seen whole without finding the category)."""
     noise_rng = np.random.default_rng(int(rng.integers(2**63)))
     perturbation = Perturbation(np.random.default_rng(int(rng.integers(2**63))) if perturb > 0 else None, perturb)
-    expert = ExploringObjectExpert(world, category)
     frames = {k: [] for k in ("rgb", "action", "expert_action", "pose", "visible")}
     for _ in range(max_steps):
         label = expert(world)
         if label is None:
-            return None  # nothing left to explore: no demonstration of finding it
+            return None
         action = STOP if label == STOP else perturbation(label)
         frames["rgb"].append(world.render_rgb())
         frames["action"].append(action)
@@ -243,8 +242,4 @@ def run_explore_objectnav_episode(world, rng: np.random.Generator, noise: str = 
             break
         if not world.apply(action, noise, noise_rng):
             perturbation.blocked()
-    if frames["action"][-1] != STOP:
-        return None
-    n = len(frames["action"])
-    return episode_arrays(frames | {"target": [category] * n}) | {"object_goal": np.full(n, category, np.int16),
-                                                                  "target_order": []}
+    return frames
