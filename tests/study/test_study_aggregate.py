@@ -119,6 +119,11 @@ def test_markdown_says_when_a_figure_covers_fewer_seeds_than_its_row():
     md = render_markdown(build_study(cells, rows=["entl"], seeds=3, preset={"name": "cpu", "model": "entl-tiny"}))
     row = next(ln for ln in md.splitlines() if ln.startswith("| ENTL `entl-tiny`") and "0.300" in ln)
     assert "| 3 |" in row and "(n = 2)" in row
+    # a seed trained outside the study has no training time: the wall-time row says so too
+    timed = [cell("entl", 0, 0, success=0.2) | {"train_seconds": 100.0},
+             cell("entl", 1, 1, success=0.4) | {"train_seconds": 300.0}, cell("entl", 2, 2, success=0.3)]
+    wall = render_markdown(build_study(timed, rows=["entl"], seeds=3, preset={"name": "cpu"})).split("## Wall time")[1]
+    assert "| 3 | 200.0 ± " in wall and "(n = 2)" in wall
 
 
 def test_a_cell_still_training_is_not_counted(tmp_path):

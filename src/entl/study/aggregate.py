@@ -246,8 +246,12 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
     lines += ["", "## Wall time", "",
               f"Study: {MISSING if wall is None else f'{wall / 3600:.2f} h ({wall:.0f} s)'} over all invocations "
               "(collection, tokenizer, training and evaluation).", ""]
+    def timed(r):  # a seed trained outside the study (the same argv, run by hand) has no time
+        t = res[r]["train_seconds"]
+        return fmt(t, 1) + (f" (n = {t['n']})" if t and t["n"] < res[r]["n_seeds"] else "")
+
     lines += _table(["row", "seeds", "training seconds per seed"],
-                    [[label(r), str(res[r]["n_seeds"]), fmt(res[r]["train_seconds"], 1)] for r in study["rows"]])
+                    [[label(r), str(res[r]["n_seeds"]), timed(r)] for r in study["rows"]])
     if plot_name:
         lines += ["", f"![PointNav val success vs training frames]({plot_name})", ""]
     return "\n".join(lines) + "\n"
