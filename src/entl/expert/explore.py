@@ -17,8 +17,8 @@ found, and stops. The omniscient tours walk straight to objects they could not h
 A cell is seen when its centre lies within ``SEE_RANGE`` in the horizontal field of view with
 no wall between camera and centre, or within ``NEAR`` of the agent, walls or not (it would
 bump into it; a cell there beyond a wall lies within the wall's inflation, so only blocked
-cells are learnt that way). Seen cells take their true occupancy; the belief only ever loses free cells,
-so the plan is recomputed only when a step reveals a blocked cell.
+cells are learnt that way). Seen cells take their true occupancy; the belief only ever loses
+free cells, so a PointNav plan is recomputed only when a step reveals a blocked cell.
 """
 
 from __future__ import annotations
@@ -73,7 +73,6 @@ class SeenMap:
         self.belief = Occupancy(free, self.truth.origin, self.truth.walls)
         return True
 
-
     def frontier(self, xz: np.ndarray) -> np.ndarray:
         """Seen free cells with an unseen 4-neighbour, more than ``FRONTIER_MIN`` from ``xz``
         (all of them when none is that far): bool (nz, nx)."""
@@ -91,12 +90,10 @@ class ExploringPointExpert:
         self.seen = SeenMap(world.occupancy)
         self.goal_xz = np.asarray(goal_xz, float)
         self.goal: PointGoal | None = None
-        self.replans = 0
 
     def __call__(self, world) -> int:
         if self.seen.observe(world.agent_xz(), world.agent.dir) or self.goal is None:
             self.goal = PointGoal(world, self.goal_xz, occupancy=self.seen.belief)
-            self.replans += 1
         return expert_action(world, self.goal, occupancy=self.seen.belief)
 
 
