@@ -92,8 +92,7 @@ def test_sensitivity_separates_data_orders_from_model_seeds():
 def test_markdown_shows_missing_cells_as_dashes(tmp_path):
     cells = [cell("entl", 0, 0, 0.25, loc=1.0, params=2_000_000), cell("entl", 1, 1, 0.75, loc=1.5, params=2_000_000)]
     study = build_study(cells, rows=["entl", "il-lstm"], seeds=2,
-                        preset={"name": "smoke", "model": "entl-tiny", "episodes": 2}, wall_seconds=7200.0,
-                        notes={"encoder": "Not run: no CLI path."})
+                        preset={"name": "smoke", "model": "entl-tiny", "episodes": 2}, wall_seconds=7200.0)
     md = render_markdown(study)
     half = 12.706204736174707 * math.sqrt(0.125) / math.sqrt(2)  # t(0.975, 1) · std / √2
     assert f"0.500 ± {half:.3f}" in md  # entl PointNav val success over 2 seeds
@@ -104,7 +103,9 @@ def test_markdown_shows_missing_cells_as_dashes(tmp_path):
     for title in ("Table 1: PointNav", "Table 2: ObjectNav", "Table 3: loss ablations", "Table 4: scaling",
                   "Table 5: encoder", "Localization vs dead reckoning", "Future frames", "Sensitivity", "Wall time"):
         assert title in md
-    assert "Not run: no CLI path." in md and "2.00 h" in md and "2.00M" in md
+    assert "2.00 h" in md and "2.00M" in md
+    enc = next(ln for ln in md.splitlines() if ln.startswith("| ENTL, frame input = tokenizer latents"))
+    assert "(not run)" in enc and not re.search(r"\d\.\d", enc)  # the encoder row: dashes until it runs
     assert "| entl-tiny |" not in md  # the scaling table lists the preset's own model once, as the entl row
     png = plot_success_vs_frames(study, tmp_path / "plot.png")
     assert png.read_bytes()[:4] == b"\x89PNG"

@@ -175,3 +175,5 @@ def test_every_row_trains_with_a_valid_command(preset, tmp_path):
     no_hst = parser.parse_args(study.train_argv("entl-no-hst", 0, 0, tmp_path / "x", resume=False))
     assert no_hst.hst is False and no_hst.frame_loss_weight == 1.0
     assert parser.parse_args(study.train_argv("entl-no-frame-loss", 0, 0, tmp_path / "x", False)).frame_loss_weight == 0
+    assert parser.parse_args(study.train_argv("entl-latents", 0, 0, tmp_path / "x", False)).frame_input == "latents"
+    assert parser.parse_args(study.train_argv("entl", 0, 0, tmp_path / "x", False)).frame_input == "tokens"

@@ -52,11 +52,16 @@ class StreamingPolicy:
     :param head_weight: how much of the pose head's motion the estimate takes against the
         commanded one (:func:`advance_estimate`): 1 = the head alone, 0 = the commanded motion,
         with the head deciding whether a move was blocked.
+    :param token_features: for a model whose frame input is features (``frame_features`` > 0):
+        tokens (S,) → features (S, F) of a frame known only by its tokens (a predicted one);
+        a real frame's features are passed to :meth:`step`.
     """
 
     def __init__(self, model: ENTL, window: int | None = None, temperature: float = 0.0, seed: int = 0,
-                 precision: str = "fp32", integrate_pose: bool = True, head_weight: float | None = None):
+                 precision: str = "fp32", integrate_pose: bool = True, head_weight: float | None = None,
+                 token_features=None):
         self.model = model.eval().requires_grad_(False)
+        self.token_features = token_features
         self.window = int(window or model.config.window)
         if self.window < 3:
             raise ValueError("streaming needs a window of at least 3 frames")
@@ -93,20 +98,30 @@ class StreamingPolicy:
     def _cat(self, *groups: str) -> torch.Tensor:
         return torch.cat([self.out[g] for g in groups], 2)
 
-    def step(self, image_tokens, pose_tokens=None, action: int | None = None) -> int:
+    def step(self, image_tokens, pose_tokens=None, action: int | None = None, features=None) -> int:
         """Consume frame t; return a_t (or take ``action`` as given, e.g. an expert's).
 
         :param pose_tokens: the true pose tokens (ground-truth sensor); default: own prediction
             (the first frame is the origin by definition).
+        :param features: (S, F) the frame's features, for a model that reads them (default:
+            ``token_features`` of the tokens).
         """
         image = _long(image_tokens).view(1, 1, -1)
+        frame = {"image": image}
+        if self.model.config.frame_features:
+            if features is None:
+                if self.token_features is None:
+                    raise ValueError("this model reads frame features: pass features= or give the policy "
+                                     "token_features")
+                features = self.token_features(image.view(-1))
+            frame["features"] = torch.as_tensor(features, dtype=torch.float32).view(1, 1, image.shape[-1], -1)
         prev = self.history[-1] if self.history else None
         prev_pose = (prev["pose"] if prev else _START_POSE).view(1, 1, 3)
         prev_action = (prev["action"] if prev else _START_ACTION).view(1, 1)
         prev_image = prev["image"].view(1, 1, -1) if prev else torch.full_like(image, NO_TOKEN)
         m = self.model
         with torch.inference_mode(), _autocast(self.precision):
-            x = m.embed_context({"image": image}, prev_pose, prev_action, prev_image)
+            x = m.embed_context(frame, prev_pose, prev_action, prev_image)
             self.out = {"C": self.stream.context(x[0])[None]}
             if prev is not None:
                 self.last["pose_logits"] = lg = m.pose_logits(self.out["C"])[0, -1].float()
@@ -132,7 +147,8 @@ class StreamingPolicy:
             self.stream.action(m.embed_action(act)[0])
         self.history.append({"image": image.view(-1), "pose": pose, "action": act.view(()), "goal": self.goal.view(-1),
                              "prev_pose": prev_pose.view(3), "prev_action": prev_action.view(()),
-                             "prev_image": prev_image.view(-1)})
+                             "prev_image": prev_image.view(-1),
+                             **({"features": frame["features"][0, 0]} if "features" in frame else {})})
         self.last["pose"] = pose
         self.t += 1
         return int(action)
@@ -334,8 +350,16 @@ class Agent:
         if tok.vocab_size != config.vocab_size or math.prod(tok.grid) != config.image_tokens:
             raise EntlError(f"tokenizer {tok_path} ({tok.vocab_size} codes, grid {tok.grid}) does not match the model "
                             f"({config.vocab_size} codes, {config.image_tokens} tokens)")
+        token_features = None
+        if config.frame_features:
+            if tok.latent_dim != config.frame_features:
+                raise EntlError(f"{run} reads {config.frame_features} features per image token but the latents of "
+                                f"tokenizer {tok_path} have {tok.latent_dim}")
+
+            def token_features(tokens):  # a predicted frame: its tokens' codebook vectors
+                return tok.code_latents(tokens.view(1, *tok.grid))[0].reshape(config.image_tokens, -1)
         policy = StreamingPolicy(model, temperature=temperature, seed=seed, precision=precision,
-                                 head_weight=head_weight)
+                                 head_weight=head_weight, token_features=token_features)
         name = f"entl:{run.name}" + (f"+T{temperature:g}" if temperature > 0 else "")
         if head_weight is not None and head_weight != HEAD_WEIGHT:
             name += f"+hw{head_weight:g}"
@@ -358,6 +382,13 @@ class Agent:
     def encode(self, rgb: np.ndarray) -> torch.Tensor:
         return self.tokenizer.encode(np.asarray(rgb)[None])[0].reshape(-1)
 
+    def frame_features(self, rgb: np.ndarray) -> torch.Tensor | None:
+        """Features (N, S, F) of frames (N, H, W, 3) for a model that reads them, else None."""
+        if not self.policy.model.config.frame_features:
+            return None
+        z = self.tokenizer.latents(np.asarray(rgb))
+        return z.reshape(len(z), -1, z.shape[-1])
+
     def act(self, obs, pose=None, action: int | None = None) -> int:
         """One step: ``obs`` is the env observation (or an RGB array). ``pose`` (world) is read only
         with ``pose_sensor="gt"``; ``action`` forces the action (observer mode, e.g. localization)."""
@@ -367,7 +398,8 @@ class Agent:
             if pose is None or self.start_pose is None:
                 raise ValueError("pose_sensor='gt' needs the true pose and the start pose")
             pose_tokens = tk.pose_tokens(np.asarray(pose, float)[None, :3], origin=self.start_pose)[0]
-        return self.policy.step(self.encode(rgb), pose_tokens, action)
+        feats = self.frame_features(np.asarray(rgb)[None])
+        return self.policy.step(self.encode(rgb), pose_tokens, action, None if feats is None else feats[0])
 
     def pose(self) -> np.ndarray:
         """The agent's pose estimate at its last step: (forward, left m, θ°) in the start frame

@@ -40,18 +40,20 @@ def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0
     for traj in tqdm(trajs, total=episodes, desc=f"eval frames/{split}", unit="traj", disable=not progress):
         rgb, act = traj["rgb"], traj["action"]
         true_tokens = tok.encode(rgb).reshape(len(rgb), -1)                 # (T, S)
+        feats = agent.frame_features(rgb)                                   # (T, S, F) or None
+        fe = (lambda t: None) if feats is None else (lambda t: feats[t])
         recon = tok.decode(true_tokens.view(len(rgb), *tok.grid))           # (T, H, W, 3)
         pose = tk.pose_tokens(traj["pose"])
         policy.reset(tk.no_goal())
         for t in range(context):
-            policy.step(true_tokens[t], pose[t], int(act[t]))
+            policy.step(true_tokens[t], pose[t], int(act[t]), fe(t))
         c = context - 1                                                     # last context frame
         snapshot = policy.snapshot()
         # reseeded: true frames every step
         pred_reseed = []
         for k in range(HORIZON):
             if k:
-                policy.step(true_tokens[c + k], pose[c + k], int(act[c + k]))
+                policy.step(true_tokens[c + k], pose[c + k], int(act[c + k]), fe(c + k))
             pred_reseed.append(policy.next_frame_tokens())
         # open loop: own predictions as the next frames' tokens
         policy.restore(snapshot)

@@ -21,7 +21,7 @@ import re
 import time
 from pathlib import Path
 
-from entl.study.presets import ABLATION_ROWS, BASELINE_ROWS, ROWS, SCALING_ROWS
+from entl.study.presets import ABLATION_ROWS, BASELINE_ROWS, ENCODER_ROWS, ROWS, SCALING_ROWS
 
 MISSING = "—"
 
@@ -216,7 +216,12 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
     lines += _table(["model", "parameters", "frames", "seeds", *abl_head],
                     [[head(r)[0], params(r), *head(r)[1:], *cells(r, abl)] for r in scale])
     lines += ["", "## Table 5: encoder (frame-encoder features vs VQ tokens)", "",
-              study.get("notes", {}).get("encoder", "Not run."), ""]
+              "The paper feeds CLIP features; nothing pretrained can be fetched here, so the frame encoder is the "
+              "tokenizer's own encoder, its continuous latents before quantization (`entl train --frame-input "
+              "latents`). Both rows predict the next frame's VQ tokens.", ""]
+    lines += _table(["frame input", "frames", "seeds", *abl_head],
+                    [head(r) + cells(r, abl) for r in ("entl", *ENCODER_ROWS)])
+    lines.append("")
     entl_rows = [r for r in study["rows"] if ROWS.get(r) and ROWS[r].kind == "entl"] or ["entl"]
     lines += ["## Localization vs dead reckoning (50 steps, stochastic motion, no pose sensor; `val`)", ""]
     lines += _table(["variant", "seeds", "ENTL final error (m)", "dead reckoning from commanded actions (m)"],

@@ -33,6 +33,10 @@ ROWS: dict[str, Row] = {r.name: r for r in (
     Row("entl-no-frame-loss", "entl", "ENTL, no frame loss", ("--frame-loss-weight", "0")),
     Row("entl-no-pose-loss", "entl", "ENTL, no pose loss", ("--pose-loss-weight", "0")),
     Row("entl-no-hst", "entl", "ENTL, no hindsight relabelling (HST)", ("--no-hst",)),
+    # the paper's CLIP variant: a frame encoder's per-patch features instead of VQ tokens; here the
+    # encoder is the tokenizer's own, before quantization (no pretrained weights can be fetched)
+    Row("entl-latents", "entl", "ENTL, frame input = tokenizer latents before quantization",
+        ("--frame-input", "latents")),
     *(Row(m, "entl", f"ENTL `{m}`", (), m) for m in ("entl-tiny", "entl-10m", "entl-50m", "entl-100m")),
     Row("il-lstm", "il-lstm", "IL RGB + LSTM (behaviour cloning)"),
     Row("decision-transformer", "decision-transformer", "Decision Transformer"),
@@ -41,6 +45,7 @@ ROWS: dict[str, Row] = {r.name: r for r in (
 ABLATION_ROWS = ("entl-no-frame-loss", "entl-no-pose-loss", "entl-no-hst")
 SCALING_ROWS = ("entl-tiny", "entl-10m", "entl-50m", "entl-100m")
 BASELINE_ROWS = ("il-lstm", "decision-transformer", "ppo")
+ENCODER_ROWS = ("entl-latents",)
 
 
 @dataclass(frozen=True)
@@ -92,11 +97,12 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
     # 1x ENTL's frames here (about 75 min per seed at ~90 frames/s); the gpu preset gives it 10x.
     StudyPreset("cpu", train_frames=120000, val_frames=3000, workers=2, tokenizer_steps=1000, steps=1600,
                 batch_size=16, lr=1e-3, episodes=20, temperature=0.5,  # the demo's (`entl demo --help`)
-                rows=("entl", *ABLATION_ROWS, "entl-10m", "il-lstm", "decision-transformer", "ppo"),
+                rows=("entl", *ABLATION_ROWS, *ENCODER_ROWS, "entl-10m", "il-lstm", "decision-transformer", "ppo"),
                 ppo_frames_multiple=1.0, row_args={"entl-10m": ("--lr", "3e-4")}),
     StudyPreset("gpu", train_frames=200000, val_frames=20000, workers=8, tokenizer_steps=4000, model="entl-10m",
                 steps=20000, batch_size=64, lr=3e-4, warmup=500, episodes=100,
-                rows=("entl", *ABLATION_ROWS, "entl-tiny", "entl-50m", "il-lstm", "decision-transformer", "ppo"),
+                rows=("entl", *ABLATION_ROWS, *ENCODER_ROWS, "entl-tiny", "entl-50m", "il-lstm", "decision-transformer",
+                      "ppo"),
                 ppo_frames_multiple=10.0, ppo_args=("--envs", "8"),
                 row_args={"entl-tiny": ("--lr", "1e-3"), "entl-50m": ("--lr", "1e-4")}, threads=None),
 )}

@@ -33,9 +33,6 @@ from entl.study.presets import ROWS, StudyPreset, row_model
 
 EVAL_SEED = 0  # one fixed episode set for every row, seed and study
 NAV = [("pointnav", "val"), ("pointnav", "shift"), ("objectnav", "val"), ("objectnav", "shift")]
-ENCODER_NOTE = ("Not run: `entl train` reads image tokens only (a tokenizer's view, `--tokenizer`, or a token "
-                "array, `--tokens`), so there is no command that trains ENTL on frame-encoder features to compare "
-                "with the VQ tokens.")
 PUBLISH_BEGIN, PUBLISH_END = "<!-- entl-study:begin -->", "<!-- entl-study:end -->"
 
 
@@ -172,9 +169,10 @@ class Study:
             self._entl(["tokenizer", "train", "--data", str(self.train_dir), "--out", str(self.tok), "--preset",
                         p.tokenizer_preset, "--steps", str(p.tokenizer_steps), "--seed", "0", *self.threads,
                         *(["--no-progress"] if self.cfg.quiet else [])], "tokenizer training")
+        latents = ["--latents"] if any("latents" in ROWS[r].args for r in self.cfg.rows) else []
         for d in (self.train_dir, self.val_dir):  # a no-op when the view exists
-            self._entl(["tokenizer", "encode", "--tokenizer", str(self.tok), "--data", str(d), *self.threads],
-                       f"tokenizing {d}")
+            self._entl(["tokenizer", "encode", "--tokenizer", str(self.tok), "--data", str(d), *latents,
+                        *self.threads], f"tokenizing {d}")
 
     def train_argv(self, row: str, m: int, d: int, run: Path, resume: bool) -> list[str]:
         p, spec = self.p, ROWS[row]
@@ -283,7 +281,7 @@ def write_study(out) -> Path:
     preset = dict(config["preset"])
     timings = out / "timings.json"
     wall = sum(s.get("seconds", 0) for s in json.loads(timings.read_text())["sessions"]) if timings.exists() else None
-    notes = {"encoder": ENCODER_NOTE}
+    notes = {}
     if config.get("ppo_frames"):
         notes["ppo_frames"] = config["ppo_frames"]
     study = build_study(load_cells(out), rows=config["rows"], seeds=config["seeds"], preset=preset,

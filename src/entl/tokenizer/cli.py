@@ -44,6 +44,9 @@ def add_parser(sub) -> None:
     c = tsub.add_parser("encode", help="write the dataset's tokenized view (a no-op if it is current)")
     _tok_data_args(c)
     c.add_argument("--batch-size", type=int, help="frames per forward pass")
+    c.add_argument("--latents", action="store_true",
+                   help="also write the encoder's latents before quantization (float16; for "
+                        "`entl train --frame-input latents`)")
     c.set_defaults(func=cmd_encode)
 
     r = tsub.add_parser("recon", help="PNG grid: originals above their reconstructions")
@@ -117,9 +120,10 @@ def cmd_encode(args) -> int:
     from entl.tokenizer.view import view_problem, write_view
 
     tok = _load(args)
-    problem = view_problem(args.data, tok.hash)
-    path = write_view(args.data, tok, batch_size=args.batch_size, progress=sys.stderr.isatty())
-    print(f"{'wrote' if problem else 'up to date'}: {path}")
+    for kind in ("tokens", "latents") if args.latents else ("tokens",):
+        problem = view_problem(args.data, tok.hash, kind)
+        path = write_view(args.data, tok, batch_size=args.batch_size, progress=sys.stderr.isatty(), kind=kind)
+        print(f"{'wrote' if problem else 'up to date'}: {path}")
     return 0
 
 

@@ -3,6 +3,7 @@
     tok = Tokenizer.load("tok.pt")
     tokens = tok.encode(frames)          # uint8 (N, H, W, 3) -> int64 tensor (N, h, w)
     frames2 = tok.decode(tokens)         # -> uint8 numpy (N, H, W, 3)
+    z = tok.latents(frames)              # -> float32 (N, h, w, F): the encoder before quantization
 
 ``hash`` is a sha256 over the config and every tensor of the weights: it names the tokenized
 views (``entl.tokenizer.view``) so a view made by other weights is never read.
@@ -79,11 +80,7 @@ class Tokenizer:
     # -- encode / decode --------------------------------------------------------------------
     def encode(self, frames, batch_size: int | None = None) -> torch.Tensor:
         """uint8 frames (N, H, W, 3), numpy or torch -> int64 tokens (N, h, w) on the CPU."""
-        frames = torch.as_tensor(frames)
-        r = self.resolution
-        if frames.dtype != torch.uint8 or frames.ndim != 4 or tuple(frames.shape[1:]) != (r, r, 3):
-            raise ValueError(f"encode expects uint8 frames (N, {r}, {r}, 3), got {frames.dtype} "
-                             f"{tuple(frames.shape)}")
+        frames = self._check_frames(frames)
         bs = batch_size or self.default_batch_size()
         out = []
         with torch.inference_mode(), self._autocast(self.encode_precision):
@@ -93,16 +90,52 @@ class Tokenizer:
         h, w = self.grid
         return torch.cat(out) if out else torch.zeros((0, h, w), dtype=torch.int64)
 
-    def decode(self, tokens, batch_size: int | None = None) -> np.ndarray:
-        """Integer tokens (N, h, w), numpy or torch -> uint8 frames (N, H, W, 3) numpy."""
+    def latents(self, frames, batch_size: int | None = None) -> torch.Tensor:
+        """uint8 frames (N, H, W, 3) -> float32 encoder outputs (N, h, w, F) before quantization:
+        the tokenizer as a continuous frame encoder (F = ``latent_dim``), in fp32 like
+        :meth:`encode`."""
+        frames = self._check_frames(frames)
+        bs = batch_size or self.default_batch_size()
+        out = []
+        with torch.inference_mode(), self._autocast(self.encode_precision):
+            for i in range(0, len(frames), bs):
+                z = self.model.encoder(to_model_input(frames[i:i + bs].to(self.device)))
+                out.append(z.float().permute(0, 2, 3, 1).cpu())
+        h, w = self.grid
+        return torch.cat(out) if out else torch.zeros((0, h, w, self.latent_dim))
+
+    def code_latents(self, tokens) -> torch.Tensor:
+        """Integer tokens (N, h, w) -> float32 (N, h, w, F): each token's codebook vector in the
+        space of :meth:`latents` (what a frame that is known only by its tokens looks like)."""
+        tokens = self._check_tokens(tokens)
+        with torch.inference_mode():
+            return self.model.quantizer.lookup(tokens.to(self.device)).float().permute(0, 2, 3, 1).cpu()
+
+    @property
+    def latent_dim(self) -> int:
+        return self.cfg.latent_dim
+
+    def _check_frames(self, frames) -> torch.Tensor:
+        frames = torch.as_tensor(frames)
+        r = self.resolution
+        if frames.dtype != torch.uint8 or frames.ndim != 4 or tuple(frames.shape[1:]) != (r, r, 3):
+            raise ValueError(f"expected uint8 frames (N, {r}, {r}, 3), got {frames.dtype} {tuple(frames.shape)}")
+        return frames
+
+    def _check_tokens(self, tokens) -> torch.Tensor:
         tokens = torch.as_tensor(tokens)
         if tokens.dtype.is_floating_point or tokens.dtype == torch.bool or tokens.ndim != 3 \
                 or tuple(tokens.shape[1:]) != self.grid:
-            raise ValueError(f"decode expects integer tokens (N, {self.grid[0]}, {self.grid[1]}), got "
+            raise ValueError(f"expected integer tokens (N, {self.grid[0]}, {self.grid[1]}), got "
                              f"{tokens.dtype} {tuple(tokens.shape)}")
         if tokens.numel() and (int(tokens.min()) < 0 or int(tokens.max()) >= self.vocab_size):
             raise ValueError(f"tokens must lie in [0, {self.vocab_size}), got [{int(tokens.min())}, "
                              f"{int(tokens.max())}]")
+        return tokens.long()
+
+    def decode(self, tokens, batch_size: int | None = None) -> np.ndarray:
+        """Integer tokens (N, h, w), numpy or torch -> uint8 frames (N, H, W, 3) numpy."""
+        tokens = self._check_tokens(tokens)
         bs = batch_size or self.default_batch_size()
         out = []
         with torch.inference_mode(), self._autocast(self.precision):

@@ -8,6 +8,11 @@ Layout, inside the dataset directory::
         tokens.zarr   zarr v3 array (frames, h, w), int16 (int32 if vocab > 32767),
                       row i = the tokens of global frame i
 
+    latents-<tokenizer.hash[:16]>/    (``entl tokenizer encode --latents``)
+        view.json     the same, with "latent_dim"
+        latents.zarr  float16 (frames, h, w, F): the encoder's outputs before quantization,
+                      the frame-encoder features ENTL can train on instead of tokens
+
 A view is built in ``<name>.tmp`` and published by ``os.rename``. ``load_view`` refuses a view
 whose tokenizer hash or dataset checksum differs from now, so a stale view is never read.
 """
@@ -25,7 +30,7 @@ import numpy as np
 from entl.errors import EntlError
 
 VIEW_JSON = "view.json"
-TOKENS = "tokens.zarr"
+KINDS = ("tokens", "latents")
 ENCODE_BLOCK = 4096  # frames read and encoded at a time: bounded memory on any dataset
 
 
@@ -36,17 +41,19 @@ def dataset_checksum(dataset_dir: str | os.PathLike) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def view_dir(dataset_dir: str | os.PathLike, tokenizer_hash: str) -> Path:
-    return Path(dataset_dir) / f"tokens-{tokenizer_hash[:16]}"
+def view_dir(dataset_dir: str | os.PathLike, tokenizer_hash: str, kind: str = "tokens") -> Path:
+    if kind not in KINDS:
+        raise ValueError(f"unknown view kind {kind!r}; valid: {', '.join(KINDS)}")
+    return Path(dataset_dir) / f"{kind}-{tokenizer_hash[:16]}"
 
 
 def token_dtype(vocab_size: int) -> np.dtype:
     return np.dtype(np.int16 if vocab_size <= 32767 else np.int32)
 
 
-def view_problem(dataset_dir: str | os.PathLike, tokenizer_hash: str) -> str | None:
+def view_problem(dataset_dir: str | os.PathLike, tokenizer_hash: str, kind: str = "tokens") -> str | None:
     """Why the view for ``tokenizer_hash`` cannot be used, or None if it is valid."""
-    d = view_dir(dataset_dir, tokenizer_hash)
+    d = view_dir(dataset_dir, tokenizer_hash, kind)
     meta_path = d / VIEW_JSON
     if not meta_path.is_file():
         return f"no tokenized view at {d}"
@@ -58,65 +65,75 @@ def view_problem(dataset_dir: str | os.PathLike, tokenizer_hash: str) -> str | N
         return f"{d} was made by another tokenizer ({str(meta.get('tokenizer_hash'))[:16]}...)"
     if meta.get("dataset_checksum") != dataset_checksum(dataset_dir):
         return f"{d} is stale: the dataset's manifest changed since it was encoded"
-    if not (d / TOKENS).is_dir():
-        return f"{d / TOKENS} is missing"
+    if not (d / f"{kind}.zarr").is_dir():
+        return f"{d / f'{kind}.zarr'} is missing"
     return None
 
 
-def _stale_error(dataset_dir, tokenizer_hash: str, problem: str) -> EntlError:
-    return EntlError(f"{problem}; run `entl tokenizer encode --tokenizer FILE --data {dataset_dir}` "
+def _stale_error(dataset_dir, tokenizer_hash: str, problem: str, kind: str = "tokens") -> EntlError:
+    flag = " --latents" if kind == "latents" else ""
+    return EntlError(f"{problem}; run `entl tokenizer encode --tokenizer FILE --data {dataset_dir}{flag}` "
                      f"with the tokenizer whose hash starts {tokenizer_hash[:16]}")
 
 
-def load_view(dataset_dir: str | os.PathLike, tokenizer_hash: str) -> np.ndarray:
-    """Tokens (frames, h, w) of every frame of the dataset, as written by ``write_view``."""
+def load_view(dataset_dir: str | os.PathLike, tokenizer_hash: str, kind: str = "tokens") -> np.ndarray:
+    """Tokens (frames, h, w) — or with ``kind="latents"`` float16 latents (frames, h, w, F) — of
+    every frame of the dataset, as written by ``write_view``."""
     import zarr
 
-    problem = view_problem(dataset_dir, tokenizer_hash)
+    problem = view_problem(dataset_dir, tokenizer_hash, kind)
     if problem:
-        raise _stale_error(dataset_dir, tokenizer_hash, problem)
-    d = view_dir(dataset_dir, tokenizer_hash)
+        raise _stale_error(dataset_dir, tokenizer_hash, problem, kind)
+    d = view_dir(dataset_dir, tokenizer_hash, kind)
     meta = json.loads((d / VIEW_JSON).read_text())
+    path = d / f"{kind}.zarr"
     try:
-        tokens = zarr.open_array(str(d / TOKENS), mode="r", zarr_format=3)[...]
+        arr = zarr.open_array(str(path), mode="r", zarr_format=3)[...]
     except Exception as exc:  # zarr raises many types for damaged stores
         raise _stale_error(dataset_dir, tokenizer_hash,
-                           f"{d / TOKENS} is corrupt ({type(exc).__name__}); delete {d}") from None
-    if tokens.shape != (meta["frames"], *meta["grid"]):
-        raise _stale_error(dataset_dir, tokenizer_hash, f"{d / TOKENS} has shape {tokens.shape}, expected "
-                           f"{(meta['frames'], *meta['grid'])}; delete {d}")
-    return tokens
+                           f"{path} is corrupt ({type(exc).__name__}); delete {d}", kind) from None
+    shape = (meta["frames"], *meta["grid"], *([meta["latent_dim"]] if kind == "latents" else []))
+    if arr.shape != shape:
+        raise _stale_error(dataset_dir, tokenizer_hash, f"{path} has shape {arr.shape}, expected {shape}; "
+                           f"delete {d}", kind)
+    return arr
 
 
 def write_view(dataset_dir: str | os.PathLike, tokenizer, batch_size: int | None = None,
-               progress: bool = False) -> Path:
-    """Encode every frame of the dataset with ``tokenizer``; a no-op if a valid view exists."""
+               progress: bool = False, kind: str = "tokens") -> Path:
+    """Encode every frame of the dataset with ``tokenizer`` (its tokens, or with
+    ``kind="latents"`` its encoder's latents); a no-op if a valid view exists."""
     import zarr
     from tqdm import tqdm
 
     from entl.data import Dataset
     from entl.tokenizer.frames import check_resolution
 
-    final = view_dir(dataset_dir, tokenizer.hash)
-    if view_problem(dataset_dir, tokenizer.hash) is None:
+    final = view_dir(dataset_dir, tokenizer.hash, kind)
+    if view_problem(dataset_dir, tokenizer.hash, kind) is None:
         return final
     ds = Dataset(dataset_dir)
     check_resolution(ds, tokenizer.resolution)
     checksum = dataset_checksum(dataset_dir)
     h, w = tokenizer.grid
-    dtype = token_dtype(tokenizer.vocab_size)
+    latents = kind == "latents"
+    dtype = np.dtype(np.float16) if latents else token_dtype(tokenizer.vocab_size)
+    row = (h, w, tokenizer.latent_dim) if latents else (h, w)
+    encode = tokenizer.latents if latents else tokenizer.encode
     tmp = final.with_name(final.name + ".tmp")
     if tmp.exists():
         shutil.rmtree(tmp)  # left by a crashed run
     tmp.mkdir()
-    chunk = max(1, (1 << 20) // (h * w * dtype.itemsize))  # ~1 MB chunks
-    arr = zarr.create_array(str(tmp / TOKENS), shape=(ds.frames, h, w), chunks=(min(chunk, ds.frames), h, w),
+    chunk = max(1, (1 << 20) // (int(np.prod(row)) * dtype.itemsize))  # ~1 MB chunks
+    arr = zarr.create_array(str(tmp / f"{kind}.zarr"), shape=(ds.frames, *row), chunks=(min(chunk, ds.frames), *row),
                             dtype=dtype, compressors=[zarr.codecs.ZstdCodec(level=3)], zarr_format=3)
-    for a in tqdm(range(0, ds.frames, ENCODE_BLOCK), desc="encode", unit="block", disable=not progress):
+    for a in tqdm(range(0, ds.frames, ENCODE_BLOCK), desc=f"encode {kind}", unit="block", disable=not progress):
         b = min(a + ENCODE_BLOCK, ds.frames)
-        arr[a:b] = tokenizer.encode(ds.rgb(a, b), batch_size=batch_size).numpy().astype(dtype)
+        arr[a:b] = encode(ds.rgb(a, b), batch_size=batch_size).numpy().astype(dtype)
     meta = {"tokenizer_hash": tokenizer.hash, "vocab_size": tokenizer.vocab_size, "grid": [h, w],
             "frames": ds.frames, "dataset_checksum": checksum}
+    if latents:
+        meta["latent_dim"] = tokenizer.latent_dim
     (tmp / VIEW_JSON).write_text(json.dumps(meta, indent=2))
     if final.exists():  # a stale view under the same name: move it aside, publish, then delete
         old = final.with_name(final.name + ".old")

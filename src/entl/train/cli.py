@@ -26,6 +26,9 @@ def add_parser(sub) -> None:
                    help="another dataset directory to train on as well, e.g. policy-driven episodes "
                         "(`entl collect --policy`), tokenized with the same tokenizer (repeatable)")
     p.add_argument("--tokens", help="image tokens as a .npy array (N, h, w) instead of --tokenizer")
+    p.add_argument("--frame-input", choices=("tokens", "latents"), default="tokens",
+                   help="the model's frame input: VQ tokens, or the tokenizer encoder's latents before "
+                        "quantization (a frame encoder's features; `entl tokenizer encode --latents` first)")
     p.add_argument("--val-data", help="validation dataset directory (same tokenizer)")
     p.add_argument("--val-tokens", help="validation tokens .npy (with --tokens)")
     p.add_argument("--preset", default="entl-tiny", help="entl-tiny | entl-10m | entl-50m | entl-100m")
@@ -77,7 +80,7 @@ def run(args) -> int:
 
     cfg = TrainConfig(
         data=absolute(args.data), out=args.out, tokenizer=absolute(args.tokenizer), preset=args.preset, model=dict(args.set),
-        extra_data=[absolute(d) for d in args.extra_data],
+        extra_data=[absolute(d) for d in args.extra_data], frame_input=args.frame_input,
         steps=args.steps, stop_at=args.stop_at, batch_size=args.batch_size, window=args.window,
         seed=args.seed, data_seed=args.data_seed, precision=args.precision, lr=args.lr,
         min_lr_ratio=args.min_lr_ratio, warmup=args.warmup, weight_decay=args.weight_decay,

@@ -40,6 +40,9 @@ class WindowDataset:
         ends, and HST does not let a PointNav goal reach across it; it is the ObjectNav goal).
     :param episode_starts/episode_ends: global frame ranges of the episodes.
     :param hst: relabel goals/labels (else: goal = none, labels = recorded actions).
+    :param features: optional (N, S, F) or (N, h, w, F) frame-encoder features aligned with
+        ``tokens`` (e.g. the tokenizer's latents): windows then carry them as ``features``, the
+        model's frame input, while the tokens stay the frame head's targets.
 
     Frames with a finite ``point_goal`` (N, 2) or an ``object_goal`` (N,) ≥ 0 (policy-driven
     collections and the exploring expert's, ``entl collect --policy`` / ``--explore``) are not
@@ -48,9 +51,15 @@ class WindowDataset:
 
     def __init__(self, tokens: np.ndarray, arrays: dict, episode_starts, episode_ends, *, window: int,
                  hst: bool = True, lookahead: int | None = None, pointnav_gap: int = 100,
-                 random_origin: bool = True):
+                 random_origin: bool = True, features: np.ndarray | None = None):
         tokens = np.asarray(tokens)
         self.tokens = tokens.reshape(len(tokens), -1)  # (N, S)
+        self.features = None
+        if features is not None:
+            features = np.asarray(features)
+            if len(features) != len(self.tokens):
+                raise EntlError(f"features cover {len(features)} frames but the tokens {len(self.tokens)}")
+            self.features = features.reshape(len(features), self.tokens.shape[1], -1)  # (N, S, F)
         self.action = tk.check_actions(arrays["action"])  # taken: the model's input
         # the planner's choice: the label (it differs where collection perturbed the expert)
         self.expert_action = tk.check_actions(arrays.get("expert_action", arrays["action"]))
@@ -92,9 +101,9 @@ class WindowDataset:
         return cls.from_dirs([root], [tokens], **kw)
 
     @classmethod
-    def from_dirs(cls, roots, tokens: list, **kw) -> "WindowDataset":
+    def from_dirs(cls, roots, tokens: list, features: list | None = None, **kw) -> "WindowDataset":
         """Windows of several dataset directories (e.g. expert tours and policy-driven episodes)
-        as one dataset, each with its tokens from the same tokenizer."""
+        as one dataset, each with its tokens (and ``features``) from the same tokenizer."""
         from entl.data import Dataset
 
         sets = [Dataset(r) for r in roots]
@@ -111,8 +120,10 @@ class WindowDataset:
         offsets = np.cumsum([0] + [ds.frames for ds in sets])
         toks = [np.asarray(t) for t in tokens]
         toks = np.concatenate([t.reshape(len(t), -1) for t in toks]) if len(toks) > 1 else toks[0]
+        if features is not None:
+            features = np.concatenate(features) if len(features) > 1 else features[0]
         w = cls(toks, arrays, np.concatenate([ds.episode_starts + o for ds, o in zip(sets, offsets)]),
-                np.concatenate([ds.episode_ends + o for ds, o in zip(sets, offsets)]), **kw)
+                np.concatenate([ds.episode_ends + o for ds, o in zip(sets, offsets)]), features=features, **kw)
         w.categories = sets[0].categories
         return w
 
@@ -153,10 +164,13 @@ class WindowDataset:
             prev_pose = np.concatenate([[[tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS]], pose[:T - 1]])
             prev_action = np.concatenate([[tk.NUM_ACTIONS], action[:T - 1]])
             prev_image = np.concatenate([np.full((1, self.tokens.shape[1]), NO_TOKEN), self.tokens[s:s + T - 1]])
-        return {"image": self.tokens[s:s + T].astype(np.int64), "pose": pose[:T], "action": action[:T],
-                "goal": goal[:T], "action_label": label[:T],
-                "prev_pose": prev_pose.astype(np.int64), "prev_action": prev_action.astype(np.int64),
-                "prev_image": prev_image.astype(np.int64)}
+        out = {"image": self.tokens[s:s + T].astype(np.int64), "pose": pose[:T], "action": action[:T],
+               "goal": goal[:T], "action_label": label[:T],
+               "prev_pose": prev_pose.astype(np.int64), "prev_action": prev_action.astype(np.int64),
+               "prev_image": prev_image.astype(np.int64)}
+        if self.features is not None:
+            out["features"] = self.features[s:s + T].astype(np.float32)
+        return out
 
     def batch(self, positions, data_seed: int) -> dict:
         """Samples at stream positions ``positions`` stacked into a batch of torch tensors."""
@@ -178,10 +192,11 @@ class WindowDataset:
             yield {key: torch.from_numpy(np.stack([it[key] for it in items])) for key in items[0]}
 
 
-def load_tokens(dataset_dir: str | os.PathLike, tokenizer_path: str | os.PathLike) -> np.ndarray:
-    """The tokenized view of ``dataset_dir`` for the tokenizer at ``tokenizer_path`` (N, h, w)."""
+def load_tokens(dataset_dir: str | os.PathLike, tokenizer_path: str | os.PathLike, kind: str = "tokens") -> np.ndarray:
+    """The tokenized view of ``dataset_dir`` for the tokenizer at ``tokenizer_path`` (N, h, w),
+    or with ``kind="latents"`` its latents view (N, h, w, F)."""
     from entl.tokenizer import Tokenizer
     from entl.tokenizer.view import load_view
 
     tok = Tokenizer.load(tokenizer_path)
-    return np.asarray(load_view(dataset_dir, tok.hash))
+    return np.asarray(load_view(dataset_dir, tok.hash, kind))

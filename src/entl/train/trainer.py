@@ -83,6 +83,10 @@ class TrainConfig(WindowTrainingConfig):
     """run directory: config.json, metrics.jsonl, tb/, last.pt, ckpt-*.pt"""
     tokenizer: str | None = None
     """tokenizer file; its tokenized view of ``data`` gives the image tokens"""
+    frame_input: str = "tokens"
+    """the model's frame input: ``tokens`` (VQ token embeddings) or ``latents`` (the tokenizer
+    encoder's continuous outputs before quantization, a frame encoder's per-patch features; the
+    frame head still predicts tokens)"""
     extra_data: list = field(default_factory=list)
     """more dataset directories trained on with ``data`` (e.g. policy-driven episodes, ``entl
     collect --policy``), each tokenized with the same tokenizer"""
@@ -101,6 +105,10 @@ class TrainConfig(WindowTrainingConfig):
     this 2-core CPU 1.31× faster for ``entl-tiny`` and about 1.1× for ``entl-50m`` (`entl
     bench train --compile`), after one to three minutes of compilation (a C++ compiler is
     needed); worth it for long runs"""
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_choice("frame input", self.frame_input, ("tokens", "latents"))
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
@@ -156,14 +164,22 @@ class Trainer:
         if cfg.extra_data and not cfg.tokenizer:
             raise ValueError("--extra-data needs --tokenizer (its tokenized view of each directory)")
         extra = [load_tokens(d, cfg.tokenizer) for d in cfg.extra_data]
-        self.data = WindowDataset.from_dirs([cfg.data, *cfg.extra_data], [tokens, *extra],
-                                            window=self.window_for(cfg), hst=cfg.hst, random_origin=cfg.random_origin)
+        latents = cfg.frame_input == "latents"
+        if latents and not cfg.tokenizer:
+            raise ValueError("--frame-input latents needs --tokenizer (its latents view of each directory)")
+        roots = [cfg.data, *cfg.extra_data]
+        self.data = WindowDataset.from_dirs(roots, [tokens, *extra], window=self.window_for(cfg), hst=cfg.hst,
+                                            random_origin=cfg.random_origin,
+                                            features=[load_tokens(d, cfg.tokenizer, "latents") for d in roots]
+                                            if latents else None)
         self.val = None
         if cfg.val_data:
             if val_tokens is None:
                 val_tokens = load_tokens(cfg.val_data, cfg.tokenizer)
-            self.val = WindowDataset.from_dir(cfg.val_data, val_tokens, window=self.window_for(cfg), hst=cfg.hst,
-                                              random_origin=cfg.random_origin)
+            self.val = WindowDataset.from_dirs([cfg.val_data], [val_tokens], window=self.window_for(cfg), hst=cfg.hst,
+                                               random_origin=cfg.random_origin,
+                                               features=[load_tokens(cfg.val_data, cfg.tokenizer, "latents")]
+                                               if latents else None)
         self.model_config = self.resolve_model_config(cfg, self.data)
         torch.manual_seed(cfg.seed)
         random.seed(cfg.seed)
@@ -190,6 +206,8 @@ class Trainer:
                 "num_categories": max(1, len(getattr(data, "categories", [])) or data.visible.shape[1]),
                 "frame_loss_weight": cfg.frame_loss_weight, "pose_loss_weight": cfg.pose_loss_weight,
                 "action_loss_weight": cfg.action_loss_weight}
+        if data.features is not None:
+            over["frame_features"] = int(data.features.shape[-1])
         if cfg.tokenizer:
             from entl.model.config import tokenizer_overrides
 

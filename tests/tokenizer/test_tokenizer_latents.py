@@ -1,0 +1,88 @@
+"""The tokenizer as a frame encoder: latents before quantization, their view, and ENTL on them."""
+
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from entl.errors import EntlError
+from entl.tokenizer.tokenizer import Tokenizer
+from entl.tokenizer.view import load_view, view_dir, write_view
+
+
+@pytest.fixture
+def ds_copy(dataset, tmp_path):
+    return shutil.copytree(dataset, tmp_path / "ds")
+
+
+@pytest.fixture(scope="module")
+def tok(trained):
+    return Tokenizer.load(trained)
+
+
+def test_latents_are_the_encoders_output_and_code_latents_decode_like_tokens(tok, dataset):
+    from entl.data import Dataset
+    from entl.tokenizer.model import to_model_input
+
+    rgb = Dataset(dataset).rgb(0, 6)
+    z = tok.latents(rgb)
+    assert z.shape == (6, 4, 4, 16) and z.dtype == torch.float32
+    with torch.no_grad():
+        ref = tok.model.encoder(to_model_input(torch.as_tensor(rgb))).permute(0, 2, 3, 1)
+    assert torch.allclose(z, ref, atol=1e-6)
+    tokens = tok.encode(rgb)
+    q = tok.code_latents(tokens)  # the codebook vectors the decoder turns into frames
+    assert q.shape == z.shape and not torch.allclose(q, z)
+    with torch.no_grad():
+        x = tok.model.decoder(q.permute(0, 3, 1, 2))
+    assert torch.allclose(x, tok.model.decode(tokens), atol=1e-5)
+    with pytest.raises(ValueError, match="uint8 frames"):
+        tok.latents(rgb.astype(np.float32))
+
+
+def test_latents_view_is_written_beside_the_tokens_and_a_missing_one_says_how(ds_copy, tok):
+    from entl.data import Dataset
+
+    with pytest.raises(EntlError, match="--latents"):
+        load_view(ds_copy, tok.hash, "latents")
+    path = write_view(ds_copy, tok, kind="latents")
+    assert path == view_dir(ds_copy, tok.hash, "latents") and path.name == f"latents-{tok.hash[:16]}"
+    lat = load_view(ds_copy, tok.hash, "latents")
+    ds = Dataset(ds_copy)
+    assert lat.dtype == np.float16 and lat.shape == (ds.frames, 4, 4, 16)
+    np.testing.assert_allclose(lat[30:40], tok.latents(ds.rgb(30, 40)).numpy(), rtol=2e-3, atol=2e-3)
+    with pytest.raises(EntlError, match="no tokenized view"):  # the tokens view is a separate one
+        load_view(ds_copy, tok.hash)
+
+
+def test_entl_trains_on_latents_and_its_agent_streams_them(ds_copy, trained, tmp_path, capsys):
+    from entl.agent import Agent
+    from entl.cli import main
+    from entl.data import Dataset
+    from entl.model import tokens as tk
+    from entl.train.trainer import TrainConfig, train
+
+    assert main(["tokenizer", "encode", "--tokenizer", str(trained), "--data", str(ds_copy), "--latents"]) == 0
+    assert "latents-" in capsys.readouterr().out
+    run = tmp_path / "run"
+    cfg = TrainConfig(data=str(ds_copy), out=str(run), tokenizer=str(trained), frame_input="latents",
+                      model={"d_model": 32, "n_heads": 2}, window=4, steps=3, batch_size=2, warmup=1,
+                      val_every=1000, quiet=True)
+    train(cfg)
+    agent = Agent.from_checkpoint(run)
+    assert agent.policy.model.config.frame_features == 16
+    rgb = Dataset(ds_copy).rgb(0, 6)
+    agent.reset(np.array([1.0, 0.5]))
+    for f in rgb:
+        agent.act(f)
+    policy = agent.policy
+    assert torch.allclose(policy.history[-1]["features"], agent.frame_features(rgb[-1:])[0], atol=1e-5)
+    ref = policy.recompute()
+    assert torch.allclose(ref["action"], policy.last["action_logits"], atol=1e-4)
+    assert torch.allclose(ref["frame"], policy.next_frame_logits(), atol=1e-4)
+    # a predicted frame, known by its tokens only, enters as its codebook vectors
+    policy.step(policy.next_frame_tokens(), tk.pose_tokens(np.zeros((1, 3)))[0], 0)
+    assert policy.history[-1]["features"].shape == (16, 16)
+    with pytest.raises(ValueError, match="frame input latents needs --tokenizer|frame input"):
+        TrainConfig(data=str(ds_copy), out=str(tmp_path / "x"), frame_input="pixels")
