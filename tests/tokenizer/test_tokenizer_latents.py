@@ -67,9 +67,10 @@ def test_entl_trains_on_latents_and_its_agent_streams_them(ds_copy, trained, tmp
     assert "latents-" in capsys.readouterr().out
     run = tmp_path / "run"
     cfg = TrainConfig(data=str(ds_copy), out=str(run), tokenizer=str(trained), frame_input="latents",
-                      model={"d_model": 32, "n_heads": 2}, window=4, steps=3, batch_size=2, warmup=1,
-                      val_every=1000, quiet=True)
+                      val_data=str(ds_copy), model={"d_model": 32, "n_heads": 2}, window=4, steps=3, batch_size=2,
+                      warmup=1, val_every=2, val_windows=4, quiet=True)
     train(cfg)
+    assert any('"split": "val"' in ln for ln in (run / "metrics.jsonl").read_text().splitlines())
     agent = Agent.from_checkpoint(run)
     assert agent.policy.model.config.frame_features == 16
     rgb = Dataset(ds_copy).rgb(0, 6)
