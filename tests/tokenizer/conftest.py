@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -92,3 +93,16 @@ def trained(tmp_path_factory, dataset) -> Path:
     out = tmp_path_factory.mktemp("tok") / "tok.pt"
     train(dataset, out, TINY, seed=0, progress=False, log_every=1)
     return out
+
+
+@pytest.fixture
+def ds_copy(dataset, tmp_path):
+    """A copy of ``dataset`` a test may write views into."""
+    return shutil.copytree(dataset, tmp_path / "ds")
+
+
+@pytest.fixture(scope="module")
+def tok(trained):
+    from entl.tokenizer.tokenizer import Tokenizer
+
+    return Tokenizer.load(trained)

@@ -9,11 +9,6 @@ from entl.tokenizer.tokenizer import Tokenizer
 
 
 @pytest.fixture(scope="module")
-def tok(trained):
-    return Tokenizer.load(trained)
-
-
-@pytest.fixture(scope="module")
 def frames(dataset):
     return Dataset(dataset).rgb(0, 12)
 

@@ -1,24 +1,11 @@
 """The tokenizer as a frame encoder: latents before quantization, their view, and ENTL on them."""
 
-import shutil
-
 import numpy as np
 import pytest
 import torch
 
 from entl.errors import EntlError
-from entl.tokenizer.tokenizer import Tokenizer
 from entl.tokenizer.view import load_view, view_dir, write_view
-
-
-@pytest.fixture
-def ds_copy(dataset, tmp_path):
-    return shutil.copytree(dataset, tmp_path / "ds")
-
-
-@pytest.fixture(scope="module")
-def tok(trained):
-    return Tokenizer.load(trained)
 
 
 def test_latents_are_the_encoders_output_and_code_latents_decode_like_tokens(tok, dataset):

@@ -1,7 +1,6 @@
 """Tokenized views: written once, aligned with frames, refused when stale."""
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -10,16 +9,6 @@ import torch
 from entl.errors import EntlError
 from entl.tokenizer.tokenizer import Tokenizer
 from entl.tokenizer.view import load_view, view_dir, write_view
-
-
-@pytest.fixture
-def ds_copy(dataset, tmp_path):
-    return shutil.copytree(dataset, tmp_path / "ds")
-
-
-@pytest.fixture(scope="module")
-def tok(trained):
-    return Tokenizer.load(trained)
 
 
 def test_view_is_written_aligned_and_reused(ds_copy, tok):
