@@ -350,14 +350,12 @@ class Agent:
         if tok.vocab_size != config.vocab_size or math.prod(tok.grid) != config.image_tokens:
             raise EntlError(f"tokenizer {tok_path} ({tok.vocab_size} codes, grid {tok.grid}) does not match the model "
                             f"({config.vocab_size} codes, {config.image_tokens} tokens)")
-        token_features = None
-        if config.frame_features:
-            if tok.latent_dim != config.frame_features:
-                raise EntlError(f"{run} reads {config.frame_features} features per image token but the latents of "
-                                f"tokenizer {tok_path} have {tok.latent_dim}")
-
-            def token_features(tokens):  # a predicted frame: its tokens' codebook vectors
-                return tok.code_latents(tokens.view(1, *tok.grid))[0].reshape(config.image_tokens, -1)
+        if config.frame_features and tok.latent_dim != config.frame_features:
+            raise EntlError(f"{run} reads {config.frame_features} features per image token but the latents of "
+                            f"tokenizer {tok_path} have {tok.latent_dim}")
+        # a predicted frame, known by its tokens only, enters as their codebook vectors
+        token_features = ((lambda tokens: tok.code_latents(tokens.view(1, *tok.grid))[0].reshape(config.image_tokens, -1))
+                          if config.frame_features else None)
         policy = StreamingPolicy(model, temperature=temperature, seed=seed, precision=precision,
                                  head_weight=head_weight, token_features=token_features)
         name = f"entl:{run.name}" + (f"+T{temperature:g}" if temperature > 0 else "")
