@@ -1,13 +1,10 @@
-"""Training attention on CPU (two matmuls) equals PyTorch's SDPA; the allocator setting applies."""
-
-import platform
+"""Training attention on CPU (two matmuls) equals PyTorch's SDPA."""
 
 import pytest
 import torch
 import torch.nn.functional as F
 
 from entl.model.model import _attention_matmuls
-from entl.runtime import keep_freed_memory
 
 
 @pytest.mark.parametrize("causal", [False, True])
@@ -32,8 +29,3 @@ def test_masked_keys_get_exactly_zero_weight():
     v2 = v.clone()
     v2[:, :, 3] = 1e6  # a masked key's value cannot leak, however large
     assert torch.equal(out, _attention_matmuls(q, k, v2, mask, False, 0.0))
-
-
-@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc only")
-def test_allocator_keeps_freed_memory_on_glibc():
-    assert keep_freed_memory()

@@ -36,7 +36,7 @@ import torch
 from entl.model import ENTL, ENTLConfig
 
 # per preset: (batch, window) of the timed steps — big enough for steady matmuls, short to run
-DEFAULT_SIZES = {"entl-tiny": (8, 16), "entl-10m": (8, 16), "entl-50m": (2, 50), "entl-100m": (1, 16)}
+DEFAULT_SIZES = {"entl-tiny": (8, 16), "entl-10m": (8, 16), "entl-50m": (4, 50), "entl-100m": (1, 16)}
 
 
 def add_arguments(p) -> None:
