@@ -23,8 +23,8 @@ def test_allocator_keeps_freed_memory_on_glibc():
 
 @glibc
 def test_blocks_above_the_mmap_threshold_come_from_the_heap():
-    """A 64 MB tensor (above glibc's largest mmap threshold) is not mmapped, so its pages are
-    not faulted in afresh each time one is allocated."""
+    """A 64 MB tensor (above glibc's largest mmap threshold) is not mmapped: an mmapped block
+    goes back to the kernel when freed, and the next one faults in every page again."""
     libc = ctypes.CDLL("libc.so.6")
     if not hasattr(libc, "mallinfo2"):
         pytest.skip("glibc older than 2.33")
