@@ -104,7 +104,8 @@ def test_streaming_embed_with_explicit_previous(make_model):
         step = {k: v[:, 2:3] for k, v in batch.items()}
         step["prev_pose"], step["prev_action"] = batch["pose"][:, 1:2], batch["action"][:, 1:2]
         step["prev_image"] = batch["image"][:, 1:2]
-        assert torch.equal(model.embed(step), full[:, 2:3])
+        # equal up to rounding: a matmul over 1 frame and over 3 may take different kernels
+        torch.testing.assert_close(model.embed(step), full[:, 2:3], rtol=1e-6, atol=1e-6)
 
 
 def test_image_tokens_that_stayed_are_marked(make_model):

@@ -5,19 +5,38 @@ import json
 import pytest
 
 from entl.cli import main
+from entl.precision import native_bf16
 from entl.train.bench import attention_child
 
 
-def test_bench_train_keys(capsys):
+def bench(capsys, *extra):
     assert main(["bench", "train", "--preset", "entl-tiny", "--batch-size", "1", "--window", "3", "--steps", "1",
-                 "--no-joint", "--threads", "1", "--json"]) == 0
-    r = json.loads(capsys.readouterr().out)
-    for k in ("frames_per_s", "tokens_per_s", "peak_bf16_tflops", "mfu", "bf16_speedup"):
+                 "--no-joint", "--threads", "1", "--json", *extra]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("precision", ["bf16", "fp32"])
+def test_bench_train_keys(capsys, precision):
+    r = bench(capsys, "--precision", precision)
+    assert r["precision"] == precision and r["bf16_native"] == native_bf16("cpu")
+    peak = f"peak_{precision}_tflops"
+    for k in ("frames_per_s", "tokens_per_s", peak, "mfu", "bf16_matmul_speedup"):
         assert isinstance(r[k], float) and r[k] > 0, k
     assert r["tokens_per_s"] == pytest.approx(r["frames_per_s"] * r["tokens_per_frame"])
     # the peak is the best of the bursts before and after the steps, and the MFU is against it
-    assert len(r["peak_bf16_tflops_samples"]) == 2 and r["peak_bf16_tflops"] == max(r["peak_bf16_tflops_samples"])
-    assert r["mfu"] == pytest.approx(r["achieved_tflops"] / r["peak_bf16_tflops"])
+    assert len(r[f"{peak}_samples"]) == 2 and r[peak] == max(r[f"{peak}_samples"])
+    assert r["mfu"] == pytest.approx(r["achieved_tflops"] / r[peak])
+    # both precisions are timed unless that means bf16 steps where bf16 is emulated
+    compared = r["bf16_native"] or precision == "bf16"
+    assert ("bf16_speedup" in r) == compared and ("step_s_bf16" in r) == compared
+    if compared:
+        assert r["bf16_speedup"] == pytest.approx(r["step_s_fp32"] / r["step_s_bf16"])
+
+
+def test_bench_auto_times_the_precision_training_uses(capsys):
+    r = bench(capsys, "--no-compare")
+    assert r["precision"] == ("bf16" if r["bf16_native"] else "fp32")
+    assert "bf16_speedup" not in r
 
 
 @pytest.mark.parametrize("joint", [False, True])

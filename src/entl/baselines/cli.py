@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from entl.precision import PRECISION_HELP, PRECISIONS
+
 KIND_NAMES = ("il-lstm", "decision-transformer")  # checked against models.KINDS in a test
 RL_KIND_NAMES = ("ppo",)  # entl.baselines.ppo.KIND: trained in the simulator, not on KIND_NAMES' windows
 # options only --kind ppo reads (default None, so giving one to another kind is caught)
@@ -43,7 +45,7 @@ def add_parser(sub) -> None:
                    help="decision-transformer: weight of the next-frame L2 loss (default 1; 0 = off)")
     t.add_argument("--seed", type=int, default=0, help="model initialisation seed")
     t.add_argument("--data-seed", type=int, default=0, help="data order and HST seed")
-    t.add_argument("--precision", default="bf16", choices=["bf16", "fp32"])
+    t.add_argument("--precision", default="auto", choices=PRECISIONS, help=PRECISION_HELP)
     t.add_argument("--no-hst", dest="hst", action="store_false", help="no hindsight relabelling")
     t.add_argument("--no-random-origin", dest="random_origin", action="store_false",
                    help="PointNav goals relative to each window's first frame (default: a random earlier frame)")

@@ -26,9 +26,10 @@ import torch
 from entl.baselines.models import KINDS, BaselineConfig, build_model, configure_optimizer
 from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
+from entl.precision import autocast
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
-from entl.train.trainer import WindowTrainingConfig, autocast, lr_factor, truncate_metrics
+from entl.train.trainer import WindowTrainingConfig, lr_factor, truncate_metrics
 
 
 @dataclass

@@ -9,6 +9,7 @@ import json
 import sys
 from pathlib import Path
 
+from entl.precision import PRECISION_HELP, PRECISIONS
 from entl.tokenizer.frames import EVAL_SPLITS
 
 PRESET_NAMES = ("quick", "base", "paper")  # checked against config.PRESETS in a test
@@ -60,9 +61,9 @@ def add_parser(sub) -> None:
 def _device_args(p) -> None:
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 on a busy machine)")
-    p.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"),
-                   help="auto: bf16 where fast (AMX CPUs, bf16 GPUs) for training and decoding; "
-                        "encoding stays fp32 so tokens do not depend on the machine")
+    p.add_argument("--precision", default="auto", choices=PRECISIONS,
+                   help=PRECISION_HELP + ", for training and decoding; encoding stays fp32 so tokens do not "
+                        "depend on the machine")
 
 
 def _tok_data_args(p) -> None:

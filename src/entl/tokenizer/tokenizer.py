@@ -23,7 +23,7 @@ from entl.errors import EntlError
 from entl.tokenizer.checkpoint import TOKENIZER_FORMAT, VERSION, atomic_save, load_checked
 from entl.tokenizer.config import TokenizerConfig
 from entl.tokenizer.model import VQModel, to_model_input, to_uint8
-from entl.tokenizer.precision import autocast, resolve_precision
+from entl.precision import autocast, resolve_precision
 
 
 def weights_hash(cfg: TokenizerConfig, model: torch.nn.Module) -> str:

@@ -27,7 +27,7 @@ from entl.tokenizer.config import TokenizerConfig
 from entl.tokenizer.discriminator import PatchDiscriminator, generator_loss, hinge_d_loss
 from entl.tokenizer.frames import check_resolution, episode_frames, read_frames, train_episodes
 from entl.tokenizer.model import VQModel, to_model_input
-from entl.tokenizer.precision import autocast, resolve_precision
+from entl.precision import autocast, resolve_precision
 from entl.tokenizer.tokenizer import Tokenizer
 from entl.tokenizer.view import dataset_checksum
 

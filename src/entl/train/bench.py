@@ -1,21 +1,26 @@
 """``entl bench train``: speed of an ENTL training step, MFU, bf16 vs fp32, divided vs joint attention.
 
+* ``precision``: of the timed steps, ``--precision`` resolved as ``entl train`` resolves it
+  (``auto``: bf16 where the CPU or GPU runs it natively, else fp32).
 * ``frames_per_s`` / ``tokens_per_s``: full training steps (forward, backward, clip, AdamW) on
-  an ``example_batch`` under bf16 autocast; tokens are all N slots of a frame.
-* ``peak_bf16_tflops``: the best of a few large bf16 matmuls in this process, measured right
-  before and right after the timed steps (both use the same threads). On this kind of virtual
-  machine one short burst can read 3× below another a few seconds apart, and an MFU against
-  such a low reading would be far too high; ``peak_bf16_tflops_samples`` lists each burst's best.
+  an ``example_batch`` in that precision (bf16: autocast); tokens are all N slots of a frame.
+* ``peak_bf16_tflops`` (``peak_fp32_tflops`` for fp32 steps): the best of a few large matmuls
+  of that dtype in this process, measured right before and right after the timed steps (both
+  use the same threads). On this kind of virtual machine one short burst can read 3× below
+  another a few seconds apart, and an MFU against such a low reading would be far too high;
+  ``peak_*_tflops_samples`` lists each burst's best.
 * ``mfu``: the model's matmul FLOPs per step (``ENTL.flops_per_frame``) / step time / peak.
-* ``bf16_speedup``: fp32 step time / bf16 step time (both eager).
-* ``--compile``: the bf16 steps also run under ``torch.compile`` (as ``entl train --compile``);
+* ``bf16_speedup``: fp32 step time / bf16 step time (both eager). Where bf16 is emulated
+  (``bf16_native`` false) bf16 steps run tens of times slower than fp32 and are not timed;
+  ``bf16_matmul_speedup``, from one small matmul per dtype, is always there.
+* ``--compile``: the steps also run under ``torch.compile`` (as ``entl train --compile``);
   ``mfu``, ``frames_per_s`` and ``tokens_per_s`` are then the compiled step's, beside
   ``mfu_eager``, ``compile_speedup`` (eager / compiled step time) and ``compile_s``.
-* ``joint_over_divided_time`` / ``_memory``: one bf16 training step at ``--joint-window``
-  frames with every encoder layer attending jointly over all T·N tokens of the window
-  (a block-causal mask, rotary time positions) vs the divided model, each measured in a
-  fresh child process: median step time, and peak resident memory above the resident set
-  before the timed steps (after a first step has allocated optimizer state).
+* ``joint_over_divided_time`` / ``_memory``: one training step at ``--joint-window``
+  frames, in the same precision, with every encoder layer attending jointly over all T·N
+  tokens of the window (a block-causal mask, rotary time positions) vs the divided model, each
+  measured in a fresh child process: median step time, and peak resident memory above the
+  resident set before the timed steps (after a first step has allocated optimizer state).
 
 On a CPU shared with other jobs, pass ``--threads 1``: OpenMP threads that spin-wait for a
 descheduled sibling make multi-threaded steps up to 20× slower than one thread.
@@ -23,7 +28,6 @@ descheduled sibling make multi-threaded steps up to 20× slower than one thread.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import resource
 import statistics
@@ -34,6 +38,7 @@ import time
 import torch
 
 from entl.model import ENTL, ENTLConfig
+from entl.precision import PRECISION_HELP, PRECISIONS, autocast, native_bf16, resolve_precision
 
 # per preset: (batch, window) of the timed steps — big enough for steady matmuls, short to run
 DEFAULT_SIZES = {"entl-tiny": (8, 16), "entl-10m": (8, 16), "entl-50m": (4, 50), "entl-100m": (1, 16)}
@@ -46,15 +51,20 @@ def add_arguments(p) -> None:
     p.add_argument("--steps", type=int, default=3, help="timed steps per precision (after one warm-up)")
     p.add_argument("--joint-window", type=int, default=50, help="T of the divided vs joint comparison")
     p.add_argument("--joint-batch-size", type=int, default=1)
-    p.add_argument("--no-fp32", action="store_true", help="skip the fp32 steps (no bf16_speedup)")
+    p.add_argument("--precision", default="auto", choices=PRECISIONS, help=PRECISION_HELP)
+    p.add_argument("--no-compare", "--no-fp32", dest="no_compare", action="store_true",
+                   help="skip the steps in the other precision (no bf16_speedup)")
     p.add_argument("--no-joint", action="store_true", help="skip the divided vs joint comparison")
     p.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     p.add_argument("--compile", action="store_true", help="also time the step under torch.compile (minutes to compile)")
 
 
-def peak_bf16_tflops(n: int = 2048, reps: int = 8) -> float:
-    a = torch.randn(n, n, dtype=torch.bfloat16)
-    b = torch.randn(n, n, dtype=torch.bfloat16)
+DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
+
+
+def peak_tflops(precision: str = "bf16", n: int = 2048, reps: int = 8) -> float:
+    a = torch.randn(n, n, dtype=DTYPES[precision])
+    b = torch.randn(n, n, dtype=DTYPES[precision])
     a @ b
     best = float("inf")
     for _ in range(reps):
@@ -84,10 +94,10 @@ def joint_encode(model: ENTL, x: torch.Tensor) -> torch.Tensor:
 def _stepper(model: ENTL, batch: dict, precision: str, joint: bool = False, compiled: bool = False):
     opt = model.configure_optimizer(1e-4)
     forward = torch.compile(model) if compiled else model
-    ctx = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if precision == "bf16" else contextlib.nullcontext
+    device = next(model.parameters()).device
 
     def step():
-        with ctx():
+        with autocast(device, precision):
             if joint:
                 logits = model.heads(joint_encode(model, model.embed(batch)))
                 losses = model.losses(logits, batch)
@@ -127,14 +137,15 @@ def _reset_peak_rss() -> None:
         f.write("5")  # Linux: reset VmHWM to the current RSS
 
 
-def attention_child(preset: str, T: int, B: int, joint: bool, steps: int, threads: int | None) -> dict:
-    """Run in a fresh process: median bf16 step time and peak RSS growth of divided/joint steps."""
+def attention_child(preset: str, T: int, B: int, joint: bool, steps: int, threads: int | None,
+                    precision: str = "bf16") -> dict:
+    """Run in a fresh process: median step time and peak RSS growth of divided/joint steps."""
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = ENTL(ENTLConfig.preset(preset, window=T))
     batch = ENTL.example_batch(model.config, B, T)
-    step = _stepper(model, batch, "bf16", joint=joint)
+    step = _stepper(model, batch, precision, joint=joint)
     step()  # first step: optimizer state, kernel JIT buffers — not per-step memory
     before = _rss_bytes()
     _reset_peak_rss()
@@ -142,10 +153,10 @@ def attention_child(preset: str, T: int, B: int, joint: bool, steps: int, thread
     return {"seconds": seconds, "peak_bytes": max(0, _peak_rss_bytes() - before)}
 
 
-def _child(preset, T, B, joint, steps, threads) -> dict:
+def _child(preset, T, B, joint, steps, threads, precision) -> dict:
     code = ("import json, sys; from entl.runtime import keep_freed_memory; keep_freed_memory(); "
             "from entl.train.bench import attention_child; "
-            f"print(json.dumps(attention_child({preset!r}, {T}, {B}, {joint}, {steps}, {threads!r})))")
+            f"print(json.dumps(attention_child({preset!r}, {T}, {B}, {joint}, {steps}, {threads!r}, {precision!r})))")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -156,45 +167,52 @@ def run(args) -> dict:
     cfg = ENTLConfig.preset(args.preset)
     B0, T0 = DEFAULT_SIZES.get(args.preset, (4, 16))
     B, T = args.batch_size or B0, args.window or T0
+    prec = resolve_precision(args.precision, "cpu")
+    other = "fp32" if prec == "bf16" else "bf16"
+    native = native_bf16("cpu")
     torch.manual_seed(0)
     model = ENTL(ENTLConfig.preset(args.preset, window=max(T, cfg.window)))
     batch = ENTL.example_batch(model.config, B, T)
     flops = model.flops_per_frame(T) * B * T
-    peaks = [peak_bf16_tflops()]
-    t_bf16 = time_steps(_stepper(model, batch, "bf16"), args.steps)
-    peaks.append(peak_bf16_tflops())
+    n = 2048 if native or prec == "fp32" else 512  # an emulated bf16 matmul of 2048² takes ~20 s
+    peaks = [peak_tflops(prec, n)]
+    t_main = time_steps(_stepper(model, batch, prec), args.steps)
+    peaks.append(peak_tflops(prec, n))
     peak = max(peaks)
     result = {
         "preset": args.preset, "params": model.param_counts()["params"], "batch_size": B, "window": T,
         "tokens_per_frame": model.layout.N, "threads": torch.get_num_threads(),
-        "step_s_bf16": t_bf16,
-        "frames_per_s": B * T / t_bf16,
-        "tokens_per_s": B * T * model.layout.N / t_bf16,
-        "achieved_tflops": flops / t_bf16 / 1e12,
-        "peak_bf16_tflops": peak,
-        "peak_bf16_tflops_samples": peaks,
-        "mfu": flops / t_bf16 / (peak * 1e12),
+        "precision": prec, "bf16_native": native,
+        f"step_s_{prec}": t_main,
+        "frames_per_s": B * T / t_main,
+        "tokens_per_s": B * T * model.layout.N / t_main,
+        "achieved_tflops": flops / t_main / 1e12,
+        f"peak_{prec}_tflops": peak,
+        f"peak_{prec}_tflops_samples": peaks,
+        "mfu": flops / t_main / (peak * 1e12),
+        # small enough to take a second where bf16 is emulated
+        "bf16_matmul_speedup": peak_tflops("bf16", 512, 3) / peak_tflops("fp32", 512, 3),
     }
     if args.compile:
         torch.manual_seed(0)
-        step = _stepper(ENTL(model.config), batch, "bf16", compiled=True)
+        step = _stepper(ENTL(model.config), batch, prec, compiled=True)
         t = time.perf_counter()
         step()  # compiles
         compile_s = time.perf_counter() - t
         t_comp = time_steps(step, args.steps)
-        result.update(compiled=True, step_s_bf16_eager=t_bf16, step_s_bf16=t_comp, compile_s=compile_s,
-                      compile_speedup=t_bf16 / t_comp, mfu_eager=result["mfu"], frames_per_s=B * T / t_comp,
-                      tokens_per_s=B * T * model.layout.N / t_comp, achieved_tflops=flops / t_comp / 1e12,
-                      mfu=flops / t_comp / (peak * 1e12))
-    if not args.no_fp32:
+        result.update({"compiled": True, f"step_s_{prec}_eager": t_main, f"step_s_{prec}": t_comp,
+                       "compile_s": compile_s, "compile_speedup": t_main / t_comp, "mfu_eager": result["mfu"],
+                       "frames_per_s": B * T / t_comp, "tokens_per_s": B * T * model.layout.N / t_comp,
+                       "achieved_tflops": flops / t_comp / 1e12, "mfu": flops / t_comp / (peak * 1e12)})
+    if not args.no_compare and (native or other == "fp32"):
         torch.manual_seed(0)
-        model32 = ENTL(model.config)
-        t_fp32 = time_steps(_stepper(model32, batch, "fp32"), max(1, args.steps - 1))
-        result.update(step_s_fp32=t_fp32, bf16_speedup=t_fp32 / t_bf16)
+        t_other = time_steps(_stepper(ENTL(model.config), batch, other), max(1, args.steps - 1))
+        times = {prec: t_main, other: t_other}
+        result.update({f"step_s_{other}": t_other, "bf16_speedup": times["fp32"] / times["bf16"]})
     if not args.no_joint:
         Tj, Bj = args.joint_window, args.joint_batch_size
-        div = _child(args.preset, Tj, Bj, False, 2, args.threads)
-        joint = _child(args.preset, Tj, Bj, True, 2, args.threads)
+        div = _child(args.preset, Tj, Bj, False, 2, args.threads, prec)
+        joint = _child(args.preset, Tj, Bj, True, 2, args.threads, prec)
         result.update(joint_window=Tj, joint_batch_size=Bj,
                       divided_step_s=div["seconds"], joint_step_s=joint["seconds"],
                       divided_peak_mib=div["peak_bytes"] / 2 ** 20, joint_peak_mib=joint["peak_bytes"] / 2 ** 20,

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from entl.precision import PRECISION_HELP, PRECISIONS
+
 
 def _kv(text: str):
     key, sep, value = text.partition("=")
@@ -41,7 +43,7 @@ def add_parser(sub) -> None:
     p.add_argument("--window", type=int, help="frames per window (default: the preset's)")
     p.add_argument("--seed", type=int, default=0, help="model initialisation seed")
     p.add_argument("--data-seed", type=int, default=0, help="data order and HST seed")
-    p.add_argument("--precision", default="bf16", choices=["bf16", "fp32"])
+    p.add_argument("--precision", default="auto", choices=PRECISIONS, help=PRECISION_HELP)
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--warmup", type=int, default=100, help="linear warmup steps before the cosine decay")
     p.add_argument("--min-lr-ratio", type=float, default=0.1)

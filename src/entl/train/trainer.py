@@ -1,4 +1,5 @@
-"""Train ENTL on windows of a tokenized dataset: AdamW, warmup + cosine, bf16 autocast, exact resume.
+"""Train ENTL on windows of a tokenized dataset: AdamW, warmup + cosine, bf16 autocast (where
+native, ``entl.precision``), exact resume.
 
 One process, or one per rank under ``torchrun`` (DistributedDataParallel; gloo on CPU, nccl on
 GPU). The global batch is fixed: rank r of W takes samples ``[r·B/W, (r+1)·B/W)`` of each
@@ -14,7 +15,6 @@ of torch threads (CPU reductions split by thread; ``config.json`` records the co
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import math
@@ -30,6 +30,7 @@ import torch.distributed as dist
 
 from entl.errors import EntlError, check_choice
 from entl.model import ENTL, ENTLConfig
+from entl.precision import autocast, resolve_precision
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
 
@@ -49,7 +50,9 @@ class WindowTrainingConfig:
     """model initialisation seed"""
     data_seed: int = 0
     """data order and HST seed"""
-    precision: str = "bf16"
+    precision: str = "auto"
+    """``bf16``, ``fp32`` or ``auto`` (bf16 where the device runs it natively); resolved here, so
+    saved configs and checkpoints name the precision actually used"""
     lr: float = 1e-4
     min_lr_ratio: float = 0.1
     """cosine decays to lr × this"""
@@ -70,7 +73,7 @@ class WindowTrainingConfig:
     quiet: bool = False
 
     def __post_init__(self):
-        check_choice("precision", self.precision, ("bf16", "fp32"))
+        self.precision = resolve_precision(self.precision, self.device)
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("--steps and --batch-size must be ≥ 1")
 
@@ -125,13 +128,6 @@ def _distributed() -> tuple[int, int]:
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
     return (dist.get_rank(), world) if world > 1 else (0, 1)
-
-
-def autocast(device: torch.device, precision: str):
-    """bf16 autocast (AMX on CPU, tensor cores on GPU), or nothing for fp32."""
-    if precision == "bf16":
-        return torch.autocast(device.type, dtype=torch.bfloat16)
-    return contextlib.nullcontext()
 
 
 def _rng_state() -> dict:

@@ -1,0 +1,66 @@
+"""Choosing and entering bf16 autocast.
+
+CPUs with AMX or AVX512-BF16 and bf16-capable GPUs run matmuls and convolutions several times
+faster in bf16. Elsewhere (e.g. AVX2-only CPUs) PyTorch emulates bf16, and a bf16 matmul runs
+tens of times *slower* than fp32, so ``auto``, the default of every ``--precision``, picks fp32
+there. Run configs record the resolved value, never ``auto``.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from entl.errors import check_choice
+
+if TYPE_CHECKING:  # torch is imported where used, so CLI parsers can import this module cheaply
+    import torch
+
+PRECISIONS = ("auto", "fp32", "bf16")
+PRECISION_HELP = ("auto: bf16 where the device runs it natively (AMX / AVX512-BF16 CPUs, bf16 GPUs), "
+                  "else fp32")
+
+
+@functools.lru_cache(maxsize=None)
+def cpu_has_native_bf16() -> bool:
+    """True where the CPU has bf16 matmul instructions (Linux ``/proc/cpuinfo`` flags)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:  # not Linux: assume emulated bf16 rather than guess
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """``auto`` -> ``cuda`` when available, else ``cpu``."""
+    import torch
+
+    if str(device) == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def native_bf16(device: str | torch.device) -> bool:
+    import torch
+
+    device = resolve_device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return device.type == "cpu" and cpu_has_native_bf16()
+
+
+def resolve_precision(precision: str, device: str | torch.device) -> str:
+    """``auto`` -> ``bf16`` where it is fast on ``device``, else ``fp32``."""
+    check_choice("precision", precision, PRECISIONS)
+    if precision != "auto":
+        return precision
+    return "bf16" if native_bf16(device) else "fp32"
+
+
+def autocast(device: str | torch.device, precision: str):
+    """Autocast context for a resolved precision (disabled for fp32)."""
+    import torch
+
+    check_choice("precision", precision, ("fp32", "bf16"))
+    return torch.autocast(resolve_device(device).type, dtype=torch.bfloat16, enabled=precision == "bf16")
