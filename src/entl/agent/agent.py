@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +30,7 @@ from entl.model import ENTL, ENTLConfig
 from entl.model import tokens as tk
 from entl.model.model import NO_TOKEN
 from entl.model.stream import FrameStream
+from entl.precision import autocast
 
 START_POSE = (tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS)  # "no previous pose" row of each table
 START_ACTION = tk.NUM_ACTIONS
@@ -120,7 +120,7 @@ class StreamingPolicy:
         prev_action = (prev["action"] if prev else _START_ACTION).view(1, 1)
         prev_image = prev["image"].view(1, 1, -1) if prev else torch.full_like(image, NO_TOKEN)
         m = self.model
-        with torch.inference_mode(), _autocast(self.precision):
+        with torch.inference_mode(), autocast("cpu", self.precision):
             x = m.embed_context(frame, prev_pose, prev_action, prev_image)
             self.out = {"C": self.stream.context(x[0])[None]}
             if prev is not None:
@@ -165,7 +165,7 @@ class StreamingPolicy:
         if not self.history:
             raise RuntimeError("step() a frame before predicting the next one")
         m, L = self.model, self.model.layout
-        with torch.inference_mode(), _autocast(self.precision):
+        with torch.inference_mode(), autocast("cpu", self.precision):
             if action is not None and int(action) != int(self.history[-1]["action"]):
                 a_out = self.stream.redo_action(m.embed_action(torch.tensor(int(action)).view(1, 1))[0])[None]
             else:
@@ -184,7 +184,7 @@ class StreamingPolicy:
         """Logits at the last step from one full forward over the whole history, no cache (the
         same sliding temporal window, as a banded mask): the reference streaming must equal."""
         batch = {k: torch.stack([h[k] for h in self.history])[None] for k in self.history[0]}
-        with torch.inference_mode(), _autocast(self.precision):
+        with torch.inference_mode(), autocast("cpu", self.precision):
             logits = self.model.heads(self.model.encode(self.model.embed(batch), max_context=self.window))
         return {k: v[0, -1].float() for k, v in logits.items()}
 
@@ -196,7 +196,7 @@ class StreamingPolicy:
         m, last = self.model, slice(-1, None)
         blind = {**batch, "pose": batch["pose"].clone(), "action": batch["action"].clone()}
         blind["pose"][0, -1], blind["action"][0, -1] = _ORIGIN, 0
-        with torch.inference_mode(), _autocast(self.precision):
+        with torch.inference_mode(), autocast("cpu", self.precision):
             h = m.encode(m.embed(blind), max_context=self.window)[:, last]
             pose = m.pose_logits(h[:, :, :m.layout.pose])
             h = m.encode(m.embed({**batch, "action": blind["action"]}), max_context=self.window)[:, last]
@@ -296,10 +296,6 @@ def estimate_tokens(estimate: torch.Tensor) -> torch.Tensor:
     """Pose tokens (3,) of a fractional-bin estimate: nearest bins, θ wrapped."""
     r = estimate.round().long()
     return torch.stack([r[0].clamp(0, tk.POS_BINS - 1), r[1].clamp(0, tk.POS_BINS - 1), r[2] % tk.HEADING_BINS])
-
-
-def _autocast(precision: str):
-    return torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else nullcontext()
 
 
 def _long(x) -> torch.Tensor:
