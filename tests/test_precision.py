@@ -40,3 +40,11 @@ def test_training_config_records_the_resolved_precision(tmp_path):
 
     cfg = TrainConfig(data=str(tmp_path), out=str(tmp_path / "run"), device="cpu")
     assert cfg.precision == precision.resolve_precision("auto", "cpu") != "auto"
+
+
+def test_emulated_bf16_is_reported(monkeypatch, capsys):
+    monkeypatch.setattr(precision, "native_bf16", lambda device: False)
+    assert precision.warn_if_emulated("bf16", "cpu") and "--precision fp32" in capsys.readouterr().err
+    assert not precision.warn_if_emulated("fp32", "cpu") and capsys.readouterr().err == ""
+    monkeypatch.setattr(precision, "native_bf16", lambda device: True)
+    assert not precision.warn_if_emulated("bf16", "cpu")

@@ -9,6 +9,7 @@ there. Run configs record the resolved value, never ``auto``.
 from __future__ import annotations
 
 import functools
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -56,6 +57,15 @@ def resolve_precision(precision: str, device: str | torch.device) -> str:
     if precision != "auto":
         return precision
     return "bf16" if native_bf16(device) else "fp32"
+
+
+def warn_if_emulated(precision: str, device: str | torch.device) -> bool:
+    """Say on stderr when bf16 was asked for (or kept by a resumed run) where it is emulated."""
+    if precision != "bf16" or native_bf16(device):
+        return False
+    print(f"entl: warning: bf16 on {resolve_device(device)}, which has no native bf16: each step runs many "
+          "times slower than in fp32 (--precision fp32 or auto; a resumed run keeps its precision)", file=sys.stderr)
+    return True
 
 
 def autocast(device: str | torch.device, precision: str):

@@ -30,7 +30,7 @@ import torch.distributed as dist
 
 from entl.errors import EntlError, check_choice
 from entl.model import ENTL, ENTLConfig
-from entl.precision import autocast, resolve_precision
+from entl.precision import autocast, resolve_precision, warn_if_emulated
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
 
@@ -153,6 +153,7 @@ class Trainer:
         if dev == "cuda" and self.world > 1:
             dev = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
         self.device = torch.device(dev)
+        warn_if_emulated(cfg.precision, self.device)
         if tokens is None:
             if not cfg.tokenizer:
                 raise ValueError("give --tokenizer FILE (or --tokens FILE.npy) for the image tokens")
