@@ -23,7 +23,7 @@ PRECISION_HELP = ("auto: bf16 where the device runs it natively (AMX / AVX512-BF
                   "else fp32")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def cpu_has_native_bf16() -> bool:
     """True where the CPU has bf16 matmul instructions (Linux ``/proc/cpuinfo`` flags)."""
     try:

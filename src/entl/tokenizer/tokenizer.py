@@ -20,10 +20,10 @@ import numpy as np
 import torch
 
 from entl.errors import EntlError
+from entl.precision import autocast, resolve_precision
 from entl.tokenizer.checkpoint import TOKENIZER_FORMAT, VERSION, atomic_save, load_checked
 from entl.tokenizer.config import TokenizerConfig
 from entl.tokenizer.model import VQModel, to_model_input, to_uint8
-from entl.precision import autocast, resolve_precision
 
 
 def weights_hash(cfg: TokenizerConfig, model: torch.nn.Module) -> str:

@@ -22,12 +22,12 @@ import torch.nn.functional as F
 
 from entl.data import Dataset
 from entl.errors import EntlError
+from entl.precision import autocast, resolve_precision
 from entl.tokenizer.checkpoint import TRAIN_FORMAT, VERSION, atomic_save, load_checked
 from entl.tokenizer.config import TokenizerConfig
 from entl.tokenizer.discriminator import PatchDiscriminator, generator_loss, hinge_d_loss
 from entl.tokenizer.frames import check_resolution, episode_frames, read_frames, train_episodes
 from entl.tokenizer.model import VQModel, to_model_input
-from entl.precision import autocast, resolve_precision
 from entl.tokenizer.tokenizer import Tokenizer
 from entl.tokenizer.view import dataset_checksum
 
