@@ -26,7 +26,7 @@ import torch
 from entl.baselines.models import KINDS, BaselineConfig, build_model, configure_optimizer
 from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
-from entl.precision import autocast, warn_if_emulated
+from entl.precision import autocast, resolve_device, warn_if_emulated
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
 from entl.train.trainer import WindowTrainingConfig, lr_factor, truncate_metrics
@@ -60,8 +60,7 @@ class BaselineTrainer:
     def __init__(self, cfg: BaselineTrainConfig, tokens: np.ndarray | None = None,
                  val_tokens: np.ndarray | None = None):
         self.cfg = cfg
-        dev = cfg.device if cfg.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu")
-        self.device = torch.device(dev)
+        self.device = resolve_device(cfg.device)
         warn_if_emulated(cfg.precision, self.device)
         if tokens is None:
             if not cfg.tokenizer:

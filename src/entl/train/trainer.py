@@ -30,7 +30,7 @@ import torch.distributed as dist
 
 from entl.errors import EntlError, check_choice
 from entl.model import ENTL, ENTLConfig
-from entl.precision import autocast, resolve_precision, warn_if_emulated
+from entl.precision import autocast, resolve_device, resolve_precision, warn_if_emulated
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
 
@@ -149,10 +149,9 @@ class Trainer:
         self.cfg = cfg
         if cfg.batch_size % self.world:
             raise ValueError(f"--batch-size {cfg.batch_size} must be divisible by the {self.world} ranks")
-        dev = cfg.device if cfg.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu")
-        if dev == "cuda" and self.world > 1:
-            dev = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
-        self.device = torch.device(dev)
+        self.device = resolve_device(cfg.device)
+        if str(self.device) == "cuda" and self.world > 1:
+            self.device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}")
         warn_if_emulated(cfg.precision, self.device)
         if tokens is None:
             if not cfg.tokenizer:
