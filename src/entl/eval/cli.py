@@ -102,7 +102,8 @@ def format_result(result: dict) -> str:
     if result["task"] == "localization":
         return (f"localization ({result['split']}, {result['noise']} motion, {result['episodes']} x {result['steps']} steps): "
                 f"error {result['error_mean']:.3f} ± {result['error_ci95']:.3f} m (std {result['error_std']:.3f}); "
-                f"dead reckoning {result['dead_reckoning_error_mean']:.3f} m")
+                f"dead reckoning {result['dead_reckoning_error_mean']:.3f} m"
+                + (f", with a compass {result['compass_error_mean']:.3f} m" if "compass_error_mean" in result else ""))
     keys = ("ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim",
             "repeat_last_tokenized_ssim", "tokenizer_ssim", "token_accuracy_1step", "copy_last_token_accuracy")
     return "\n".join(f"{k:<28} {result[k]:.3f} ± {result[k + '_ci95']:.3f}" for k in keys)

@@ -4,7 +4,10 @@ The agent watches an expert trajectory (its frames and the expert's actions) wit
 sensor, feeding back its own predicted pose, as it does when navigating. The error is the
 distance between predicted and true positions at the last step, in the start frame. The
 baseline integrates the commanded actions with their nominal sizes (0.25 m, 30°): dead
-reckoning, blind to the motion noise and to blocked moves.
+reckoning, blind to the motion noise and to blocked moves. A second reference, dead reckoning
+with a perfect compass, takes each commanded step along the true heading and skips the blocked
+ones: under DESIGN §1's motion profile the turns' noise is most of dead reckoning's error, so
+this is about how well a localizer does that reads only the heading from its images.
 """
 
 from __future__ import annotations
@@ -16,21 +19,32 @@ from entl.model import tokens as tk
 STEPS = 50
 
 
-def dead_reckoning(actions: np.ndarray) -> np.ndarray:
-    """Poses (T, 3) (forward, left m, θ°) in the start frame from commanded actions (T-1 used)."""
+def dead_reckoning(actions: np.ndarray, truth: np.ndarray | None = None) -> np.ndarray:
+    """Poses (T, 3) (forward, left m, θ°) in the start frame from commanded actions (T-1 used).
+
+    With ``truth``, the true poses (T, 3) in the start frame (:func:`entl.model.tokens.relative_pose`),
+    each move goes its commanded length along the true heading, or nowhere where the true
+    position did not change (blocked): dead reckoning with a compass and a bump sensor.
+    """
     from entl.envs.world import MOVE_AHEAD, MOVE_BACK, ROTATE_LEFT, ROTATE_RIGHT, STEP, TURN
 
     x = y = th = 0.0
     out = [(x, y, th)]
-    for a in actions[:-1]:
+    for t, a in enumerate(actions[:-1]):
+        if truth is not None:
+            th = float(truth[t, 2])
         if a in (MOVE_AHEAD, MOVE_BACK):
             s = STEP if a == MOVE_AHEAD else -STEP
+            if truth is not None and np.hypot(*(truth[t + 1, :2] - truth[t, :2])) < 1e-3:
+                s = 0.0
             x += s * np.cos(np.radians(th))
             y += s * np.sin(np.radians(th))
         elif a == ROTATE_LEFT:
             th += TURN
         elif a == ROTATE_RIGHT:
             th -= TURN
+        if truth is not None:
+            th = float(truth[t + 1, 2])
         out.append((x, y, th % 360.0))
     return np.array(out)
 
@@ -42,7 +56,7 @@ def evaluate_localization(agent, split: str = "val", episodes: int = 20, seed: i
     from entl.eval.metrics import mean_ci
     from entl.eval.trajectories import expert_trajectories
 
-    errs, dr_errs = [], []
+    errs, dr_errs, compass_errs = [], [], []
     trajs = expert_trajectories("localization", split, episodes, steps, seed=seed, noise=noise)
     for traj in tqdm(trajs, total=episodes, desc=f"eval localization/{split}", unit="traj", disable=not progress):
         truth = tk.relative_pose(traj["pose"])               # (T, 3) in the start frame
@@ -53,11 +67,16 @@ def evaluate_localization(agent, split: str = "val", episodes: int = 20, seed: i
         errs.append(float(np.hypot(*(est[:2] - truth[-1, :2]))))
         dr = dead_reckoning(traj["action"])
         dr_errs.append(float(np.hypot(*(dr[-1, :2] - truth[-1, :2]))))
+        compass = dead_reckoning(traj["action"], truth)
+        compass_errs.append(float(np.hypot(*(compass[-1, :2] - truth[-1, :2]))))
     m, ci = mean_ci(errs)
     dm, dci = mean_ci(dr_errs)
+    cm, cci = mean_ci(compass_errs)
     return {"task": "localization", "split": split, "noise": noise, "episodes": len(errs), "steps": steps,
             "agent": getattr(agent, "name", "agent"),
             "error_mean": m, "error_ci95": ci, "error_std": float(np.std(errs)),
             "dead_reckoning_error_mean": dm, "dead_reckoning_error_ci95": dci,
             "dead_reckoning_error_std": float(np.std(dr_errs)),
-            "per_episode": [{"error": e, "dead_reckoning_error": d} for e, d in zip(errs, dr_errs)]}
+            "compass_error_mean": cm, "compass_error_ci95": cci, "compass_error_std": float(np.std(compass_errs)),
+            "per_episode": [{"error": e, "dead_reckoning_error": d, "compass_error": c}
+                            for e, d, c in zip(errs, dr_errs, compass_errs)]}

@@ -135,11 +135,16 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
         if "localization_head" in r:
             h = r["localization_head"]
             lines.append(f"| ENTL, pose head alone | {_f(h['error_mean'], h['error_ci95'])} | {_f(h['error_std'])} |")
-        lines += [f"| dead reckoning from commanded actions | {_f(x['dead_reckoning_error_mean'], x['dead_reckoning_error_ci95'])} | "
-                  f"{_f(x['dead_reckoning_error_std'])} |", "",
+        lines.append(f"| dead reckoning from commanded actions | {_f(x['dead_reckoning_error_mean'], x['dead_reckoning_error_ci95'])} | "
+                     f"{_f(x['dead_reckoning_error_std'])} |")
+        if "compass_error_mean" in x:
+            lines.append(f"| dead reckoning with the true heading, blocked moves known (reference) | "
+                         f"{_f(x['compass_error_mean'], x['compass_error_ci95'])} | {_f(x['compass_error_std'])} |")
+        lines += ["",
                   "ENTL's estimate advances by each action's commanded motion, or not at all where its pose head "
                   "sees that a move was blocked; the pose head alone integrates the head's own reading of each "
-                  "step. Dead reckoning integrates the commanded motion, blind to blocked moves."]
+                  "step. Dead reckoning integrates the commanded motion, blind to blocked moves; with the true "
+                  "heading it shows what reading the heading alone from the images would be worth."]
     if "frames" in r:
         x = r["frames"]
         lines += ["", f"## Future-frame prediction (SSIM, {x['episodes']} trajectories, context {x['context']} frames)", "",

@@ -31,6 +31,7 @@ METRICS: dict[str, tuple[str, str]] = {
        for f in ("success", "spl")},
     "localization_error": ("localization-val", "error_mean"),
     "dead_reckoning_error": ("localization-val", "dead_reckoning_error_mean"),
+    "compass_error": ("localization-val", "compass_error_mean"),
     **{k: ("frames-val", k) for k in ("ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim",
                                       "repeat_last_tokenized_ssim", "tokenizer_ssim", "token_accuracy_1step",
                                       "copy_last_token_accuracy")},
@@ -224,8 +225,10 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
     lines.append("")
     entl_rows = [r for r in study["rows"] if ROWS.get(r) and ROWS[r].kind == "entl"] or ["entl"]
     lines += ["## Localization vs dead reckoning (50 steps, stochastic motion, no pose sensor; `val`)", ""]
-    lines += _table(["variant", "seeds", "ENTL final error (m)", "dead reckoning from commanded actions (m)"],
-                    [[label(r), head(r)[2], *cells(r, ["localization_error", "dead_reckoning_error"])] for r in entl_rows])
+    lines += _table(["variant", "seeds", "ENTL final error (m)", "dead reckoning from commanded actions (m)",
+                     "dead reckoning with the true heading (m)"],
+                    [[label(r), head(r)[2], *cells(r, ["localization_error", "dead_reckoning_error", "compass_error"])]
+                     for r in entl_rows])
     lines += ["", "## Future frames: SSIM vs the baselines (`val`)", ""]
     fm = ["ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim", "repeat_last_tokenized_ssim",
           "tokenizer_ssim"]
