@@ -11,9 +11,9 @@ from entl.model import ENTL, ENTLConfig
 from entl.model import tokens as tk
 
 
-def random_model(window=8, seed=0):
+def random_model(window=8, seed=0, **kw):
     torch.manual_seed(seed)
-    cfg = ENTLConfig.preset("entl-tiny", window=window, d_model=64, n_heads=4, image_tokens=16, vocab_size=64)
+    cfg = ENTLConfig.preset("entl-tiny", window=window, d_model=64, n_heads=4, image_tokens=16, vocab_size=64, **kw)
     model = ENTL(cfg)
     with torch.no_grad():  # leave the zero-initialised temporal projections behind: time must matter
         for p in model.parameters():
@@ -36,6 +36,33 @@ def test_cached_steps_equal_recompute_over_100_steps():
             worst = max(worst, float((ref["pose"][:2] - policy.last["pose_logits"][:2]).abs().max()))
     assert worst <= 1e-4
     assert policy.stream.frames == 7  # slid: the next frame sees these 7 and itself (window 8)
+
+
+def test_a_model_with_a_motion_encoder_streams_its_rgb_pairs():
+    """The RGB pair (I_{t-1}, I_t) and a_{t-1} reach the pose head through the cache as in a full
+    forward; the pixels matter."""
+    policy = StreamingPolicy(random_model(window=8, motion_encoder=4))
+    policy.reset(tk.pointnav_goal(np.array([2.0, -1.0])))
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    with pytest.raises(ValueError, match="rgb"):
+        policy.step(rng.integers(0, 64, 16))
+    for t in range(12):
+        policy.step(rng.integers(0, 64, 16), action=int(rng.integers(0, 4)),
+                    rgb=rng.integers(0, 256, (32, 32, 3), dtype=np.uint8))
+        ref = policy.recompute()
+        worst = max(worst, float((ref["action"] - policy.last["action_logits"]).abs().max()),
+                    float((ref["frame"] - policy.next_frame_logits()).abs().max()))
+        if t > 0:
+            worst = max(worst, float((ref["pose"][:2] - policy.last["pose_logits"][:2]).abs().max()))
+    assert worst <= 1e-4
+    history = [dict(h) for h in policy.history]
+    history[-1]["rgb"] = torch.zeros_like(history[-1]["rgb"])
+    batch = {k: torch.stack([h[k] for h in history])[None] for k in history[0]}
+    with torch.no_grad():
+        m = policy.model
+        alt = m.heads(m.encode(m.embed(batch), max_context=8), ("pose",))["pose"][0, -1]
+    assert (alt[:2] - ref["pose"][:2]).abs().max() > 1e-4
 
 
 def test_deferred_action_slots_equal_recompute():

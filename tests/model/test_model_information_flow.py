@@ -32,6 +32,8 @@ def perturbed(batch, key, t):
         b["image"][:, t] = (b["image"][:, t] + 5) % 32
         if "features" in b:
             b["features"][:, t] = torch.randn_like(b["features"][:, t])
+        if "rgb" in b:  # the frame's pixels, which a motion encoder reads
+            b["rgb"][:, t] = 255 - b["rgb"][:, t]
     elif key == "goal":
         b["goal"][:, t] = torch.where(b["goal"][:, t, :1] == tk.TASK_POINTNAV,
                                       torch.tensor([tk.TASK_OBJECTNAV, 3, 0]), torch.tensor([tk.TASK_POINTNAV, 1234, 77]))
@@ -42,12 +44,22 @@ def same(a, b):
     return torch.equal(a, b)
 
 
-@pytest.fixture(params=[("tokens", "fp32"), ("tokens", "bf16"), ("features", "fp32"), ("features", "bf16")],
-                ids=lambda p: "-".join(p))
+SETUPS = [(i, p) for i in ("tokens", "features", "motion") for p in ("fp32", "bf16")]
+
+
+@pytest.fixture(params=SETUPS, ids=lambda p: "-".join(p))
 def setup(request, make_model):
-    inputs, precision = request.param
-    model = make_model(frame_features=24 if inputs == "features" else 0)
-    batch = ENTL.example_batch(model.config, B=2, T=T, seed=1)
+    return make_setup(make_model, *request.param)
+
+
+@pytest.fixture(params=[s for s in SETUPS if s[0] == "motion"], ids=lambda p: "-".join(p))
+def motion_setup(request, make_model):
+    return make_setup(make_model, *request.param)
+
+
+def make_setup(make_model, inputs, precision):
+    model = make_model(frame_features=24 if inputs == "features" else 0, motion_encoder=4 if inputs == "motion" else 0)
+    batch = ENTL.example_batch(model.config, B=2, T=T, seed=1, resolution=16)
     if inputs == "features":
         # a randomly initialised frame encoder: patches of random images → per-patch features
         torch.manual_seed(3)
@@ -92,6 +104,20 @@ def test_image_t(setup, t):
 
 
 @pytest.mark.parametrize("t", range(T))
+def test_rgb_t(motion_setup, t):
+    """The motion encoder's pixels of I_t reach every head from step t on, none before (I_0 from
+    step 1: the first frame has no pair)."""
+    model, batch, precision = motion_setup
+    b = {k: v.clone() for k, v in batch.items()}
+    b["rgb"][:, t] = 255 - b["rgb"][:, t]
+    a, b = run(model, batch, precision), run(model, b, precision)
+    first = max(t, 1)
+    for head in ("pose", "action", "frame"):
+        assert same(a[head][:, :first], b[head][:, :first]), head
+        assert not same(a[head][:, first], b[head][:, first]), head
+
+
+@pytest.mark.parametrize("t", range(T))
 def test_goal_t(setup, t):
     model, batch, precision = setup
     a, b = run(model, batch, precision), run(model, perturbed(batch, "goal", t), precision)
@@ -104,7 +130,7 @@ def test_goal_t(setup, t):
 def test_nothing_of_the_future_reaches_the_past(setup):
     """frame[:, t] predicts image[:, t+1]: replacing all of steps > t changes no logits at ≤ t."""
     model, batch, precision = setup
-    other = ENTL.example_batch(model.config, B=2, T=T, seed=9)
+    other = ENTL.example_batch(model.config, B=2, T=T, seed=9, resolution=16)
     if "features" in batch:
         other["features"] = torch.randn_like(batch["features"])
     a = run(model, batch, precision)

@@ -35,6 +35,20 @@ def test_windows_and_batch(tiny_data):
     assert (expert != b["action"]).any()  # the fixture's data was perturbed
 
 
+def test_windows_carry_rgb_pairs_for_a_motion_encoder(tiny_data):
+    from entl.data import Dataset
+
+    frames = Dataset(tiny_data["data"]).rgb(0, len(tiny_data["tokens"]))
+    ds = WindowDataset.from_dirs([tiny_data["data"]], [tiny_data["tokens"]], window=8, rgb=True)
+    first, later = ds.window_at(0, np.random.default_rng(0)), ds.window_at(3, np.random.default_rng(0))
+    s = ds.starts[3]
+    assert np.array_equal(later["rgb"], frames[s:s + 8]) and np.array_equal(later["prev_rgb"], frames[s - 1:s + 7])
+    assert (first["prev_rgb"][0] == 0).all() and np.array_equal(first["prev_rgb"][1:], first["rgb"][:-1])
+    b = ds.batch(range(3), data_seed=0)
+    assert b["rgb"].dtype == torch.uint8 and b["rgb"].shape == (3, 8, *frames.shape[1:])
+    assert "rgb" not in WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8).window_at(0, np.random.default_rng(0))
+
+
 def test_random_origin_is_an_earlier_frame_of_the_episode(tiny_data):
     ds = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8)
     pose = ds.pose

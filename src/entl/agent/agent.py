@@ -98,13 +98,14 @@ class StreamingPolicy:
     def _cat(self, *groups: str) -> torch.Tensor:
         return torch.cat([self.out[g] for g in groups], 2)
 
-    def step(self, image_tokens, pose_tokens=None, action: int | None = None, features=None) -> int:
+    def step(self, image_tokens, pose_tokens=None, action: int | None = None, features=None, rgb=None) -> int:
         """Consume frame t; return a_t (or take ``action`` as given, e.g. an expert's).
 
         :param pose_tokens: the true pose tokens (ground-truth sensor); default: own prediction
             (the first frame is the origin by definition).
         :param features: (S, F) the frame's features, for a model that reads them (default:
             ``token_features`` of the tokens).
+        :param rgb: (H, W, 3) uint8, the frame itself, for a model with a motion encoder.
         """
         image = _long(image_tokens).view(1, 1, -1)
         frame = {"image": image}
@@ -115,10 +116,16 @@ class StreamingPolicy:
                                      "token_features")
                 features = self.token_features(image.view(-1))
             frame["features"] = torch.as_tensor(features, dtype=torch.float32).view(1, 1, image.shape[-1], -1)
+        if self.model.config.motion_encoder:
+            if rgb is None:
+                raise ValueError("this model reads RGB frames (motion_encoder > 0): pass rgb=")
+            frame["rgb"] = torch.as_tensor(np.asarray(rgb)).view(1, 1, *np.shape(rgb))
         prev = self.history[-1] if self.history else None
         prev_pose = (prev["pose"] if prev else _START_POSE).view(1, 1, 3)
         prev_action = (prev["action"] if prev else _START_ACTION).view(1, 1)
         prev_image = prev["image"].view(1, 1, -1) if prev else torch.full_like(image, NO_TOKEN)
+        if "rgb" in frame:
+            frame["prev_rgb"] = prev["rgb"].view_as(frame["rgb"]) if prev else torch.zeros_like(frame["rgb"])
         m = self.model
         with torch.inference_mode(), autocast("cpu", self.precision):
             x = m.embed_context(frame, prev_pose, prev_action, prev_image)
@@ -148,7 +155,7 @@ class StreamingPolicy:
         self.history.append({"image": image.view(-1), "pose": pose, "action": act.view(()), "goal": self.goal.view(-1),
                              "prev_pose": prev_pose.view(3), "prev_action": prev_action.view(()),
                              "prev_image": prev_image.view(-1),
-                             **({"features": frame["features"][0, 0]} if "features" in frame else {})})
+                             **{k: frame[k][0, 0] for k in ("features", "rgb", "prev_rgb") if k in frame}})
         self.last["pose"] = pose
         self.t += 1
         return int(action)
@@ -393,7 +400,8 @@ class Agent:
                 raise ValueError("pose_sensor='gt' needs the true pose and the start pose")
             pose_tokens = tk.pose_tokens(np.asarray(pose, float)[None, :3], origin=self.start_pose)[0]
         feats = self.frame_features(np.asarray(rgb)[None])
-        return self.policy.step(self.encode(rgb), pose_tokens, action, None if feats is None else feats[0])
+        return self.policy.step(self.encode(rgb), pose_tokens, action, None if feats is None else feats[0],
+                                rgb=rgb if self.policy.model.config.motion_encoder else None)
 
     def pose(self) -> np.ndarray:
         """The agent's pose estimate at its last step: (forward, left m, θ°) in the start frame

@@ -42,24 +42,27 @@ def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0
         true_tokens = tok.encode(rgb).reshape(len(rgb), -1)                 # (T, S)
         feats = agent.frame_features(rgb)                                   # (T, S, F) or None
         fe = (lambda t: None) if feats is None else (lambda t: feats[t])
+        motion = bool(policy.model.config.motion_encoder)  # a model that also reads the pixels
+        px = (lambda t: rgb[t]) if motion else (lambda t: None)
         recon = tok.decode(true_tokens.view(len(rgb), *tok.grid))           # (T, H, W, 3)
         pose = tk.pose_tokens(traj["pose"])
         policy.reset(tk.no_goal())
         for t in range(context):
-            policy.step(true_tokens[t], pose[t], int(act[t]), fe(t))
+            policy.step(true_tokens[t], pose[t], int(act[t]), fe(t), rgb=px(t))
         c = context - 1                                                     # last context frame
         snapshot = policy.snapshot()
         # reseeded: true frames every step
         pred_reseed = []
         for k in range(HORIZON):
             if k:
-                policy.step(true_tokens[c + k], pose[c + k], int(act[c + k]), fe(c + k))
+                policy.step(true_tokens[c + k], pose[c + k], int(act[c + k]), fe(c + k), rgb=px(c + k))
             pred_reseed.append(policy.next_frame_tokens())
-        # open loop: own predictions as the next frames' tokens
+        # open loop: own predictions as the next frames' tokens (and, decoded, as their pixels)
         policy.restore(snapshot)
         pred_open = [pred_reseed[0]]
         for k in range(1, HORIZON):
-            policy.step(pred_open[-1], pose[c + k], int(act[c + k]))
+            seen = tok.decode(pred_open[-1].view(1, *tok.grid))[0] if motion else None
+            policy.step(pred_open[-1], pose[c + k], int(act[c + k]), rgb=seen)
             pred_open.append(policy.next_frame_tokens())
         grid = tok.grid
         dec_reseed = tok.decode(np.stack([p.numpy() for p in pred_reseed]).reshape(HORIZON, *grid))

@@ -35,6 +35,9 @@ class ENTLConfig:
     """frames per training window; RoPE time positions let inference run past it"""
     frame_features: int = 0
     """0: frames enter as VQ token embeddings; F > 0: as precomputed per-patch features (B,T,S,F)"""
+    motion_encoder: int = 0
+    """0: off; C > 0: a CNN of C channels reads each RGB pair (I_{t-1}, I_t) into the
+    previous-action slot (:mod:`entl.model.motion`); the batch then carries ``rgb``"""
     dropout: float = 0.0
     rope_base: float = 10000.0
     tie_frame_embedding: bool = True
@@ -52,6 +55,8 @@ class ENTLConfig:
                      "num_categories", "window"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
+        if self.motion_encoder < 0:
+            raise ValueError(f"motion_encoder is a channel count (0 = off), got {self.motion_encoder}")
         for name in ("frame_loss_weight", "pose_loss_weight", "action_loss_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be ≥ 0 (0 switches that loss off)")

@@ -21,8 +21,9 @@ The previous pose/action enter as context slots because in divided attention an 
 at t+1 can only reach the same slot at t; without them the pose head could never use a_<t.
 The task slot of G also carries a PointNav goal in the frame of p_t (:func:`ego_goal_features`),
 and the x slot of P the motion from p_{t-1} to p_t (:func:`motion_features`); each image slot
-of C says whether its token is the one of I_{t-1} (a move blocked by a wall changes nothing):
-fixed functions of inputs the heads that read them may see. The pose head does not see the goal: under hindsight
+of C says whether its token is the one of I_{t-1} (a move blocked by a wall changes nothing);
+with ``motion_encoder`` the previous-action slot also carries what a CNN reads of the RGB pair
+(I_{t-1}, I_t) (:mod:`entl.model.motion`): fixed functions of inputs the heads that read them may see. The pose head does not see the goal: under hindsight
 relabelling a PointNav stop state's goal *is* its own position, which would leak p_t. Masked
 keys get softmax weight exactly 0, so the separation is bit-exact (tests perturb every input at
 every step to prove it).
@@ -351,7 +352,9 @@ class ENTL(nn.Module):
     t; ``goal`` (B,T,GOAL_LEN); optional ``action_label`` (B,T) (HST targets; default
     ``action``); ``features`` (B,T,S,F) float when ``config.frame_features`` > 0; optional
     ``prev_pose`` (B,T,3) / ``prev_action`` (B,T) / ``prev_image`` (B,T,S) to override the
-    one-step shift (a window's first frame, streaming; ``NO_TOKEN`` where there is none).
+    one-step shift (a window's first frame, streaming; ``NO_TOKEN`` where there is none). With
+    ``config.motion_encoder``: ``rgb`` (B,T,H,W,3) uint8 frames, and optionally ``prev_rgb``
+    (the same shift; ignored where ``prev_action`` says there is no previous frame).
     """
 
     def __init__(self, config: ENTLConfig):
@@ -374,6 +377,10 @@ class ENTL(nn.Module):
         self.goal_pad = nn.Parameter(torch.zeros(d))
         self.ego_goal = nn.Linear(2 * len(EGO_PERIODS) * 2 + 5, d, bias=False)
         self.ego_motion = nn.Linear(5, d, bias=False)
+        if cfg.motion_encoder:
+            from entl.model.motion import MotionEncoder
+
+            self.motion_encoder = MotionEncoder(cfg.motion_encoder, d)
         self.slot_embed = nn.Parameter(torch.zeros(self.layout.N, d))
         self.encoder = nn.ModuleList()
         for i in range(max(cfg.n_spatial, cfg.n_temporal)):  # S T S T ... alternating
@@ -463,9 +470,22 @@ class ENTL(nn.Module):
             img = self.image_embed(batch["image"])
             if prev_image is not None:
                 img = img + (batch["image"] == prev_image)[..., None] * self.same_token
-        x = torch.cat([img.to(self.slot_embed.dtype), self._pose_embed(prev_pose),
-                       self.action_embed(prev_action)[:, :, None]], dim=2)
+        act = self.action_embed(prev_action)
+        if self.config.motion_encoder:
+            act = act + self.motion_encoder(*self._rgb_pair(batch), prev_action).to(act.dtype)
+        x = torch.cat([img.to(self.slot_embed.dtype), self._pose_embed(prev_pose), act[:, :, None]], dim=2)
         return x + self.slot_embed[:self.layout.pose]
+
+    @staticmethod
+    def _rgb_pair(batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """(I_t, I_{t-1}) RGB of every frame; I_{t-1} by default the one-step shift (zeros first)."""
+        rgb = batch.get("rgb")
+        if rgb is None:
+            raise ValueError("this model reads RGB frames (motion_encoder > 0): give the batch `rgb` (B,T,H,W,3) uint8")
+        prev = batch.get("prev_rgb")
+        if prev is None:
+            prev = torch.cat([torch.zeros_like(rgb[:, :1]), rgb[:, :-1]], 1)
+        return rgb, prev
 
     def embed_pose_goal(self, pose, goal, prev_pose, goal_embedding=None) -> torch.Tensor:
         """Groups P and G: p_t (with the motion from ``prev_pose``) and the goal → (B, T, 6, D).
@@ -646,8 +666,9 @@ class ENTL(nn.Module):
                                   {"params": keep, "weight_decay": 0.0}], lr=lr, betas=betas, fused=True)
 
     @staticmethod
-    def example_batch(config: ENTLConfig, B: int = 2, T: int = 6, *, seed: int = 0) -> dict:
-        """A valid random batch (with a mix of PointNav, ObjectNav and empty goals)."""
+    def example_batch(config: ENTLConfig, B: int = 2, T: int = 6, *, seed: int = 0, resolution: int = 64) -> dict:
+        """A valid random batch (with a mix of PointNav, ObjectNav and empty goals; ``rgb`` frames
+        of ``resolution`` pixels for a model with a motion encoder)."""
         g = torch.Generator().manual_seed(seed)
         S = config.image_tokens
         pose = torch.stack([torch.randint(0, tk.POS_BINS, (B, T), generator=g),
@@ -668,4 +689,6 @@ class ENTL(nn.Module):
         batch["action_label"] = batch["action"].clone()
         if config.frame_features:
             batch["features"] = torch.randn(B, T, S, config.frame_features, generator=g)
+        if config.motion_encoder:
+            batch["rgb"] = torch.randint(0, 256, (B, T, resolution, resolution, 3), generator=g, dtype=torch.uint8)
         return batch

@@ -43,6 +43,8 @@ class WindowDataset:
     :param features: optional (N, S, F) or (N, h, w, F) frame-encoder features aligned with
         ``tokens`` (e.g. the tokenizer's latents): windows then carry them as ``features``, the
         model's frame input, while the tokens stay the frame head's targets.
+    :param rgb: optional (N, H, W, 3) uint8 frames: windows then carry ``rgb`` and ``prev_rgb``
+        (the frame before each, zeros before an episode's first), for a model with a motion encoder.
 
     Frames with a finite ``point_goal`` (N, 2) or an ``object_goal`` (N,) ≥ 0 (policy-driven
     collections and the exploring expert's, ``entl collect --policy`` / ``--explore``) are not
@@ -51,7 +53,7 @@ class WindowDataset:
 
     def __init__(self, tokens: np.ndarray, arrays: dict, episode_starts, episode_ends, *, window: int,
                  hst: bool = True, lookahead: int | None = None, pointnav_gap: int = 100,
-                 random_origin: bool = True, features: np.ndarray | None = None):
+                 random_origin: bool = True, features: np.ndarray | None = None, rgb: np.ndarray | None = None):
         tokens = np.asarray(tokens)
         self.tokens = tokens.reshape(len(tokens), -1)  # (N, S)
         self.features = None
@@ -60,6 +62,9 @@ class WindowDataset:
             if len(features) != len(self.tokens):
                 raise EntlError(f"features cover {len(features)} frames but the tokens {len(self.tokens)}")
             self.features = features.reshape(len(features), self.tokens.shape[1], -1)  # (N, S, F)
+        if rgb is not None and len(rgb) != len(self.tokens):
+            raise EntlError(f"rgb covers {len(rgb)} frames but the tokens {len(self.tokens)}")
+        self.rgb = rgb
         self.action = tk.check_actions(arrays["action"])  # taken: the model's input
         # the planner's choice: the label (it differs where collection perturbed the expert)
         self.expert_action = tk.check_actions(arrays.get("expert_action", arrays["action"]))
@@ -101,9 +106,10 @@ class WindowDataset:
         return cls.from_dirs([root], [tokens], **kw)
 
     @classmethod
-    def from_dirs(cls, roots, tokens: list, features: list | None = None, **kw) -> "WindowDataset":
+    def from_dirs(cls, roots, tokens: list, features: list | None = None, rgb: bool = False, **kw) -> "WindowDataset":
         """Windows of several dataset directories (e.g. expert tours and policy-driven episodes)
-        as one dataset, each with its tokens (and ``features``) from the same tokenizer."""
+        as one dataset, each with its tokens (and ``features``) from the same tokenizer; with
+        ``rgb``, their frames are read into memory too (12 KB a frame at 64×64)."""
         from entl.data import Dataset
 
         sets = [Dataset(r) for r in roots]
@@ -123,7 +129,8 @@ class WindowDataset:
         if features is not None:
             features = np.concatenate(features) if len(features) > 1 else features[0]
         w = cls(toks, arrays, np.concatenate([ds.episode_starts + o for ds, o in zip(sets, offsets)]),
-                np.concatenate([ds.episode_ends + o for ds, o in zip(sets, offsets)]), features=features, **kw)
+                np.concatenate([ds.episode_ends + o for ds, o in zip(sets, offsets)]), features=features,
+                rgb=np.concatenate([ds.rgb(0, ds.frames) for ds in sets]) if rgb else None, **kw)
         w.categories = sets[0].categories
         return w
 
@@ -170,6 +177,10 @@ class WindowDataset:
                "prev_image": prev_image.astype(np.int64)}
         if self.features is not None:
             out["features"] = self.features[s:s + T].astype(np.float32)
+        if self.rgb is not None:
+            out["rgb"] = self.rgb[s:s + T]
+            out["prev_rgb"] = (self.rgb[s - 1:s + T - 1] if s > a else
+                               np.concatenate([np.zeros_like(self.rgb[s:s + 1]), self.rgb[s:s + T - 1]]))
         return out
 
     def batch(self, positions, data_seed: int) -> dict:
