@@ -57,6 +57,21 @@ def test_paper_model_has_96m_parameters():
     assert abs(n - 96e6) <= 0.1 * 96e6, n
 
 
+def test_the_motion_encoder_is_counted_apart_and_needs_rgb():
+    cfg = ENTLConfig.preset("entl-tiny", motion_encoder=8)
+    model = ENTL(cfg)
+    counts = model.param_counts()
+    assert counts["motion_encoder"] == sum(p.numel() for p in model.motion_encoder.parameters()) > 0
+    assert sum(v for k, v in counts.items() if k != "params") == counts["params"]
+    batch = ENTL.example_batch(cfg, B=1, T=3, resolution=32)
+    assert batch["rgb"].shape == (1, 3, 32, 32, 3) and batch["rgb"].dtype == torch.uint8
+    model(batch)
+    with pytest.raises(ValueError, match="rgb"):
+        model({k: v for k, v in batch.items() if k != "rgb"})
+    with pytest.raises(ValueError, match="channel count"):
+        ENTLConfig.preset("entl-tiny", motion_encoder=-1)
+
+
 def test_streaming_encoder_equals_full_recompute(make_model):
     model = make_model()
     batch = ENTL.example_batch(model.config, B=2, T=6)

@@ -630,6 +630,8 @@ class ENTL(nn.Module):
         parts = {"embeddings": [], "encoder": [self.encoder, self.ln_enc], "pose_head": [self.pose_head, self.pose_out],
                  "action_head": [self.action_head, self.action_out],
                  "frame_head": [self.frame_head] + ([] if self.tied else [self.frame_out])}
+        if self.config.motion_encoder:
+            parts["motion_encoder"] = [self.motion_encoder]
         counted = {id(p) for mods in parts.values() for m in mods for p in m.parameters()}
         out = {k: sum(p.numel() for m in mods for p in m.parameters()) for k, mods in parts.items()}
         out["embeddings"] = sum(p.numel() for p in self.parameters() if id(p) not in counted)
@@ -640,7 +642,8 @@ class ENTL(nn.Module):
         """Training FLOPs (forward + backward ≈ 3 × forward) per frame of a T-frame window.
 
         Matmuls only: linear layers, attention scores and weighted sums (causal temporal
-        attention counted at its mean context (T+1)/2), and the output layers.
+        attention counted at its mean context (T+1)/2), and the output layers; not the optional
+        motion encoder's convolutions.
         """
         c, L = self.config, self.layout
         d, N, S = c.d_model, L.N, L.S
