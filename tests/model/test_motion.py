@@ -65,3 +65,28 @@ def test_the_feature_is_zero_without_a_previous_frame():
     prev = torch.cat([torch.zeros_like(rgb[:, :1]), rgb[:, :-1]], 1)
     out = enc(rgb, prev, torch.tensor([[tk.NUM_ACTIONS, 2, 0]]))
     assert (out[0, 0] == 0).all() and (out[0, 1:] != 0).any()
+
+
+def test_the_cost_volume_reads_a_stochastic_turn(world):
+    """Rendered turns under the stochastic profile (30° ± 2°): the residual of the cost volume's
+    minimum is the turn's deviation from 30° to a fraction of a degree."""
+    from entl.envs.house import generate_house
+    from entl.model.motion import YAW_OFFSETS_DEG, yaw_costs, yaw_features
+
+    rng = np.random.default_rng(0)
+    errs, devs = [], []
+    for house in range(4):
+        world.load(generate_house("train", house))
+        for _ in range(4):
+            a = int(rng.integers(2, 4))
+            before, p0 = world.render_rgb(), world.pose()
+            world.apply(a, "stochastic", rng)
+            after, p1 = world.render_rgb(), world.pose()
+            nominal = 30.0 if a == 2 else -30.0
+            dev = (p1[2] - p0[2] + 180) % 360 - 180 - nominal
+            t = lambda x: torch.from_numpy(x).permute(2, 0, 1)[None].float() / 255 - 0.5  # noqa: E731
+            est = float(yaw_features(yaw_costs(t(before), t(after), torch.tensor([nominal])))[0, -1]) * YAW_OFFSETS_DEG[-1]
+            errs.append(abs(est - dev))
+            devs.append(abs(dev))
+    assert np.mean(devs) > 0.8  # the turns were noisy
+    assert np.mean(errs) < 0.3, errs

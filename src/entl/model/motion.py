@@ -52,13 +52,53 @@ def commanded_yaw(prev_action: torch.Tensor) -> torch.Tensor:
     return ((prev_action == ROTATE_LEFT).float() - (prev_action == ROTATE_RIGHT).float()) * TURN_DEG
 
 
+YAW_OFFSETS_DEG = tuple(range(-6, 7))  # ±3 standard deviations of a stochastic turn
+
+
+def yaw_costs(prev: torch.Tensor, cur: torch.Tensor, yaw_deg: torch.Tensor) -> torch.Tensor:
+    """How badly I_{t-1} turned by ``yaw_deg`` + δ matches I_t, for each δ of ``YAW_OFFSETS_DEG``.
+
+    ``prev``/``cur`` (N, 3, H, W) float; returns (N, K) mean absolute differences over the
+    pixels both frames see. A cost volume over the one motion that the commanded action does
+    not fix: its minimum is where the turn really went, to a fraction of a degree.
+    """
+    N, C, H, W = prev.shape
+    K = len(YAW_OFFSETS_DEG)
+    offsets = torch.tensor(YAW_OFFSETS_DEG, dtype=torch.float32, device=prev.device)
+    grid = turn_grid((yaw_deg.float()[:, None] + offsets).reshape(-1), H, W).to(prev.dtype)  # (N·K, H, W, 2)
+    warped = F.grid_sample(prev.repeat_interleave(K, 0), grid, align_corners=False)
+    seen = ((grid.abs() <= 1 - 1 / W).all(-1)).to(prev.dtype)  # fully inside the old frame
+    diff = (warped - cur.repeat_interleave(K, 0)).abs().mean(1) * seen
+    return (diff.sum((1, 2)) / seen.sum((1, 2)).clamp_min(1)).view(N, K)
+
+
+def yaw_features(costs: torch.Tensor) -> torch.Tensor:
+    """Cost volume (N, K) → (N, K + 1): the costs scaled to [0, 1] across δ, and the residual
+    turn (in units of the largest δ) at the parabola through the minimum and its neighbours."""
+    lo, hi = costs.min(1, keepdim=True).values, costs.max(1, keepdim=True).values
+    scaled = (costs - lo) / (hi - lo).clamp_min(1e-6)
+    K = costs.shape[1]
+    i = costs.argmin(1).clamp(1, K - 2)
+    c0, cm, cp = (costs.gather(1, (i + k)[:, None])[:, 0] for k in (0, -1, 1))
+    curv = (cm - 2 * c0 + cp).clamp_min(1e-6)
+    frac = (0.5 * (cm - cp) / curv).clamp(-1, 1)
+    offsets = torch.tensor(YAW_OFFSETS_DEG, dtype=costs.dtype, device=costs.device)
+    residual = (offsets[i] + frac * (offsets[1] - offsets[0])) / offsets[-1]
+    return torch.cat([scaled, residual[:, None]], 1)
+
+
 class MotionEncoder(nn.Module):
     """RGB pairs → one feature (D) per frame: ``encoder(rgb, prev_rgb, prev_action) -> (B, T, D)``.
 
     ``rgb`` and ``prev_rgb`` are (B, T, H, W, 3) uint8, ``prev_action`` (B, T) the action taken
-    between them (``tk.NUM_ACTIONS`` where there is no previous frame). Four stride-2
-    convolutions of ``channels`` × (1, 2, 4, 4) over the warped previous frame, the frame and
-    their difference, pooled to 4×4, then a linear map to D.
+    between them (``tk.NUM_ACTIONS`` where there is no previous frame). Two parts, summed:
+
+    * the turn's cost volume (:func:`yaw_costs`, :func:`yaw_features`), mapped linearly to D:
+      fixed arithmetic on the pixels, which reads a stochastic turn to about 0.1°; learnt from
+      the pose loss alone, a CNN did not find that within the demo's 1600 steps;
+    * four stride-2 convolutions of ``channels`` × (1, 2, 4, 4) over the warped previous frame,
+      the frame and their difference, pooled to 4×4, then a linear map to D: what else the pair
+      shows (a blocked move, the length of a step).
     """
 
     def __init__(self, channels: int, d: int):
@@ -68,13 +108,17 @@ class MotionEncoder(nn.Module):
             nn.Conv2d(9, c, 4, 2, 1), nn.GELU(), nn.Conv2d(c, 2 * c, 4, 2, 1), nn.GELU(),
             nn.Conv2d(2 * c, 4 * c, 4, 2, 1), nn.GELU(), nn.Conv2d(4 * c, 4 * c, 3, 2, 1), nn.GELU(),
             nn.AdaptiveAvgPool2d(4), nn.Flatten(), nn.Linear(4 * c * 16, d))
+        self.cost_proj = nn.Linear(len(YAW_OFFSETS_DEG) + 1, d)
 
     def forward(self, rgb: torch.Tensor, prev_rgb: torch.Tensor, prev_action: torch.Tensor) -> torch.Tensor:
         B, T, H, W, _ = rgb.shape
         dtype = self.net[0].weight.dtype
         cur = rgb.reshape(B * T, H, W, 3).permute(0, 3, 1, 2).to(dtype) / 255 - 0.5
         prev = prev_rgb.reshape(B * T, H, W, 3).permute(0, 3, 1, 2).to(dtype) / 255 - 0.5
-        grid = turn_grid(commanded_yaw(prev_action.reshape(-1)), H, W).to(dtype)
+        yaw = commanded_yaw(prev_action.reshape(-1))
+        with torch.no_grad(), torch.autocast(rgb.device.type, enabled=False):  # no parameters; fp32 for sub-degree costs
+            costs = yaw_features(yaw_costs(prev.float(), cur.float(), yaw))
+        grid = turn_grid(yaw, H, W).to(dtype)
         prev = F.grid_sample(prev, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        out = self.net(torch.cat([prev, cur, cur - prev], 1)).view(B, T, -1)
-        return out * (prev_action != tk.NUM_ACTIONS)[..., None]
+        out = self.net(torch.cat([prev, cur, cur - prev], 1)) + self.cost_proj(costs.to(dtype))
+        return out.view(B, T, -1) * (prev_action != tk.NUM_ACTIONS)[..., None]
