@@ -193,6 +193,24 @@ def test_commanded_motion_with_the_head_telling_a_blocked_move():
     assert advance_estimate(start, moved, prev, MOVE_AHEAD, 1.0).tolist() == advance_estimate(start, moved, prev).tolist()
 
 
+def test_the_heading_weight_takes_the_heads_turn_and_the_commanded_step():
+    from entl.envs.world import MOVE_AHEAD, ROTATE_LEFT
+
+    start = torch.tensor([1000.0, 1000.0, 0.0], dtype=torch.float64)
+    prev = torch.tensor([1000, 1000, 0])
+    # the head reads a turn of 9 bins (32.4°), not the commanded 8.33 bins (30°)
+    turned = _peaked_logits({0: [1000], 1: [1000], 2: [9]})
+    est = advance_estimate(start, turned, prev, ROTATE_LEFT, 0.0, heading_weight=1.0)
+    assert est[2].item() == pytest.approx(9.0)
+    assert advance_estimate(start, turned, prev, ROTATE_LEFT, 0.0)[2].item() == pytest.approx(30 / tk.HEADING_BIN_DEG)
+    # a step keeps its commanded length while the heading weight is 1
+    est = advance_estimate(start, _peaked_logits({0: [1002], 1: [1000], 2: [0]}), prev, MOVE_AHEAD, 0.0,
+                           heading_weight=1.0)
+    assert est.tolist() == pytest.approx([1002.5, 1000.0, 0.0])
+    with pytest.raises(ValueError, match="heading_weight"):
+        StreamingPolicy(random_model(), heading_weight=1.5)
+
+
 def test_a_head_torn_between_forward_and_back_does_not_stop_a_move():
     from entl.envs.world import MOVE_AHEAD
 

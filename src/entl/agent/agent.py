@@ -52,6 +52,9 @@ class StreamingPolicy:
     :param head_weight: how much of the pose head's motion the estimate takes against the
         commanded one (:func:`advance_estimate`): 1 = the head alone, 0 = the commanded motion,
         with the head deciding whether a move was blocked.
+    :param heading_weight: the same for the heading alone (default: ``head_weight``): a model
+        that reads its turns from the pixels (``motion_encoder``) and its steps no better than
+        their commanded length takes 1 here and 0 for the position.
     :param token_features: for a model whose frame input is features (``frame_features`` > 0):
         tokens (S,) → features (S, F) of a frame known only by its tokens (a predicted one);
         a real frame's features are passed to :meth:`step`.
@@ -59,7 +62,7 @@ class StreamingPolicy:
 
     def __init__(self, model: ENTL, window: int | None = None, temperature: float = 0.0, seed: int = 0,
                  precision: str = "fp32", integrate_pose: bool = True, head_weight: float | None = None,
-                 token_features=None):
+                 token_features=None, heading_weight: float | None = None):
         self.model = model.eval().requires_grad_(False)
         self.token_features = token_features
         self.window = int(window or model.config.window)
@@ -70,8 +73,10 @@ class StreamingPolicy:
         self.precision = precision
         self.integrate_pose = integrate_pose
         self.head_weight = HEAD_WEIGHT if head_weight is None else float(head_weight)
-        if not 0.0 <= self.head_weight <= 1.0:
-            raise ValueError(f"head_weight is a weight in [0, 1], got {head_weight}")
+        self.heading_weight = self.head_weight if heading_weight is None else float(heading_weight)
+        for name, w in (("head_weight", self.head_weight), ("heading_weight", self.heading_weight)):
+            if not 0.0 <= w <= 1.0:
+                raise ValueError(f"{name} is a weight in [0, 1], got {w}")
         self.reset(tk.no_goal())
 
     # -- episode ---------------------------------------------------------------------------
@@ -134,7 +139,7 @@ class StreamingPolicy:
                 self.last["pose_logits"] = lg = m.pose_logits(self.out["C"])[0, -1].float()
                 if self.integrate_pose:
                     self.estimate = advance_estimate(self.estimate, lg, prev["pose"], int(prev["action"]),
-                                                     self.head_weight)
+                                                     self.head_weight, self.heading_weight)
                 else:
                     self.estimate = torch.stack([lg[0].argmax(), lg[1].argmax(),
                                                  lg[2, :tk.HEADING_BINS].argmax()]).double()
@@ -254,7 +259,8 @@ def _wrap(delta: float) -> float:
 
 
 def advance_estimate(estimate: torch.Tensor, logits: torch.Tensor, prev_tokens: torch.Tensor,
-                     action: int | None = None, head_weight: float = 1.0) -> torch.Tensor:
+                     action: int | None = None, head_weight: float = 1.0,
+                     heading_weight: float | None = None) -> torch.Tensor:
     """The own pose after one more step, in fractional bins (x, y, θ) (float64, θ unwrapped).
 
     The pose head predicts the bin of p_t given the bin of p_{t-1}. Fed its own argmax, rounding
@@ -268,14 +274,16 @@ def advance_estimate(estimate: torch.Tensor, logits: torch.Tensor, prev_tokens: 
     ±``POSE_WINDOW`` bins: the head alone. With the action taken at t-1, the head instead
     decides between what the action can have done — moved by its nominal size, or, for a move,
     not at all (blocked by a wall) — by its probability mass near each, and the estimate
-    advances by that motion plus ``head_weight`` × the head's correction to it (its expected
+    advances by that motion plus ``head_weight`` × the head's correction to it (``heading_weight``
+    for θ, by default the same; its expected
     bin near the motion). A head reads its motion to about 0.02 m a step, against none at all
     for the commanded motion where moves are exact; where they are noisy, the head's
     correction is what the images add to dead reckoning.
     """
     lg = [logits[i, :n].double() for i, n in enumerate((tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS))]
     given = [float(v) for v in prev_tokens[:3]]
-    if action is None or head_weight >= 1:
+    weights = (head_weight, head_weight, head_weight if heading_weight is None else heading_weight)
+    if action is None or min(weights) >= 1:
         head = []
         for i in range(3):
             d = _expected(lg[i], i, float(lg[i].argmax()), POSE_WINDOW) - given[i]
@@ -295,7 +303,7 @@ def advance_estimate(estimate: torch.Tensor, logits: torch.Tensor, prev_tokens: 
     out = motion.copy()
     for i in range(3):
         d = _expected(lg[i], i, given[i] + motion[i], CORRECTION_BINS[i]) - given[i]
-        out[i] += head_weight * ((_wrap(d - motion[i])) if i == 2 else d - motion[i])
+        out[i] += weights[i] * ((_wrap(d - motion[i])) if i == 2 else d - motion[i])
     return estimate + torch.from_numpy(out)
 
 
@@ -329,7 +337,7 @@ class Agent:
     @classmethod
     def from_checkpoint(cls, run: str | Path, *, pose_sensor: str = "none", temperature: float = 0.0,
                         seed: int = 0, precision: str = "fp32", tokenizer: str | None = None,
-                        head_weight: float | None = None) -> "Agent":
+                        head_weight: float | None = None, heading_weight: float | None = None) -> "Agent":
         """Load ``RUN/last.pt`` (a directory or the checkpoint file itself) and its tokenizer."""
         from entl.tokenizer import Tokenizer
         from entl.train.checkpoint import load_checkpoint
@@ -360,10 +368,13 @@ class Agent:
         token_features = ((lambda tokens: tok.code_latents(tokens.view(1, *tok.grid))[0].reshape(config.image_tokens, -1))
                           if config.frame_features else None)
         policy = StreamingPolicy(model, temperature=temperature, seed=seed, precision=precision,
-                                 head_weight=head_weight, token_features=token_features)
+                                 head_weight=head_weight, token_features=token_features,
+                                 heading_weight=heading_weight)
         name = f"entl:{run.name}" + (f"+T{temperature:g}" if temperature > 0 else "")
         if head_weight is not None and head_weight != HEAD_WEIGHT:
             name += f"+hw{head_weight:g}"
+        if heading_weight is not None:
+            name += f"+thw{heading_weight:g}"
         return cls(policy, tok, pose_sensor=pose_sensor, name=name)
 
     # -- env-facing API ----------------------------------------------------------------------

@@ -53,7 +53,7 @@ def make_agent(spec: str, task: str, seed: int = 0, **options):
         from entl.baselines.agent import load_baseline, run_kind
 
         if run_kind(spec) is not None:  # a baseline run (`entl baseline train`); ENTL runs have no "kind"
-            if options.pop("head_weight", None) is not None:
+            if {options.pop("head_weight", None), options.pop("heading_weight", None)} != {None}:
                 raise ValueError(f"{spec} is a baseline run: it has no pose head to weigh (--pose-head-weight is for ENTL runs)")
             return load_baseline(spec, task, seed=seed, **options)
         from entl.agent import Agent

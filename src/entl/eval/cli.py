@@ -23,6 +23,8 @@ def add_parser(sub) -> None:
     p.add_argument("--pose-head-weight", type=float, default=None,
                    help="ENTL runs: weight of the pose head's motion against the commanded one in the own "
                         "pose estimate (1 = the head alone, 0 = commanded motion, the head telling blocked moves)")
+    p.add_argument("--heading-weight", type=float, default=None,
+                   help="ENTL runs: the same weight for the heading alone (default: --pose-head-weight's)")
     p.add_argument("--tokenizer", default=None, help="learned agents: tokenizer file, if not where training left it")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads for learned agents (one frame per step: 1 is fastest for small models)")
@@ -42,7 +44,8 @@ def _eval(args) -> int:
     result = run_eval(args.agent, args.task, split=args.split, episodes=args.episodes, seed=args.seed,
                       noise=args.noise, resolution=args.resolution, progress=not args.quiet,
                       pose_sensor=args.pose_sensor, temperature=args.temperature, threads=args.threads,
-                      tokenizer=args.tokenizer, head_weight=args.pose_head_weight)
+                      tokenizer=args.tokenizer, head_weight=args.pose_head_weight,
+                      heading_weight=args.heading_weight)
     print(format_result(result))
     if args.json_out:
         write_result(result, args.json_out)
@@ -51,7 +54,8 @@ def _eval(args) -> int:
 
 def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, noise=None, resolution=64,
              progress=True, pose_sensor="none", temperature=0.0, threads: int | None = 1,
-             tokenizer: str | None = None, head_weight: float | None = None) -> dict:
+             tokenizer: str | None = None, head_weight: float | None = None,
+             heading_weight: float | None = None) -> dict:
     """The Python API behind ``entl eval``: one task's result dict."""
     from entl.eval.agents import make_agent
 
@@ -65,8 +69,9 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
 
         opts = ({"pose_sensor": pose_sensor, "temperature": temperature, "tokenizer": tokenizer}
                 if agent_spec not in ("expert", "random") else {})
-        if head_weight is not None:
-            opts["head_weight"] = head_weight
+        for k, w in (("head_weight", head_weight), ("heading_weight", heading_weight)):
+            if w is not None:
+                opts[k] = w
         agent = make_agent(agent_spec, task, seed=seed, **opts)
         return evaluate(agent, task, split=split, episodes=episodes, seed=seed, noise=noise or "none",
                         resolution=resolution, progress=progress)
@@ -80,7 +85,8 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
     if task == "localization":
         from entl.eval.localization import evaluate_localization
 
-        agent = Agent.from_checkpoint(agent_spec, tokenizer=tokenizer, head_weight=head_weight)
+        agent = Agent.from_checkpoint(agent_spec, tokenizer=tokenizer, head_weight=head_weight,
+                                      heading_weight=heading_weight)
         return evaluate_localization(agent, split=split, episodes=episodes, seed=seed,
                                      noise=noise or "stochastic", progress=progress)
     from entl.eval.frames import evaluate_frames
