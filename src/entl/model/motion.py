@@ -2,11 +2,12 @@
 
 Under the stochastic motion profile a turn is 30° ± 2° and a step 0.25 ± 0.025 m, and the turns'
 noise is most of dead reckoning's error. A 2° turn error moves the image by 2 px at 64×64,
-which a 4×4 grid of VQ tokens blurs away. This small CNN reads the RGB pair (I_{t-1}, I_t)
+which a 4×4 grid of VQ tokens blurs away. The encoder reads the RGB pair (I_{t-1}, I_t)
 instead, with I_{t-1} first turned by the commanded rotation (for a pinhole camera a yaw is a
 homography, K R K⁻¹, whatever the depth), so what is left to see is the residual motion: a few
-pixels, within reach of its first convolutions. A move is not warped (its image motion depends
-on depth); a blocked move leaves the two frames equal.
+pixels. A cost volume over the turn's residual measures it to a fraction of a degree, and a
+small CNN reads what else the pair shows. A move is not warped (its image motion depends on
+depth); a blocked move leaves the two frames equal.
 
 Its output enters ENTL's previous-action slot (group C): a function of I_{t-1}, I_t and
 a_{t-1}, all of which the pose head may see at t (DESIGN §5). Where there is no previous frame
@@ -94,8 +95,8 @@ class MotionEncoder(nn.Module):
     between them (``tk.NUM_ACTIONS`` where there is no previous frame). Two parts, summed:
 
     * the turn's cost volume (:func:`yaw_costs`, :func:`yaw_features`), mapped linearly to D:
-      fixed arithmetic on the pixels, which reads a stochastic turn to about 0.1°; learnt from
-      the pose loss alone, a CNN did not find that within the demo's 1600 steps;
+      fixed arithmetic on the pixels, which reads a stochastic turn to about 0.1°; learning from
+      the pose loss alone, a CNN had not found that after 1000 steps of the demo's recipe;
     * four stride-2 convolutions of ``channels`` × (1, 2, 4, 4) over the warped previous frame,
       the frame and their difference, pooled to 4×4, then a linear map to D: what else the pair
       shows (a blocked move, the length of a step).
