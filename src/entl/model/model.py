@@ -22,11 +22,11 @@ at t+1 can only reach the same slot at t; without them the pose head could never
 The task slot of G also carries a PointNav goal in the frame of p_t (:func:`ego_goal_features`),
 and the x slot of P the motion from p_{t-1} to p_t (:func:`motion_features`); each image slot
 of C says whether its token is the one of I_{t-1} (a move blocked by a wall changes nothing);
-with ``motion_encoder`` the previous-action slot also carries what a CNN reads of the RGB pair
-(I_{t-1}, I_t) (:mod:`entl.model.motion`): fixed functions of inputs the heads that read them may see. The pose head does not see the goal: under hindsight
-relabelling a PointNav stop state's goal *is* its own position, which would leak p_t. Masked
-keys get softmax weight exactly 0, so the separation is bit-exact (tests perturb every input at
-every step to prove it).
+with ``motion_encoder`` the previous-action slot also carries what the motion encoder reads of
+the RGB pair (I_{t-1}, I_t) (:mod:`entl.model.motion`): fixed functions of inputs the heads that
+read them may see. The pose head does not see the goal: under hindsight relabelling a PointNav
+stop state's goal *is* its own position, which would leak p_t. Masked keys get softmax weight
+exactly 0, so the separation is bit-exact (tests perturb every input at every step to prove it).
 
 The encoder can run a frame at a time with a key/value cache of its temporal layers
 (:meth:`ENTL.encode` with a :class:`KVCache`): spatial layers only look inside a frame, and
