@@ -71,6 +71,16 @@ def test_aggregate_rows_uses_grid_cells_only():
     assert res["ppo"]["n_seeds"] == 0 and res["ppo"]["metrics"]["pointnav_val_success"] is None
 
 
+def test_localization_ratio_is_per_seed_then_averaged():
+    # dead reckoning 0.4 m in every cell: errors 0.2 and 0.3 m are 0.5x and 0.75x of it
+    cells = [cell("entl-motion", 0, 0, loc=0.2), cell("entl-motion", 1, 1, loc=0.3), cell("entl-motion", 2, 2, 0.5)]
+    r = aggregate_rows(cells, ["entl-motion"])["entl-motion"]["metrics"]["localization_ratio"]
+    assert r["values"] == pytest.approx([0.5, 0.75]) and r["mean"] == pytest.approx(0.625) and r["n"] == 2
+    broken = {"row": "entl", "model_seed": 0, "data_seed": 0,
+              "results": {"localization-val": {"error_mean": 0.2, "dead_reckoning_error_mean": 0.0}}}
+    assert aggregate_rows([broken], ["entl"])["entl"]["metrics"]["localization_ratio"] is None
+
+
 def test_sensitivity_separates_data_orders_from_model_seeds():
     cells = [cell("entl", 0, 0, 0.5, loc=1.0), cell("entl", 0, 1, 0.7, loc=1.2), cell("entl", 0, 2, 0.9, loc=1.4),
              cell("entl", 1, 0, 0.5, loc=1.0), cell("entl", 2, 0, 0.5, loc=1.0),

@@ -123,6 +123,34 @@ def test_navigation_temperature_reaches_the_evaluations_and_is_part_of_their_set
     assert sorted({(e[1], e[4]) for e in fake_eval}) == [("objectnav", 0.0), ("pointnav", 0.0)]  # only these redone
 
 
+def test_a_rows_evaluation_options_reach_its_task_only_and_are_part_of_its_settings(tiny_inputs, tmp_path,
+                                                                                      fake_eval, monkeypatch):
+    import entl.eval.cli
+
+    seen, fake = [], entl.eval.cli.run_eval
+
+    def spy(agent, task, **kw):
+        seen.append((task, {k: kw[k] for k in ("head_weight", "heading_weight") if k in kw}))
+        return fake(agent, task, **kw)
+
+    monkeypatch.setattr(entl.eval.cli, "run_eval", spy)
+    out = tmp_path / "study"
+    cfg = dataclasses.replace(_config(tiny_inputs, out, steps=1), seeds=1, rows=("entl-motion",))
+    run_study(cfg)
+    assert dict(seen) == {"pointnav": {}, "objectnav": {}, "frames": {},
+                          "localization": {"head_weight": 0.0, "heading_weight": 1.0}}
+    run = out / "runs" / "entl-motion" / "seed-0"
+    assert json.loads((run / "config.json").read_text())["model"]["motion_encoder"] == 8
+    loc = json.loads((run / "eval" / "localization-val.json").read_text())
+    assert loc["study"]["options"] == {"head_weight": 0.0, "heading_weight": 1.0}
+    assert "options" not in json.loads((run / "eval" / "pointnav-val.json").read_text())["study"]
+    text = (out / "study.md").read_text()
+    assert "ENTL + motion encoder" in text and "ENTL / dead reckoning" in text
+    seen.clear()
+    run_study(cfg)
+    assert seen == []  # the settings match: nothing is evaluated again
+
+
 def test_cli_errors_are_one_line(tmp_path, capsys):
     assert main(["study", "--out", str(tmp_path / "none"), "--aggregate-only"]) == 2
     assert main(["study", "--out", str(tmp_path / "x")]) == 2

@@ -36,6 +36,8 @@ METRICS: dict[str, tuple[str, str]] = {
                                       "repeat_last_tokenized_ssim", "tokenizer_ssim", "token_accuracy_1step",
                                       "copy_last_token_accuracy")},
 }
+# metric -> (numerator, denominator): per-cell ratios, summarised over seeds like the rest
+RATIOS = {"localization_ratio": ("localization_error", "dead_reckoning_error")}
 SENSITIVITY_METRICS = ("pointnav_val_success", "pointnav_val_spl", "objectnav_val_success", "objectnav_val_spl",
                        "localization_error", "ssim_1step")
 METRIC_LABELS = {"pointnav_val_success": "PointNav val success", "pointnav_val_spl": "PointNav val SPL",
@@ -70,7 +72,10 @@ def summarize(values) -> dict | None:
 
 def cell_metrics(results: dict) -> dict:
     """{metric: value or None} of one cell's evaluation results."""
-    return {m: _number(results.get(key, {}).get(field)) for m, (key, field) in METRICS.items()}
+    out = {m: _number(results.get(key, {}).get(field)) for m, (key, field) in METRICS.items()}
+    for m, (num, den) in RATIOS.items():
+        out[m] = out[num] / out[den] if out[num] is not None and out[den] else None
+    return out
 
 
 def training_frames(config: dict, ppo_frames: int | None = None) -> int | None:
@@ -108,7 +113,7 @@ def aggregate_rows(cells: list[dict], rows) -> dict:
             "n_seeds": len(grid), "frames": frames["mean"] if frames else None,
             "params": params["mean"] if params else None,
             "train_seconds": summarize([c.get("train_seconds") for c in grid]),
-            "metrics": {m: summarize([s["metrics"][m] for s in per_seed]) for m in METRICS},
+            "metrics": {m: summarize([s["metrics"][m] for s in per_seed]) for m in (*METRICS, *RATIOS)},
             "per_seed": per_seed,
         }
     return out
@@ -219,15 +224,18 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
     lines += ["", "## Table 5: encoder (frame-encoder features vs VQ tokens)", "",
               "The paper feeds CLIP features; nothing pretrained can be fetched here, so the frame encoder is the "
               "tokenizer's own encoder, its continuous latents before quantization (`entl train --frame-input "
-              "latents`). Both rows predict the next frame's VQ tokens.", ""]
+              "latents`). `entl-motion` keeps the tokens and adds the motion encoder, which reads each pair of "
+              "consecutive RGB frames (warped by the commanded turn) into the previous action's slot. Every row "
+              "predicts the next frame's VQ tokens.", ""]
     lines += _table(["frame input", "frames", "seeds", *abl_head],
                     [head(r) + cells(r, abl) for r in ("entl", *ENCODER_ROWS)])
     lines.append("")
     entl_rows = [r for r in study["rows"] if ROWS.get(r) and ROWS[r].kind == "entl"] or ["entl"]
     lines += ["## Localization vs dead reckoning (50 steps, stochastic motion, no pose sensor; `val`)", ""]
-    lines += _table(["variant", "seeds", "ENTL final error (m)", "dead reckoning from commanded actions (m)",
-                     "dead reckoning with the true heading (m)"],
-                    [[label(r), head(r)[2], *cells(r, ["localization_error", "dead_reckoning_error", "compass_error"])]
+    lines += _table(["variant", "seeds", "ENTL final error (m)", "ENTL / dead reckoning",
+                     "dead reckoning from commanded actions (m)", "dead reckoning with the true heading (m)"],
+                    [[label(r), head(r)[2], *cells(r, ["localization_error", "localization_ratio",
+                                                       "dead_reckoning_error", "compass_error"])]
                      for r in entl_rows])
     lines += ["", "## Future frames: SSIM vs the baselines (`val`)", ""]
     fm = ["ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim", "repeat_last_tokenized_ssim",

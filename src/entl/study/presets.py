@@ -2,7 +2,8 @@
 
 A *row* is one training recipe (a line of the paper's tables): the preset's ENTL, an ablation
 of it, ENTL at another size, or a baseline. A *preset* fixes everything a row does not: the
-data (collected once, with the demo's ``--perturb 0.2``), the tokenizer,
+data (collected once, with the demo's ``--perturb 0.2`` and DESIGN §1's stochastic motion, so
+that there is a turn and step error for localization to correct), the tokenizer,
 the optimisation (steps, batch, lr: every behaviour-cloning row gets the same), the number of
 evaluation episodes and which rows run by default. Kept free of heavy imports so
 ``entl study --help`` stays fast.
@@ -26,6 +27,11 @@ class Row:
     """extra ``entl train`` / ``entl baseline train`` arguments"""
     model: str | None = None
     """ENTL model preset; None = the study preset's"""
+    eval_args: tuple[tuple[str, tuple[tuple[str, float], ...]], ...] = ()
+    """per task, extra ``run_eval`` keywords: ((task, ((name, value), ...)), ...)"""
+
+    def eval_kwargs(self, task: str) -> dict:
+        return dict(dict(self.eval_args).get(task, ()))
 
 
 ROWS: dict[str, Row] = {r.name: r for r in (
@@ -37,6 +43,11 @@ ROWS: dict[str, Row] = {r.name: r for r in (
     # encoder is the tokenizer's own, before quantization (no pretrained weights can be fetched)
     Row("entl-latents", "entl", "ENTL, frame input = tokenizer latents before quantization",
         ("--frame-input", "latents")),
+    # turns and steps read from the pixels (entl.model.motion); its localization estimate takes the pose
+    # head's heading and the commanded step lengths, the weights chosen on dev episode sets
+    Row("entl-motion", "entl", "ENTL + motion encoder (RGB pairs, turn cost volume)",
+        ("--set", "motion_encoder=8"),
+        eval_args=(("localization", (("head_weight", 0.0), ("heading_weight", 1.0))),)),
     *(Row(m, "entl", f"ENTL `{m}`", (), m) for m in ("entl-tiny", "entl-10m", "entl-50m", "entl-100m")),
     Row("il-lstm", "il-lstm", "IL RGB + LSTM (behaviour cloning)"),
     Row("decision-transformer", "decision-transformer", "Decision Transformer"),
@@ -45,7 +56,7 @@ ROWS: dict[str, Row] = {r.name: r for r in (
 ABLATION_ROWS = ("entl-no-frame-loss", "entl-no-pose-loss", "entl-no-hst")
 SCALING_ROWS = ("entl-tiny", "entl-10m", "entl-50m", "entl-100m")
 BASELINE_ROWS = ("il-lstm", "decision-transformer", "ppo")
-ENCODER_ROWS = ("entl-latents",)
+ENCODER_ROWS = ("entl-latents", "entl-motion")
 
 
 @dataclass(frozen=True)
@@ -56,7 +67,7 @@ class StudyPreset:
     val_frames: int
     """frames of validation tours (val houses): the training runs' validation loss"""
     workers: int = 2
-    collect_args: tuple[str, ...] = ("--noise", "none", "--perturb", "0.2")
+    collect_args: tuple[str, ...] = ("--noise", "stochastic", "--perturb", "0.2")
     tokenizer_preset: str = "quick"
     tokenizer_steps: int = 1000
     model: str = "entl-tiny"

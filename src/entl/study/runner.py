@@ -210,9 +210,10 @@ class Study:
             atomic_write_json(info_path, info)
             self._session_update(trained=1)
         for task, split in eval_plan(kind):
-            self.run_eval(run, task, split, target, where, info, info_path)
+            self.run_eval(run, row, task, split, target, where, info, info_path)
 
-    def run_eval(self, run: Path, task: str, split: str, target: int, where: str, info: dict, info_path: Path) -> None:
+    def run_eval(self, run: Path, row: str, task: str, split: str, target: int, where: str, info: dict,
+                 info_path: Path) -> None:
         path = run / "eval" / f"{task}-{split}.json"
         nav = task in ("pointnav", "objectnav")
         episodes = self.p.episodes if nav else self.p.aux_episodes
@@ -220,6 +221,9 @@ class Study:
         temperature = self.p.temperature if nav else 0.0
         if temperature:  # absent when greedy, so results evaluated before the setting stay valid
             settings["temperature"] = temperature
+        extra = ROWS[row].eval_kwargs(task)
+        if extra:  # likewise absent when the row has none
+            settings["options"] = extra
         if path.exists():
             try:
                 if json.loads(path.read_text()).get("study") == settings:
@@ -231,7 +235,7 @@ class Study:
         self._say(f"== {where}: eval {task}/{split}, {episodes} episodes ==")
         t = time.time()
         result = run_eval(str(run), task, split=split, episodes=episodes, seed=EVAL_SEED,
-                          progress=not self.cfg.quiet, threads=self.p.threads, temperature=temperature)
+                          progress=not self.cfg.quiet, threads=self.p.threads, temperature=temperature, **extra)
         result = {k: v for k, v in result.items() if k != "examples"}
         result["study"] = settings
         path.parent.mkdir(parents=True, exist_ok=True)
