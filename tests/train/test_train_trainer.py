@@ -71,6 +71,22 @@ def test_resume_is_exact(tiny_data, straight, tmp_path):
     assert losses(out) == losses(straight)
 
 
+def test_a_checkpoint_older_than_a_config_field_resumes_and_a_real_change_is_refused(tiny_data, tmp_path):
+    out = tmp_path / "old"
+    train(cfg(tiny_data, out, steps=2), tokens=tiny_data["tokens"])
+    ckpt = torch.load(out / "last.pt", weights_only=False)
+    for field in ("pose_target", "motion_encoder"):  # written before these fields existed
+        del ckpt["config"][field]
+    torch.save(ckpt, out / "last.pt")
+    train(cfg(tiny_data, out, steps=3), resume=True, tokens=tiny_data["tokens"])
+    assert load_checkpoint(out / "last.pt")["step"] == 3
+    ckpt = torch.load(out / "last.pt", weights_only=False)
+    ckpt["config"]["d_model"] = 48  # a checkpoint of another model
+    torch.save(ckpt, out / "last.pt")
+    with pytest.raises(EntlError, match="'d_model': \\(48, 32\\)"):
+        train(cfg(tiny_data, out, steps=4), resume=True, tokens=tiny_data["tokens"])
+
+
 def test_same_seeds_same_curve_other_data_seed_other_order(tiny_data, straight, tmp_path):
     train(cfg(tiny_data, tmp_path / "again", steps=5), tokens=tiny_data["tokens"])
     train(cfg(tiny_data, tmp_path / "other", steps=5, data_seed=1), tokens=tiny_data["tokens"])

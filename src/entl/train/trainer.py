@@ -226,9 +226,10 @@ class Trainer:
                 "rng": _rng_state(), "data_position": self.step * self.cfg.batch_size}
 
     def load_state(self, s: dict) -> None:
-        if s["config"] != self.model_config.to_dict():
-            diff = {k: (v, self.model_config.to_dict().get(k)) for k, v in s["config"].items()
-                    if self.model_config.to_dict().get(k) != v}
+        # fields the checkpoint predates take their defaults, as they do when the model is loaded
+        saved, now = ENTLConfig.from_dict(s["config"]).to_dict(), self.model_config.to_dict()
+        if saved != now:
+            diff = {k: (v, now.get(k)) for k, v in saved.items() if now.get(k) != v}
             raise EntlError(f"checkpoint model config differs from this run's (checkpoint, now): {diff}")
         self.model.load_state_dict(s["model"])
         self.opt.load_state_dict(s["optimizer"])
