@@ -61,15 +61,3 @@ def test_actions():
     assert tk.check_actions(np.array([0, 6], np.int8)).dtype == np.int64
     with pytest.raises(ValueError, match="0..6"):
         tk.check_actions(np.array([7]))
-
-
-def test_pose_coords_are_continuous_bins_that_round_to_the_tokens():
-    # a quarter-metre step forward and a 30° turn from the origin: 2.5 bins ahead, 8⅓ heading bins
-    c = tk.pose_coords(np.array([[0.0, 0.0, 0.0], [0.25, 0.0, 30.0]]))
-    assert c[1] == pytest.approx([tk.ORIGIN_BIN + 2.5, tk.ORIGIN_BIN, 30 / 3.6])
-    assert tk.pose_coords(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 359.0]]))[1, 2] == pytest.approx(359 / 3.6)
-    pose = np.random.default_rng(2).uniform([-30, -30, 0], [30, 30, 360], size=(500, 3))
-    c, t = tk.pose_coords(pose), tk.pose_tokens(pose)
-    assert np.array_equal(np.floor(c[:, :2] + 0.5), t[:, :2])
-    assert np.array_equal(np.floor(c[:, 2] + 0.5) % tk.HEADING_BINS, t[:, 2])
-    assert tk.pose_coords(np.array([[0.0, 0.0, 0.0], [500.0, -500.0, 0.0]]))[1, :2].tolist() == [tk.POS_BINS - 1, 0]

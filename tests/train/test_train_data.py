@@ -157,15 +157,3 @@ def test_exploring_objectnav_episodes_keep_their_category_and_expert_labels(tiny
             s -= n
             assert (w["goal"] == tk.objectnav_goal(2)).all()
             assert np.array_equal(w["action_label"], obj["expert_action"][s:s + 8])
-
-
-def test_windows_carry_continuous_pose_targets_on_request(tiny_data):
-    ds = WindowDataset.from_dirs([tiny_data["data"]], [tiny_data["tokens"]], window=8, pose_coords=True)
-    for i in (0, 7, 20):
-        w = ds.window_at(i, np.random.default_rng(i))
-        c = w["pose_coords"]
-        assert c.dtype == np.float32 and c.shape == (8, 3)
-        assert np.array_equal(np.floor(c[:, :2] + 0.5), w["pose"][:, :2])
-        assert np.array_equal(np.floor(c[:, 2] + 0.5) % tk.HEADING_BINS, w["pose"][:, 2])
-    assert "pose_coords" not in WindowDataset.from_dirs([tiny_data["data"]], [tiny_data["tokens"]],
-                                                        window=8).window_at(0, np.random.default_rng(0))

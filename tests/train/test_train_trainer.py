@@ -153,19 +153,3 @@ def test_a_motion_encoder_trains_on_the_datasets_frames(make_dataset, tmp_path):
     assert not torch.equal(first["motion_encoder.net.0.weight"], a["motion_encoder.net.0.weight"])  # it learns
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert any(json.loads(x)["split"] == "val" for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines())
-
-
-def test_two_hot_pose_targets_reach_training_and_validation(tiny_data, make_dataset, tmp_path):
-    """`--set pose_target=two-hot`: the windows carry the continuous pose, and the pose loss differs
-    from the bin targets' on the same data, seeds and initialisation."""
-    val, val_tokens = make_dataset(tmp_path / "val", episodes=2, res=16, seed=1)
-    logs = {}
-    for target in ("bin", "two-hot"):
-        c = TrainConfig(**{**cfg(tiny_data, tmp_path / target, steps=3, model={**TINY_MODEL, "pose_target": target}).__dict__,
-                           "val_data": str(val), "val_every": 3})
-        train(c, tokens=tiny_data["tokens"], val_tokens=val_tokens)
-        logs[target] = [json.loads(x) for x in (tmp_path / target / "metrics.jsonl").read_text().splitlines()]
-    assert json.loads((tmp_path / "two-hot" / "config.json").read_text())["model"]["pose_target"] == "two-hot"
-    for split in ("train", "val"):
-        a, b = ([x["pose"] for x in logs[t] if x["split"] == split] for t in ("bin", "two-hot"))
-        assert a and len(a) == len(b) and a[0] != b[0]

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 from entl.errors import check_choice
 
-POSE_TARGETS = ("bin", "two-hot")
 
 @dataclass
 class ENTLConfig:
@@ -39,10 +38,6 @@ class ENTLConfig:
     motion_encoder: int = 0
     """0: off; C > 0: a CNN of C channels reads each RGB pair (I_{t-1}, I_t) into the
     previous-action slot (:mod:`entl.model.motion`); the batch then carries ``rgb``"""
-    pose_target: str = "bin"
-    """what the pose head is trained to predict: ``bin`` = the pose's bin (cross-entropy on its
-    token), ``two-hot`` = the continuous pose as a split of unit mass between its two nearest bins,
-    so that the head's expected bin is the pose itself (the batch then carries ``pose_coords``)"""
     dropout: float = 0.0
     rope_base: float = 10000.0
     tie_frame_embedding: bool = True
@@ -62,7 +57,6 @@ class ENTLConfig:
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
         if self.motion_encoder < 0:
             raise ValueError(f"motion_encoder is a channel count (0 = off), got {self.motion_encoder}")
-        check_choice("pose_target", self.pose_target, POSE_TARGETS)
         for name in ("frame_loss_weight", "pose_loss_weight", "action_loss_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be ≥ 0 (0 switches that loss off)")

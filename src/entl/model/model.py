@@ -324,21 +324,6 @@ def motion_features(prev_pose: torch.Tensor, pose: torch.Tensor) -> torch.Tensor
     return feat * (prev_pose[..., :1] != tk.POS_BINS)
 
 
-def two_hot_cross_entropy(logits: torch.Tensor, coords: torch.Tensor, wrap: bool = False) -> torch.Tensor:
-    """Mean cross-entropy of ``logits`` (M, n) against continuous bin coordinates ``coords`` (M,):
-    a coordinate c puts mass 1 - (c - ⌊c⌋) on bin ⌊c⌋ and c - ⌊c⌋ on the next (modulo n with
-    ``wrap``, the heading's circle; else clamped), so the distribution that minimises it has
-    expected bin c. A hard bin target says only which half-bin the pose lies in; this one says
-    where in the bin, which the pose head needs to read a turn's few tenths of a degree."""
-    n = logits.shape[-1]
-    lo = coords.floor()
-    w = coords - lo
-    lo = lo.long()
-    hi = (lo + 1) % n if wrap else (lo + 1).clamp(max=n - 1)
-    logp = F.log_softmax(logits, -1)
-    return -((1 - w) * logp.gather(-1, lo[:, None])[:, 0] + w * logp.gather(-1, hi[:, None])[:, 0]).mean()
-
-
 class BinEmbedding(nn.Module):
     """Embedding of an ordinal bin: a learned row per bin plus a linear map of sin/cos features
     of the bin's value. The rows alone know nothing of order, and with 2000 position bins most
@@ -621,23 +606,14 @@ class ENTL(nn.Module):
                 + c.frame_loss_weight * losses["frame"])
         return ENTLOutput(loss, losses, logits)
 
-    def losses(self, logits: dict, batch: dict) -> dict:
-        """Cross-entropy per head (fp32): pose (mean of x, y, θ), action, frame (t < T-1).
-
-        The pose targets are the pose's bins, or with ``pose_target="two-hot"`` the batch's
-        continuous ``pose_coords`` (:func:`two_hot_cross_entropy`).
-        """
+    @staticmethod
+    def losses(logits: dict, batch: dict) -> dict:
+        """Cross-entropy per head (fp32): pose (mean of x, y, θ), action, frame (t < T-1)."""
+        pose = batch["pose"]
         pl = logits["pose"].float()
-        parts = [pl[:, :, 0].flatten(0, 1), pl[:, :, 1].flatten(0, 1), pl[:, :, 2, :tk.HEADING_BINS].flatten(0, 1)]
-        if self.config.pose_target == "two-hot":
-            if "pose_coords" not in batch:
-                raise ValueError("pose_target='two-hot' needs the batch's pose_coords (B,T,3): continuous pose "
-                                 "bins (entl.model.tokens.pose_coords; WindowDataset(pose_coords=True))")
-            coords = batch["pose_coords"].float()
-            lp = sum(two_hot_cross_entropy(x, coords[..., i].flatten(), wrap=i == 2) for i, x in enumerate(parts)) / 3
-        else:
-            pose = batch["pose"]
-            lp = sum(F.cross_entropy(x, pose[..., i].flatten()) for i, x in enumerate(parts)) / 3
+        lp = (F.cross_entropy(pl[:, :, 0].flatten(0, 1), pose[..., 0].flatten())
+              + F.cross_entropy(pl[:, :, 1].flatten(0, 1), pose[..., 1].flatten())
+              + F.cross_entropy(pl[:, :, 2, :tk.HEADING_BINS].flatten(0, 1), pose[..., 2].flatten())) / 3
         label = batch.get("action_label", batch["action"])
         la = F.cross_entropy(logits["action"].float().flatten(0, 1), label.flatten())
         fl = logits["frame"][:, :-1]

@@ -79,15 +79,6 @@ def pose_tokens(pose: np.ndarray, origin: np.ndarray | None = None) -> np.ndarra
     return np.concatenate([position_bins(rel[..., :2]), heading_bins(rel[..., 2:])], axis=-1)
 
 
-def pose_coords(pose: np.ndarray, origin: np.ndarray | None = None) -> np.ndarray:
-    """World poses ``(..., T, ≥3)`` → continuous bin coordinates ``(..., T, 3)`` float64 relative
-    to ``origin``: bin centres are the integers, so rounding gives :func:`pose_tokens` (positions
-    clipped to [0, POS_BINS - 1], the heading in [0, HEADING_BINS))."""
-    rel = relative_pose(pose, origin)
-    xy = np.clip(rel[..., :2] / POS_BIN_M + ORIGIN_BIN, 0, POS_BINS - 1)
-    return np.concatenate([xy, np.mod(rel[..., 2:] / HEADING_BIN_DEG, HEADING_BINS)], axis=-1)
-
-
 def tokens_to_pose(tokens: np.ndarray) -> np.ndarray:
     """Pose tokens ``(..., 3)`` → bin centres (forward m, left m, θ°) in the first frame."""
     t = np.asarray(tokens, np.int64)

@@ -43,8 +43,6 @@ class WindowDataset:
     :param features: optional (N, S, F) or (N, h, w, F) frame-encoder features aligned with
         ``tokens`` (e.g. the tokenizer's latents): windows then carry them as ``features``, the
         model's frame input, while the tokens stay the frame head's targets.
-    :param pose_coords: windows also carry ``pose_coords`` (T, 3), the continuous pose in bins
-        (:func:`entl.model.tokens.pose_coords`), the targets of a model with ``pose_target="two-hot"``.
     :param rgb: optional (N, H, W, 3) uint8 frames: windows then carry ``rgb`` and ``prev_rgb``
         (the frame before each, zeros before an episode's first), for a model with a motion encoder.
 
@@ -55,8 +53,7 @@ class WindowDataset:
 
     def __init__(self, tokens: np.ndarray, arrays: dict, episode_starts, episode_ends, *, window: int,
                  hst: bool = True, lookahead: int | None = None, pointnav_gap: int = 100,
-                 random_origin: bool = True, features: np.ndarray | None = None, rgb: np.ndarray | None = None,
-                 pose_coords: bool = False):
+                 random_origin: bool = True, features: np.ndarray | None = None, rgb: np.ndarray | None = None):
         tokens = np.asarray(tokens)
         self.tokens = tokens.reshape(len(tokens), -1)  # (N, S)
         self.features = None
@@ -87,7 +84,7 @@ class WindowDataset:
             raise EntlError(f"tokens cover {len(self.tokens)} frames but the dataset has {n}; "
                             "re-run `entl tokenizer encode` for this dataset")
         self.window, self.hst, self.pointnav_gap = int(window), hst, int(pointnav_gap)
-        self.random_origin, self.pose_coords = random_origin, pose_coords
+        self.random_origin = random_origin
         self.lookahead = self.pointnav_gap if lookahead is None else int(lookahead)
         starts, ends = np.asarray(episode_starts, np.int64), np.asarray(episode_ends, np.int64)
         self.leg_start[starts[starts < n]] = False  # an episode's first frame ends no leg
@@ -178,8 +175,6 @@ class WindowDataset:
                "goal": goal[:T], "action_label": label[:T],
                "prev_pose": prev_pose.astype(np.int64), "prev_action": prev_action.astype(np.int64),
                "prev_image": prev_image.astype(np.int64)}
-        if self.pose_coords:
-            out["pose_coords"] = tk.pose_coords(self.pose[s:s + T], origin=self.pose[o]).astype(np.float32)
         if self.features is not None:
             out["features"] = self.features[s:s + T].astype(np.float32)
         if self.rgb is not None:

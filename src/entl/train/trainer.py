@@ -164,11 +164,9 @@ class Trainer:
         if latents and not cfg.tokenizer:
             raise ValueError("--frame-input latents needs --tokenizer (its latents view of each directory)")
         roots = [cfg.data, *cfg.extra_data]
-        wanted = ENTLConfig.preset(cfg.preset, **cfg.model)
-        rgb = wanted.motion_encoder > 0  # the motion encoder reads pixels
-        coords = {"pose_coords": wanted.pose_target == "two-hot"}  # the continuous pose targets
+        rgb = ENTLConfig.preset(cfg.preset, **cfg.model).motion_encoder > 0  # the motion encoder reads pixels
         self.data = WindowDataset.from_dirs(roots, [tokens, *extra], window=self.window_for(cfg), hst=cfg.hst,
-                                            random_origin=cfg.random_origin, rgb=rgb, **coords,
+                                            random_origin=cfg.random_origin, rgb=rgb,
                                             features=[load_tokens(d, cfg.tokenizer, "latents") for d in roots]
                                             if latents else None)
         self.val = None
@@ -176,7 +174,7 @@ class Trainer:
             if val_tokens is None:
                 val_tokens = load_tokens(cfg.val_data, cfg.tokenizer)
             self.val = WindowDataset.from_dirs([cfg.val_data], [val_tokens], window=self.window_for(cfg), hst=cfg.hst,
-                                               random_origin=cfg.random_origin, rgb=rgb, **coords,
+                                               random_origin=cfg.random_origin, rgb=rgb,
                                                features=[load_tokens(cfg.val_data, cfg.tokenizer, "latents")]
                                                if latents else None)
         self.model_config = self.resolve_model_config(cfg, self.data)
