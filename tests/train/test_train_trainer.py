@@ -75,8 +75,7 @@ def test_a_checkpoint_older_than_a_config_field_resumes_and_a_real_change_is_ref
     out = tmp_path / "old"
     train(cfg(tiny_data, out, steps=2), tokens=tiny_data["tokens"])
     ckpt = torch.load(out / "last.pt", weights_only=False)
-    for field in ("pose_target", "motion_encoder"):  # written before these fields existed
-        del ckpt["config"][field]
+    del ckpt["config"]["motion_encoder"]  # written before the field existed
     torch.save(ckpt, out / "last.pt")
     train(cfg(tiny_data, out, steps=3), resume=True, tokens=tiny_data["tokens"])
     assert load_checkpoint(out / "last.pt")["step"] == 3
