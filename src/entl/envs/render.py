@@ -26,9 +26,15 @@ def import_miniworld():
 
     pyglet.options["headless"] = True
     try:
-        return importlib.import_module("miniworld")
+        miniworld = importlib.import_module("miniworld")
     except Exception as exc:  # ImportError, OSError or pyglet's own, depending on what is missing
         raise EntlError(_MISSING_GL_HINT.format(detail=f"{type(exc).__name__}: {exc}")) from exc
+    from miniworld import opengl
+
+    from entl.envs import textures
+
+    textures.install(opengl)  # seconds per texture file otherwise, in every process
+    return miniworld
 
 
 def gl_error(exc: BaseException) -> EntlError:
