@@ -151,6 +151,49 @@ def test_a_rows_evaluation_options_reach_its_task_only_and_are_part_of_its_setti
     assert seen == []  # the settings match: nothing is evaluated again
 
 
+def test_jobs_run_every_cell_once_and_the_timings_count_them(tiny_inputs, tmp_path, fake_eval, calls, monkeypatch):
+    """--jobs 2 through a thread pool (so the fakes apply): the same trainings and evaluations as
+    one job, each once, counted in this invocation's timings."""
+    import concurrent.futures as cf
+
+    import entl.study.runner as runner
+
+    pools = []
+
+    def threads(jobs):
+        pools.append(jobs)
+        return cf.ThreadPoolExecutor(max_workers=jobs)
+
+    monkeypatch.setattr(runner, "_executor", threads)
+    out = tmp_path / "study"
+    run_study(_config(tiny_inputs, out, jobs=2))
+    assert pools == [2]
+    runs = sorted(a[a.index("--out") + 1].split("/study/runs/")[1] for a in _trainings(calls))
+    assert runs == ["entl/model-0-data-1", "entl/model-1-data-0", "entl/seed-0", "entl/seed-1",
+                    "il-lstm/seed-0", "il-lstm/seed-1"]
+    assert all("--quiet" in a for a in _trainings(calls))
+    assert len(fake_eval) == 4 * 6 + 2 * 4 and len(set(fake_eval)) == len(fake_eval)
+    session = json.loads((out / "timings.json").read_text())["sessions"][0]
+    assert session["trained"] == 6 and session["evaluated"] == 32
+    assert json.loads((out / "study.json").read_text())["results"]["entl"]["n_seeds"] == 2
+
+
+def test_jobs_in_spawned_workers_find_finished_cells_done(tiny_inputs, tmp_path, fake_eval):
+    """The real worker processes (spawn): a study already on disk is checked cell by cell and
+    nothing is trained or evaluated again."""
+    out = tmp_path / "study"
+    cfg = dataclasses.replace(_config(tiny_inputs, out, steps=1), rows=("il-lstm",))
+    run_study(cfg)
+    run_study(dataclasses.replace(cfg, jobs=2))
+    sessions = json.loads((out / "timings.json").read_text())["sessions"]
+    assert [(s["trained"], s["evaluated"]) for s in sessions] == [(2, 8), (0, 0)]
+
+
+def test_jobs_must_be_positive(tmp_path):
+    with pytest.raises(ValueError, match="--jobs"):
+        StudyConfig(preset=get_preset("smoke"), out=str(tmp_path), jobs=0)
+
+
 def test_cli_errors_are_one_line(tmp_path, capsys):
     assert main(["study", "--out", str(tmp_path / "none"), "--aggregate-only"]) == 2
     assert main(["study", "--out", str(tmp_path / "x")]) == 2

@@ -20,6 +20,9 @@ def add_parser(sub) -> None:
     p.add_argument("--aggregate-only", action="store_true",
                    help="train and evaluate nothing: rewrite study.md/json from what DIR holds")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="cells trained and evaluated at once, each in its own process; with the cpu preset's "
+                        "one thread per cell, one job per core (default 1)")
     p.set_defaults(func=_study)
 
 
@@ -39,6 +42,6 @@ def _study(args) -> int:
     preset = get_preset(args.preset)
     cfg = StudyConfig(preset=preset, out=args.out, seeds=args.seeds, rows=parse_rows(args.rows, preset),
                       data=args.data, val_data=args.val_data, tokenizer=args.tokenizer, quiet=args.quiet,
-                      publish=args.publish)
+                      publish=args.publish, jobs=args.jobs)
     run_study(cfg)
     return 0

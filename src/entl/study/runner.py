@@ -14,13 +14,18 @@ Every stage re-uses what is on disk: collection and tokenizer training resume, a
 ``metrics.jsonl`` reached the requested step is not trained again (a shorter one continues with
 ``--resume``), and an evaluation JSON written with the same episodes, eval seed and training
 length is not recomputed. Killing the study loses at most the unsaved part of one stage.
-Training and evaluation run in this process through ``entl.cli.main`` and ``run_eval``.
+Training and evaluation run in this process through ``entl.cli.main`` and ``run_eval``; with
+``jobs`` > 1 the cells run in that many spawned worker processes (one cell each at a time, no
+progress bars), while this process keeps the timings. Cells are independent, so the order in
+which they finish changes no figure.
 """
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses
 import json
+import multiprocessing
 import shutil
 import time
 from dataclasses import dataclass
@@ -47,10 +52,14 @@ class StudyConfig:
     tokenizer: str | None = None
     quiet: bool = False
     publish: str | None = None
+    jobs: int = 1
+    """cells trained and evaluated at once, each in its own process (e.g. one per core)"""
 
     def __post_init__(self):
         if self.seeds < 1:
             raise ValueError(f"--seeds must be ≥ 1, got {self.seeds}")
+        if self.jobs < 1:
+            raise ValueError(f"--jobs must be ≥ 1, got {self.jobs}")
         self.rows = tuple(self.rows or self.preset.rows)
 
 
@@ -111,6 +120,7 @@ class Study:
         self.out = Path(cfg.out)
         self.threads = [] if self.p.threads is None else ["--threads", str(self.p.threads)]
         self.quiet = ["--quiet"] if cfg.quiet else []
+        self.progress = self._session_update  # a worker process counts instead (see _cell_job)
 
     # -- bookkeeping ---------------------------------------------------------------------------
 
@@ -208,7 +218,7 @@ class Study:
                     "train_seconds": round(info.get("train_seconds", 0) + time.time() - t, 1)}
             run.mkdir(parents=True, exist_ok=True)
             atomic_write_json(info_path, info)
-            self._session_update(trained=1)
+            self.progress(trained=1)
         for task, split in eval_plan(kind):
             self.run_eval(run, row, task, split, target, where, info, info_path)
 
@@ -242,7 +252,32 @@ class Study:
         atomic_write_json(path, result)
         info.setdefault("eval_seconds", {})[path.stem] = round(time.time() - t, 1)
         atomic_write_json(info_path, info)
-        self._session_update(evaluated=1)
+        self.progress(evaluated=1)
+
+    def run_parallel(self, cells: list[tuple[str, int, int]]) -> None:
+        """Run the cells in ``jobs`` worker processes; keep the timings here, refreshed each minute."""
+        self._say(f"== {len(cells)} cells, {self.cfg.jobs} at a time (worker processes, no progress bars) ==")
+        with _executor(self.cfg.jobs) as pool:
+            todo = {pool.submit(_cell_job, self.cfg, self.paths(), cell, i, len(cells)): cell
+                    for i, cell in enumerate(cells, 1)}
+            try:
+                while todo:
+                    done, _ = cf.wait(todo, timeout=60, return_when=cf.FIRST_COMPLETED)
+                    for f in done:
+                        del todo[f]
+                        self._session_update(**f.result())  # a failed cell raises here
+                    self._session_update()
+            except BaseException as exc:
+                for f in todo:
+                    f.cancel()
+                running = sum(f.running() for f in todo)
+                if running:  # they finish (or resume on the re-run if interrupted too)
+                    self._say(f"entl study: {type(exc).__name__}: {exc}; waiting for the {running} cell(s) "
+                              "still running before stopping")
+                raise
+
+    def paths(self) -> tuple[Path, Path, Path]:
+        return self.train_dir, self.val_dir, self.tok
 
     def run(self) -> Path:
         cfg = self.cfg
@@ -260,8 +295,11 @@ class Study:
             self.prepare_data()
             self._session_update()
         cells = plan_cells(cfg.rows, cfg.seeds, self.p.sensitivity)
-        for i, (row, m, d) in enumerate(cells, 1):
-            self.run_cell(row, m, d, i, len(cells))
+        if cfg.jobs > 1 and len(cells) > 1:
+            self.run_parallel(cells)
+        else:
+            for i, (row, m, d) in enumerate(cells, 1):
+                self.run_cell(row, m, d, i, len(cells))
         self._session_update()
         path = write_study(self.out)
         if cfg.publish:
@@ -273,6 +311,27 @@ class Study:
 
 def run_study(cfg: StudyConfig) -> Path:
     return Study(cfg).run()
+
+
+def _executor(jobs: int) -> cf.Executor:
+    # spawn: a worker builds MiniWorld envs for its evaluations, and a forked GL context breaks
+    return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+
+
+def _cell_job(cfg: StudyConfig, paths: tuple[Path, Path, Path], cell: tuple[str, int, int], index: int,
+              total: int) -> dict:
+    """One cell in a worker process; returns what it trained and evaluated, for the timings."""
+    study = Study(dataclasses.replace(cfg, quiet=True))  # several bars on one terminal garble each other
+    study.train_dir, study.val_dir, study.tok = paths
+    counts = {"trained": 0, "evaluated": 0}
+
+    def count(**kw):
+        for k, v in kw.items():
+            counts[k] += v
+
+    study.progress = count
+    study.run_cell(*cell, index, total)
+    return counts
 
 
 def write_study(out) -> Path:
