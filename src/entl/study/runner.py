@@ -264,8 +264,9 @@ class Study:
                 while todo:
                     done, _ = cf.wait(todo, timeout=60, return_when=cf.FIRST_COMPLETED)
                     for f in done:
-                        del todo[f]
+                        row, m, d = todo.pop(f)
                         self._session_update(**f.result())  # a failed cell raises here
+                        self._say(f"== {row} {cell_name(m, d)} done ({len(cells) - len(todo)}/{len(cells)}) ==")
                     self._session_update()
             except BaseException as exc:
                 for f in todo:
@@ -314,8 +315,10 @@ def run_study(cfg: StudyConfig) -> Path:
 
 
 def _executor(jobs: int) -> cf.Executor:
-    # spawn: a worker builds MiniWorld envs for its evaluations, and a forked GL context breaks
-    return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+    # spawn: a worker builds MiniWorld envs for its evaluations, and a forked GL context breaks;
+    # a fresh process per cell, so nothing (memory, GL contexts, thread settings) carries over
+    return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                                  max_tasks_per_child=1)
 
 
 def _cell_job(cfg: StudyConfig, paths: tuple[Path, Path, Path], cell: tuple[str, int, int], index: int,
