@@ -174,7 +174,8 @@ def test_jobs_run_every_cell_once_and_the_timings_count_them(tiny_inputs, tmp_pa
     assert all("--quiet" in a for a in _trainings(calls))
     assert len(fake_eval) == 4 * 6 + 2 * 4 and len(set(fake_eval)) == len(fake_eval)
     session = json.loads((out / "timings.json").read_text())["sessions"][0]
-    assert session["trained"] == 6 and session["evaluated"] == 32
+    assert session["trained"] == 6 and session["evaluated"] == 32 and session["jobs"] == 2
+    assert "over 1 invocation(s), up to 2 cells at a time (`--jobs`)" in (out / "study.md").read_text()
     assert json.loads((out / "study.json").read_text())["results"]["entl"]["n_seeds"] == 2
 
 

@@ -258,9 +258,11 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
         lines += _table(["metric", "data orders alone", "model seeds alone", "both"],
                         [[METRIC_LABELS.get(m, m), group("data_orders", m), group("model_seeds", m), group("both", m)]
                          for m in SENSITIVITY_METRICS])
-    wall = study.get("wall_seconds")
+    wall, notes = study.get("wall_seconds"), study.get("notes", {})
+    runs = f"{notes['invocations']} invocation(s)" if notes.get("invocations") else "all invocations"
+    at_once = f", up to {notes['jobs']} cells at a time (`--jobs`)" if notes.get("jobs", 1) > 1 else ""
     lines += ["", "## Wall time", "",
-              f"Study: {MISSING if wall is None else f'{wall / 3600:.2f} h ({wall:.0f} s)'} over all invocations "
+              f"Study: {MISSING if wall is None else f'{wall / 3600:.2f} h ({wall:.0f} s)'} over {runs}{at_once} "
               "(collection, tokenizer, training and evaluation).", ""]
     def timed(r):  # a seed trained outside the study (the same argv, run by hand) has no time
         t = res[r]["train_seconds"]

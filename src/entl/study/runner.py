@@ -290,7 +290,8 @@ class Study:
         timings = self.out / "timings.json"
         self.sessions = json.loads(timings.read_text())["sessions"] if timings.exists() else []
         self.started = time.time()
-        self.session = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "seconds": 0.0, "trained": 0, "evaluated": 0}
+        self.session = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "seconds": 0.0, "trained": 0, "evaluated": 0,
+                        "jobs": cfg.jobs}
         self.sessions.append(self.session)
         if any(ROWS[r].kind != "ppo" for r in cfg.rows):
             self.prepare_data()
@@ -346,8 +347,9 @@ def write_study(out) -> Path:
     config = json.loads(path.read_text())
     preset = dict(config["preset"])
     timings = out / "timings.json"
-    wall = sum(s.get("seconds", 0) for s in json.loads(timings.read_text())["sessions"]) if timings.exists() else None
-    notes = {}
+    sessions = json.loads(timings.read_text())["sessions"] if timings.exists() else []
+    wall = sum(s.get("seconds", 0) for s in sessions) if sessions else None
+    notes = {"invocations": len(sessions), "jobs": max((s.get("jobs", 1) for s in sessions), default=1)}
     if config.get("ppo_frames"):
         notes["ppo_frames"] = config["ppo_frames"]
     study = build_study(load_cells(out), rows=config["rows"], seeds=config["seeds"], preset=preset,
