@@ -74,3 +74,38 @@ def test_entl_trains_on_latents_and_its_agent_streams_them(ds_copy, trained, tmp
     assert policy.history[-1]["features"].shape == (16, 16)
     with pytest.raises(ValueError, match="frame input latents needs --tokenizer|frame input"):
         TrainConfig(data=str(ds_copy), out=str(tmp_path / "x"), frame_input="pixels")
+
+
+@pytest.fixture
+def encoder_runs(tok):
+    """The batch sizes the tokenizer's encoder runs on while the test lasts."""
+    runs = []
+    hook = tok.model.encoder.register_forward_pre_hook(lambda module, args: runs.append(len(args[0])))
+    yield runs
+    hook.remove()
+
+
+def test_tokens_and_latents_views_come_from_one_encoder_pass_and_match_separate_ones(ds_copy, tok, tmp_path,
+                                                                                     encoder_runs):
+    import shutil
+
+    from entl.data import Dataset
+    from entl.tokenizer.view import write_views
+
+    separate = tmp_path / "separate"
+    shutil.copytree(ds_copy, separate)
+    for kind in ("tokens", "latents"):
+        write_view(separate, tok, kind=kind)
+    frames = Dataset(ds_copy).frames
+    encoder_runs.clear()
+    paths = write_views(ds_copy, tok, ("tokens", "latents"), batch_size=16)
+    assert [p.name.split("-")[0] for p in paths] == ["tokens", "latents"]
+    assert sum(encoder_runs) == frames  # every frame through the encoder once, not twice
+    for kind in ("tokens", "latents"):
+        np.testing.assert_array_equal(load_view(ds_copy, tok.hash, kind), load_view(separate, tok.hash, kind))
+    encoder_runs.clear()
+    assert write_views(ds_copy, tok, ("tokens", "latents")) == paths and encoder_runs == []  # both up to date
+    shutil.rmtree(paths[1])
+    write_views(ds_copy, tok, ("tokens", "latents"), batch_size=16)  # only the missing latents
+    assert sum(encoder_runs) == frames
+    np.testing.assert_array_equal(load_view(ds_copy, tok.hash, "latents"), load_view(separate, tok.hash, "latents"))

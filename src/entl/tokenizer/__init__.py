@@ -8,7 +8,7 @@ Public API (imported lazily, so ``entl --help`` does not pay for torch)::
     PRESETS, preset()    quick / base / paper                       (config.py)
     train()              train or resume a tokenizer                (trainer.py)
     evaluate()           PSNR, SSIM, codebook use, repeat-last SSIM (evaluation.py)
-    view_dir(), load_view(), write_view()   tokenized views         (view.py)
+    view_dir(), load_view(), write_view(), write_views()   tokenized views   (view.py)
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ _EXPORTS = {
     "view_dir": "entl.tokenizer.view",
     "load_view": "entl.tokenizer.view",
     "write_view": "entl.tokenizer.view",
+    "write_views": "entl.tokenizer.view",
 }
 
 __all__ = list(_EXPORTS)

@@ -118,12 +118,13 @@ def cmd_eval(args) -> int:
 
 
 def cmd_encode(args) -> int:
-    from entl.tokenizer.view import view_problem, write_view
+    from entl.tokenizer.view import view_problem, write_views
 
     tok = _load(args)
-    for kind in ("tokens", "latents") if args.latents else ("tokens",):
-        problem = view_problem(args.data, tok.hash, kind)
-        path = write_view(args.data, tok, batch_size=args.batch_size, progress=sys.stderr.isatty(), kind=kind)
+    kinds = ("tokens", "latents") if args.latents else ("tokens",)
+    problems = [view_problem(args.data, tok.hash, kind) for kind in kinds]
+    paths = write_views(args.data, tok, kinds, batch_size=args.batch_size, progress=sys.stderr.isatty())
+    for problem, path in zip(problems, paths):
         print(f"{'wrote' if problem else 'up to date'}: {path}")
     return 0
 

@@ -104,6 +104,21 @@ class Tokenizer:
         h, w = self.grid
         return torch.cat(out) if out else torch.zeros((0, h, w, self.latent_dim))
 
+    def encode_with_latents(self, frames, batch_size: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`encode` and :meth:`latents` of the same frames from one encoder run."""
+        frames = self._check_frames(frames)
+        bs = batch_size or self.default_batch_size()
+        tokens, latents = [], []
+        with torch.inference_mode(), self._autocast(self.encode_precision):
+            for i in range(0, len(frames), bs):
+                z = self.model.encoder(to_model_input(frames[i:i + bs].to(self.device)))
+                tokens.append(self.model.quantizer.indices(z).cpu())
+                latents.append(z.float().permute(0, 2, 3, 1).cpu())
+        h, w = self.grid
+        if not tokens:
+            return torch.zeros((0, h, w), dtype=torch.int64), torch.zeros((0, h, w, self.latent_dim))
+        return torch.cat(tokens), torch.cat(latents)
+
     def code_latents(self, tokens) -> torch.Tensor:
         """Integer tokens (N, h, w) -> float32 (N, h, w, F): each token's codebook vector in the
         space of :meth:`latents` (what a frame that is known only by its tokens looks like)."""

@@ -103,38 +103,62 @@ def write_view(dataset_dir: str | os.PathLike, tokenizer, batch_size: int | None
                progress: bool = False, kind: str = "tokens") -> Path:
     """Encode every frame of the dataset with ``tokenizer`` (its tokens, or with
     ``kind="latents"`` its encoder's latents); a no-op if a valid view exists."""
+    return write_views(dataset_dir, tokenizer, (kind,), batch_size=batch_size, progress=progress)[0]
+
+
+def write_views(dataset_dir: str | os.PathLike, tokenizer, kinds=KINDS, batch_size: int | None = None,
+                progress: bool = False) -> list[Path]:
+    """The views of ``kinds`` (tokens and/or latents), each a no-op if valid; the missing ones are
+    written in one pass over the frames, so tokens and latents cost one encoder run, not two."""
     import zarr
     from tqdm import tqdm
 
     from entl.data import Dataset
     from entl.tokenizer.frames import check_resolution
 
-    final = view_dir(dataset_dir, tokenizer.hash, kind)
-    if view_problem(dataset_dir, tokenizer.hash, kind) is None:
-        return final
+    finals = [view_dir(dataset_dir, tokenizer.hash, kind) for kind in kinds]  # checks the kinds
+    todo = [k for k in dict.fromkeys(kinds) if view_problem(dataset_dir, tokenizer.hash, k) is not None]
+    if not todo:
+        return finals
     ds = Dataset(dataset_dir)
     check_resolution(ds, tokenizer.resolution)
     checksum = dataset_checksum(dataset_dir)
     h, w = tokenizer.grid
-    latents = kind == "latents"
-    dtype = np.dtype(np.float16) if latents else token_dtype(tokenizer.vocab_size)
-    row = (h, w, tokenizer.latent_dim) if latents else (h, w)
-    encode = tokenizer.latents if latents else tokenizer.encode
-    tmp = final.with_name(final.name + ".tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)  # left by a crashed run
-    tmp.mkdir()
-    chunk = max(1, (1 << 20) // (int(np.prod(row)) * dtype.itemsize))  # ~1 MB chunks
-    arr = zarr.create_array(str(tmp / f"{kind}.zarr"), shape=(ds.frames, *row), chunks=(min(chunk, ds.frames), *row),
-                            dtype=dtype, compressors=[zarr.codecs.ZstdCodec(level=3)], zarr_format=3)
-    for a in tqdm(range(0, ds.frames, ENCODE_BLOCK), desc=f"encode {kind}", unit="block", disable=not progress):
+    arrays, tmps = {}, {}
+    for kind in todo:
+        latents = kind == "latents"
+        dtype = np.dtype(np.float16) if latents else token_dtype(tokenizer.vocab_size)
+        row = (h, w, tokenizer.latent_dim) if latents else (h, w)
+        final = view_dir(dataset_dir, tokenizer.hash, kind)
+        tmps[kind] = tmp = final.with_name(final.name + ".tmp")
+        if tmp.exists():
+            shutil.rmtree(tmp)  # left by a crashed run
+        tmp.mkdir()
+        chunk = max(1, (1 << 20) // (int(np.prod(row)) * dtype.itemsize))  # ~1 MB chunks
+        arrays[kind] = zarr.create_array(str(tmp / f"{kind}.zarr"), shape=(ds.frames, *row),
+                                         chunks=(min(chunk, ds.frames), *row), dtype=dtype,
+                                         compressors=[zarr.codecs.ZstdCodec(level=3)], zarr_format=3)
+    for a in tqdm(range(0, ds.frames, ENCODE_BLOCK), desc=f"encode {' + '.join(todo)}", unit="block",
+                  disable=not progress):
         b = min(a + ENCODE_BLOCK, ds.frames)
-        arr[a:b] = encode(ds.rgb(a, b), batch_size=batch_size).numpy().astype(dtype)
-    meta = {"tokenizer_hash": tokenizer.hash, "vocab_size": tokenizer.vocab_size, "grid": [h, w],
-            "frames": ds.frames, "dataset_checksum": checksum}
-    if latents:
-        meta["latent_dim"] = tokenizer.latent_dim
-    (tmp / VIEW_JSON).write_text(json.dumps(meta, indent=2))
+        rgb = ds.rgb(a, b)
+        if len(todo) == 2:
+            out = dict(zip(("tokens", "latents"), tokenizer.encode_with_latents(rgb, batch_size=batch_size)))
+        else:
+            out = {todo[0]: (tokenizer.latents if todo[0] == "latents" else tokenizer.encode)(rgb, batch_size=batch_size)}
+        for kind, arr in arrays.items():
+            arr[a:b] = out[kind].numpy().astype(arr.dtype)
+    for kind in todo:
+        meta = {"tokenizer_hash": tokenizer.hash, "vocab_size": tokenizer.vocab_size, "grid": [h, w],
+                "frames": ds.frames, "dataset_checksum": checksum}
+        if kind == "latents":
+            meta["latent_dim"] = tokenizer.latent_dim
+        (tmps[kind] / VIEW_JSON).write_text(json.dumps(meta, indent=2))
+        _publish(tmps[kind], view_dir(dataset_dir, tokenizer.hash, kind))
+    return finals
+
+
+def _publish(tmp: Path, final: Path) -> None:
     if final.exists():  # a stale view under the same name: move it aside, publish, then delete
         old = final.with_name(final.name + ".old")
         if old.exists():
@@ -144,4 +168,3 @@ def write_view(dataset_dir: str | os.PathLike, tokenizer, batch_size: int | None
         shutil.rmtree(old)
     else:
         os.rename(tmp, final)
-    return final
