@@ -64,3 +64,9 @@ def test_rendered_frames_are_bit_identical_to_miniworlds_loader(tmp_path):
     assert a.shape == (12, 64, 64, 3)
     assert np.array_equal(a, b)
     assert a.std() > 10
+
+
+def test_bench_sim_times_a_fresh_processs_first_env():
+    from entl.envs.bench import first_env_seconds
+
+    assert 0 < first_env_seconds() < 120  # the snippet runs in its own interpreter and reports

@@ -10,10 +10,15 @@
 * ``collect_fps_2workers``: two spawned workers collecting the same shards concurrently, frames
   over the span from the first shard's start to the last shard's end (process start-up
   excluded, first texture loads included).
+* ``first_env_s``: a fresh Python process's first env, ready after its first reset: imports,
+  the GL context and the first house's textures and meshes, paid by every ``entl eval`` and
+  every collection worker.
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -76,6 +81,7 @@ def run(args) -> dict:
         collect_fps_2 = m["frames"] / span
     return {
         "resolution": res,
+        "first_env_s": round(first_env_seconds(res), 2),
         "raw_fps": round(raw_fps, 1),
         "env_fps": round(env_fps, 1),
         "collect_fps": round(collect_fps, 1),
@@ -83,3 +89,19 @@ def run(args) -> dict:
         "collect_fps_2workers": round(collect_fps_2, 1),
         "scaling_2workers": round(collect_fps_2 / collect_fps, 3),
     }
+
+
+_FIRST_ENV = """
+import sys, time
+t = time.perf_counter()
+from entl.envs.tasks import make_env
+make_env("pointnav", "val", seed=0, resolution=int(sys.argv[1])).reset()
+print(time.perf_counter() - t)
+"""
+
+
+def first_env_seconds(resolution: int = 64) -> float:
+    """Seconds from a fresh interpreter to its first env's first observation."""
+    out = subprocess.run([sys.executable, "-c", _FIRST_ENV, str(resolution)], check=True, capture_output=True,
+                         text=True).stdout
+    return float(out.strip().splitlines()[-1])
