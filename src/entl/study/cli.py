@@ -8,7 +8,7 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("study", help="baselines, ablations, scaling and seed sensitivity: the paper's tables "
                                      "with 95%% intervals over seeds (resumable)")
-    p.add_argument("--preset", choices=tuple(PRESETS), help="smoke (minutes), cpu (hours on 2 cores) or gpu")
+    p.add_argument("--preset", choices=tuple(PRESETS), help="smoke (minutes), cpu (about a day on 2 cores with --jobs 2) or gpu")
     p.add_argument("--seeds", type=int, default=3, help="K: model seed k with data seed k, k = 0..K-1")
     p.add_argument("--out", required=True, help="study directory (re-run the same command to resume)")
     p.add_argument("--rows", help=f"comma-separated rows (default: the preset's); valid: {', '.join(ROWS)}")

@@ -104,8 +104,9 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
     StudyPreset("smoke", train_frames=600, val_frames=300, workers=1, tokenizer_steps=20, steps=4, batch_size=2,
                 warmup=2, episodes=2, rows=("entl", "il-lstm"), ppo_frames_multiple=1.0,
                 ppo_args=("--envs", "1", "--n-steps", "64", "--minibatches", "1", "--epochs", "1")),
-    # the demo's recipe on every row: several hours on a 2-core CPU machine with 3 seeds. PPO gets only
-    # 1x ENTL's frames here (about 75 min per seed at ~90 frames/s); the gpu preset gives it 10x.
+    # the demo's recipe on every row: about a day on a 2-core CPU machine with 3 seeds and --jobs 2
+    # (34 cells). PPO gets only 1x ENTL's frames here (about 75 min per seed at ~90 frames/s); the
+    # gpu preset gives it 10x.
     StudyPreset("cpu", train_frames=120000, val_frames=3000, workers=2, tokenizer_steps=1000, steps=1600,
                 batch_size=16, lr=1e-3, episodes=20, temperature=0.5,  # the demo's (`entl demo --help`)
                 rows=("entl", *ABLATION_ROWS, *ENCODER_ROWS, "entl-10m", "il-lstm", "decision-transformer", "ppo"),
