@@ -8,6 +8,7 @@ import json
 import pytest
 
 import entl.cli
+from entl.errors import EntlError
 from entl.cli import main
 from entl.study.presets import get_preset
 from entl.study.runner import PUBLISH_BEGIN, PUBLISH_END, StudyConfig, eval_plan, plan_cells, run_study
@@ -151,43 +152,38 @@ def test_a_rows_evaluation_options_reach_its_task_only_and_are_part_of_its_setti
     assert seen == []  # the settings match: nothing is evaluated again
 
 
-def test_jobs_run_every_cell_once_and_the_timings_count_them(tiny_inputs, tmp_path, fake_eval, calls, monkeypatch):
-    """--jobs 2 through a thread pool (so the fakes apply): the same trainings and evaluations as
-    one job, each once, counted in this invocation's timings."""
-    import concurrent.futures as cf
-
-    import entl.study.runner as runner
-
-    pools = []
-
-    def threads(jobs):
-        pools.append(jobs)
-        return cf.ThreadPoolExecutor(max_workers=jobs)
-
-    monkeypatch.setattr(runner, "_executor", threads)
-    out = tmp_path / "study"
-    run_study(_config(tiny_inputs, out, jobs=2))
-    assert pools == [2]
-    runs = sorted(a[a.index("--out") + 1].split("/study/runs/")[1] for a in _trainings(calls))
-    assert runs == ["entl/model-0-data-1", "entl/model-1-data-0", "entl/seed-0", "entl/seed-1",
-                    "il-lstm/seed-0", "il-lstm/seed-1"]
-    assert all("--quiet" in a for a in _trainings(calls))
-    assert len(fake_eval) == 4 * 6 + 2 * 4 and len(set(fake_eval)) == len(fake_eval)
-    session = json.loads((out / "timings.json").read_text())["sessions"][0]
-    assert session["trained"] == 6 and session["evaluated"] == 32 and session["jobs"] == 2
-    assert "over 1 invocation(s), up to 2 cells at a time (`--jobs`)" in (out / "study.md").read_text()
-    assert json.loads((out / "study.json").read_text())["results"]["entl"]["n_seeds"] == 2
-
-
-def test_jobs_in_spawned_workers_find_finished_cells_done(tiny_inputs, tmp_path, fake_eval):
-    """The real worker processes (spawn): a study already on disk is checked cell by cell and
-    nothing is trained or evaluated again."""
+def test_jobs_run_cells_in_spawned_processes_that_report_their_counts(tiny_inputs, tmp_path, fake_eval):
+    """--jobs 2: each cell in a real spawned process. A study done with the fake evaluation loses
+    one evaluation per cell; the processes redo exactly those (really: per-episode rows), report
+    them, and the timings of this invocation count them."""
     out = tmp_path / "study"
     cfg = dataclasses.replace(_config(tiny_inputs, out, steps=1), rows=("il-lstm",))
     run_study(cfg)
+    for cell in ("seed-0", "seed-1"):
+        (out / "runs" / "il-lstm" / cell / "eval" / "objectnav-shift.json").unlink()
+    fake_eval.clear()
     run_study(dataclasses.replace(cfg, jobs=2))
+    assert fake_eval == []  # nothing ran in this process
+    for cell in ("seed-0", "seed-1"):
+        result = json.loads((out / "runs" / "il-lstm" / cell / "eval" / "objectnav-shift.json").read_text())
+        assert len(result["per_episode"]) == 2 and result["study"]["episodes"] == 2
     sessions = json.loads((out / "timings.json").read_text())["sessions"]
-    assert [(s["trained"], s["evaluated"]) for s in sessions] == [(2, 8), (0, 0)]
+    assert [(s["trained"], s["evaluated"], s["jobs"]) for s in sessions] == [(2, 8, 1), (0, 2, 2)]
+    assert "over 2 invocation(s), up to 2 cells at a time (`--jobs`)" in (out / "study.md").read_text()
+
+
+def test_a_failed_cell_is_named_in_the_error(tiny_inputs, tmp_path, fake_eval):
+    out = tmp_path / "study"
+    cfg = dataclasses.replace(_config(tiny_inputs, out, steps=1), rows=("il-lstm",))
+    run_study(cfg)
+    broken = out / "runs" / "il-lstm" / "seed-1"
+    (broken / "eval" / "pointnav-val.json").unlink()
+    (broken / "last.pt").write_bytes(b"not a checkpoint")  # its evaluation cannot load the model
+    with pytest.raises(EntlError, match=r"1 cell\(s\) failed: il-lstm seed-1 \(exit code 2\)"):
+        run_study(dataclasses.replace(cfg, jobs=2))
+    assert not (broken / "eval" / "pointnav-val.json").exists()
+    session = json.loads((out / "timings.json").read_text())["sessions"][1]
+    assert (session["trained"], session["evaluated"]) == (0, 0) and session["seconds"] > 0
 
 
 def test_jobs_must_be_positive(tmp_path):

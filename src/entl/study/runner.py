@@ -15,18 +15,18 @@ Every stage re-uses what is on disk: collection and tokenizer training resume, a
 ``--resume``), and an evaluation JSON written with the same episodes, eval seed and training
 length is not recomputed. Killing the study loses at most the unsaved part of one stage.
 Training and evaluation run in this process through ``entl.cli.main`` and ``run_eval``; with
-``jobs`` > 1 the cells run in that many spawned worker processes (one cell each at a time, no
+``jobs`` > 1 up to that many cells run at once, each in a spawned process of its own (no
 progress bars), while this process keeps the timings. Cells are independent, so the order in
 which they finish changes no figure.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
 import json
 import multiprocessing
 import shutil
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -255,27 +255,51 @@ class Study:
         self.progress(evaluated=1)
 
     def run_parallel(self, cells: list[tuple[str, int, int]]) -> None:
-        """Run the cells in ``jobs`` worker processes; keep the timings here, refreshed each minute."""
-        self._say(f"== {len(cells)} cells, {self.cfg.jobs} at a time (worker processes, no progress bars) ==")
-        with _executor(self.cfg.jobs) as pool:
-            todo = {pool.submit(_cell_job, self.cfg, self.paths(), cell, i, len(cells)): cell
-                    for i, cell in enumerate(cells, 1)}
-            try:
-                while todo:
-                    done, _ = cf.wait(todo, timeout=60, return_when=cf.FIRST_COMPLETED)
-                    for f in done:
-                        row, m, d = todo.pop(f)
-                        self._session_update(**f.result())  # a failed cell raises here
-                        self._say(f"== {row} {cell_name(m, d)} done ({len(cells) - len(todo)}/{len(cells)}) ==")
-                    self._session_update()
-            except BaseException as exc:
-                for f in todo:
-                    f.cancel()
-                running = sum(f.running() for f in todo)
-                if running:  # they finish (or resume on the re-run if interrupted too)
-                    self._say(f"entl study: {type(exc).__name__}: {exc}; waiting for the {running} cell(s) "
-                              "still running before stopping")
-                raise
+        """Run the cells in ``jobs`` spawned processes, one process per cell; keep the timings
+        here, refreshed each minute. A failed cell stops new ones from starting (the running ones
+        finish); an interrupt (Ctrl-C) stops them all at once: a re-run resumes from their checkpoints."""
+        from multiprocessing.connection import wait
+
+        # spawn: a cell builds MiniWorld envs for its evaluations, and a forked GL context breaks
+        ctx = multiprocessing.get_context("spawn")
+        self._say(f"== {len(cells)} cells, {self.cfg.jobs} at a time (one process each, no progress bars) ==")
+        queue, running, failed = list(enumerate(cells, 1)), {}, []
+        try:
+            while queue or running:
+                while queue and not failed and len(running) < self.cfg.jobs:
+                    i, cell = queue.pop(0)
+                    recv, send = ctx.Pipe(duplex=False)
+                    proc = ctx.Process(target=_cell_job, args=(self.cfg, self.paths(), cell, i, len(cells), send))
+                    proc.start()
+                    send.close()
+                    running[proc.sentinel] = (proc, recv, cell)
+                if not running:
+                    break
+                for sentinel in wait(list(running), timeout=60):
+                    proc, recv, (row, m, d) = running.pop(sentinel)
+                    proc.join()
+                    counts = recv.recv() if proc.exitcode == 0 and recv.poll() else None
+                    recv.close()
+                    if counts is None:
+                        failed.append(f"{row} {cell_name(m, d)} (exit code {proc.exitcode})")
+                        if running:
+                            self._say(f"entl study: {failed[-1]} failed; waiting for the {len(running)} cell(s) "
+                                      "still running")
+                        continue
+                    self._session_update(**counts)
+                    done = len(cells) - len(queue) - len(running) - len(failed)
+                    self._say(f"== {row} {cell_name(m, d)} done ({done}/{len(cells)}) ==")
+                self._session_update()
+        except BaseException:  # Ctrl-C or a kill: stop the cells now; their checkpoints are on disk
+            for proc, _, _ in running.values():
+                proc.join(5)  # a Ctrl-C reached them too: let them exit on their own
+                if proc.is_alive():
+                    proc.terminate()
+                    proc.join(30)
+            raise
+        if failed:
+            raise EntlError(f"{len(failed)} cell(s) failed: {', '.join(failed)}; see the messages above, fix the "
+                            "cause and re-run the same `entl study` command (finished cells are kept)")
 
     def paths(self) -> tuple[Path, Path, Path]:
         return self.train_dir, self.val_dir, self.tok
@@ -315,16 +339,10 @@ def run_study(cfg: StudyConfig) -> Path:
     return Study(cfg).run()
 
 
-def _executor(jobs: int) -> cf.Executor:
-    # spawn: a worker builds MiniWorld envs for its evaluations, and a forked GL context breaks;
-    # a fresh process per cell, so nothing (memory, GL contexts, thread settings) carries over
-    return cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                                  max_tasks_per_child=1)
-
-
 def _cell_job(cfg: StudyConfig, paths: tuple[Path, Path, Path], cell: tuple[str, int, int], index: int,
-              total: int) -> dict:
-    """One cell in a worker process; returns what it trained and evaluated, for the timings."""
+              total: int, conn=None):
+    """One cell in its own process; sends (or, without ``conn``, returns) what it trained and
+    evaluated, for the timings."""
     study = Study(dataclasses.replace(cfg, quiet=True))  # several bars on one terminal garble each other
     study.train_dir, study.val_dir, study.tok = paths
     counts = {"trained": 0, "evaluated": 0}
@@ -334,8 +352,19 @@ def _cell_job(cfg: StudyConfig, paths: tuple[Path, Path, Path], cell: tuple[str,
             counts[k] += v
 
     study.progress = count
-    study.run_cell(*cell, index, total)
-    return counts
+    try:
+        study.run_cell(*cell, index, total)
+    except KeyboardInterrupt:
+        sys.exit(130)
+    except EntlError as exc:
+        if conn is None:
+            raise
+        print(f"entl study: {cell[0]} {cell_name(*cell[1:])}: {exc}", file=sys.stderr, flush=True)
+        sys.exit(2)
+    if conn is None:
+        return counts
+    conn.send(counts)
+    conn.close()
 
 
 def write_study(out) -> Path:
