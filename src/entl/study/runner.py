@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing
+import os
 import shutil
 import sys
 import time
@@ -321,6 +322,10 @@ class Study:
             self.prepare_data()
             self._session_update()
         cells = plan_cells(cfg.rows, cfg.seeds, self.p.sensitivity)
+        cores = os.cpu_count() or 1
+        if cfg.jobs == 1 and self.p.threads == 1 and cores > 1 and len(cells) > 1:
+            self._say(f"entl study: each cell uses one thread and this machine has {cores} cores; "
+                      f"--jobs {min(cores, len(cells))} would run that many cells at a time")
         if cfg.jobs > 1 and len(cells) > 1:
             self.run_parallel(cells)
         else:
