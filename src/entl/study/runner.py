@@ -345,9 +345,9 @@ def run_study(cfg: StudyConfig) -> Path:
 
 
 def _cell_job(cfg: StudyConfig, paths: tuple[Path, Path, Path], cell: tuple[str, int, int], index: int,
-              total: int, conn=None):
-    """One cell in its own process; sends (or, without ``conn``, returns) what it trained and
-    evaluated, for the timings."""
+              total: int, conn) -> None:
+    """One cell in its own process; sends what it trained and evaluated through ``conn``, for the
+    timings, and exits 2 on an error it can say in one line (130 on Ctrl-C)."""
     study = Study(dataclasses.replace(cfg, quiet=True))  # several bars on one terminal garble each other
     study.train_dir, study.val_dir, study.tok = paths
     counts = {"trained": 0, "evaluated": 0}
@@ -362,12 +362,8 @@ def _cell_job(cfg: StudyConfig, paths: tuple[Path, Path, Path], cell: tuple[str,
     except KeyboardInterrupt:
         sys.exit(130)
     except EntlError as exc:
-        if conn is None:
-            raise
         print(f"entl study: {cell[0]} {cell_name(*cell[1:])}: {exc}", file=sys.stderr, flush=True)
         sys.exit(2)
-    if conn is None:
-        return counts
     conn.send(counts)
     conn.close()
 
