@@ -52,6 +52,8 @@ for i in range(2):
     for a in (0, 1, 2, 2, 2):
         frames.append(env.step(a)[0]["rgb"])
 np.save(sys.argv[2], np.stack(frames))
+from miniworld.opengl import Texture
+print("pillow" if getattr(Texture.load, "_entl_pillow", False) else "pyglet")  # the loader that ran
 """
 
 
@@ -59,7 +61,9 @@ def test_rendered_frames_are_bit_identical_to_miniworlds_loader(tmp_path):
     out = {}
     for loader in ("pyglet", "pillow"):
         out[loader] = tmp_path / f"{loader}.npy"
-        subprocess.run([sys.executable, "-c", _FRAMES, loader, str(out[loader])], check=True, capture_output=True)
+        run = subprocess.run([sys.executable, "-c", _FRAMES, loader, str(out[loader])], check=True,
+                             capture_output=True, text=True)
+        assert run.stdout.split()[-1] == loader
     a, b = np.load(out["pyglet"]), np.load(out["pillow"])
     assert a.shape == (12, 64, 64, 3)
     assert np.array_equal(a, b)
