@@ -186,6 +186,55 @@ def test_a_failed_cell_is_named_in_the_error(tiny_inputs, tmp_path, fake_eval):
     assert (session["trained"], session["evaluated"]) == (0, 0) and session["seconds"] > 0
 
 
+def test_an_interrupted_training_still_counts_its_seconds(tiny_inputs, tmp_path, fake_eval, monkeypatch):
+    import time
+
+    real = entl.cli.main
+
+    def interrupted(argv):  # the training is interrupted; the tokenizer's encode (a no-op) is real
+        if argv[0] not in ("train", "baseline"):
+            return real(argv)
+        time.sleep(0.2)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(entl.cli, "main", interrupted)
+    out = tmp_path / "study"
+    with pytest.raises(KeyboardInterrupt):
+        run_study(dataclasses.replace(_config(tiny_inputs, out), rows=("il-lstm",)))
+    assert json.loads((out / "runs" / "il-lstm" / "seed-0" / "cell.json").read_text())["train_seconds"] >= 0.2
+    assert json.loads((out / "timings.json").read_text())["sessions"][0]["seconds"] >= 0.2
+
+
+def test_a_killed_parallel_study_records_its_cells_training_time(tiny_inputs, tmp_path):
+    """SIGTERM to a --jobs 2 study: it stops its cells, each of which records its training
+    seconds on the way out, and the invocation's timings are written."""
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "study"
+    script = f"""
+import dataclasses
+from entl.study.presets import get_preset
+from entl.study.runner import StudyConfig, run_study
+preset = dataclasses.replace(get_preset("smoke"), steps=10**6, batch_size=2, warmup=1)
+run_study(StudyConfig(preset=preset, out={str(out)!r}, seeds=2, rows=("il-lstm",), data={str(tiny_inputs["data"])!r},
+                      val_data={str(tiny_inputs["data"])!r}, tokenizer={str(tiny_inputs["tokenizer"])!r}, quiet=True,
+                      jobs=2))
+"""
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    logs = [out / "runs" / "il-lstm" / cell / "metrics.jsonl" for cell in ("seed-0", "seed-1")]
+    deadline = time.time() + 120
+    while not all(p.exists() for p in logs) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+    assert all(p.exists() for p in logs), proc.stderr.read().decode()[-2000:] if proc.poll() is not None else ""
+    proc.terminate()
+    assert proc.wait(90) == 143
+    for cell in ("seed-0", "seed-1"):
+        assert json.loads((out / "runs" / "il-lstm" / cell / "cell.json").read_text())["train_seconds"] > 0
+    assert json.loads((out / "timings.json").read_text())["sessions"][0]["seconds"] > 0
+
+
 def test_jobs_must_be_positive(tmp_path):
     with pytest.raises(ValueError, match="--jobs"):
         StudyConfig(preset=get_preset("smoke"), out=str(tmp_path), jobs=0)

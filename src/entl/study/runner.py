@@ -22,6 +22,7 @@ which they finish changes no figure.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import multiprocessing
@@ -214,11 +215,13 @@ class Study:
             resume = (run / ("last.zip" if kind == "ppo" else "last.pt")).exists()
             self._say(f"== {where}: {'resume' if resume else 'train'} (model seed {m}, data seed {d}) ==")
             t = time.time()
-            self._entl(self.train_argv(row, m, d, run, resume), f"training {row} {run.name}")
-            info = {**info, "row": row, "model_seed": m, "data_seed": d,
-                    "train_seconds": round(info.get("train_seconds", 0) + time.time() - t, 1)}
-            run.mkdir(parents=True, exist_ok=True)
-            atomic_write_json(info_path, info)
+            try:
+                self._entl(self.train_argv(row, m, d, run, resume), f"training {row} {run.name}")
+            finally:  # interrupted too: a study resumed over several sessions counts all its training
+                info = {**info, "row": row, "model_seed": m, "data_seed": d,
+                        "train_seconds": round(info.get("train_seconds", 0) + time.time() - t, 1)}
+                run.mkdir(parents=True, exist_ok=True)
+                atomic_write_json(info_path, info)
             self.progress(trained=1)
         for task, split in eval_plan(kind):
             self.run_eval(run, row, task, split, target, where, info, info_path)
@@ -326,12 +329,15 @@ class Study:
         if cfg.jobs == 1 and self.p.threads == 1 and cores > 1 and len(cells) > 1:
             self._say(f"entl study: each cell uses one thread and this machine has {cores} cores; "
                       f"--jobs {min(cores, len(cells))} would run that many cells at a time")
-        if cfg.jobs > 1 and len(cells) > 1:
-            self.run_parallel(cells)
-        else:
-            for i, (row, m, d) in enumerate(cells, 1):
-                self.run_cell(row, m, d, i, len(cells))
-        self._session_update()
+        with _sigterm_exits():
+            try:
+                if cfg.jobs > 1 and len(cells) > 1:
+                    self.run_parallel(cells)
+                else:
+                    for i, (row, m, d) in enumerate(cells, 1):
+                        self.run_cell(row, m, d, i, len(cells))
+            finally:  # an interrupted invocation's time counts too
+                self._session_update()
         path = write_study(self.out)
         if cfg.publish:
             publish(path, cfg.publish)
@@ -342,6 +348,23 @@ class Study:
 
 def run_study(cfg: StudyConfig) -> Path:
     return Study(cfg).run()
+
+
+@contextlib.contextmanager
+def _sigterm_exits():
+    """Within it a kill (SIGTERM) raises SystemExit, so ``finally`` blocks still record what was
+    done (a training's seconds, the study's timings) before the process stops."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():  # only the main thread has signals
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def _cell_job(cfg: StudyConfig, paths: tuple[Path, Path, Path], cell: tuple[str, int, int], index: int,
@@ -358,7 +381,8 @@ def _cell_job(cfg: StudyConfig, paths: tuple[Path, Path, Path], cell: tuple[str,
 
     study.progress = count
     try:
-        study.run_cell(*cell, index, total)
+        with _sigterm_exits():
+            study.run_cell(*cell, index, total)
     except KeyboardInterrupt:
         sys.exit(130)
     except EntlError as exc:
