@@ -208,6 +208,8 @@ def test_an_interrupted_training_still_counts_its_seconds(tiny_inputs, tmp_path,
 def test_a_killed_parallel_study_records_its_cells_training_time(tiny_inputs, tmp_path):
     """SIGTERM to a --jobs 2 study: it stops its cells, each of which records its training
     seconds on the way out, and the invocation's timings are written."""
+    import os
+    import signal
     import subprocess
     import sys
     import time
@@ -222,14 +224,22 @@ run_study(StudyConfig(preset=preset, out={str(out)!r}, seeds=2, rows=("il-lstm",
                       val_data={str(tiny_inputs["data"])!r}, tokenizer={str(tiny_inputs["tokenizer"])!r}, quiet=True,
                       jobs=2))
 """
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    logs = [out / "runs" / "il-lstm" / cell / "metrics.jsonl" for cell in ("seed-0", "seed-1")]
-    deadline = time.time() + 120
-    while not all(p.exists() for p in logs) and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.5)
-    assert all(p.exists() for p in logs), proc.stderr.read().decode()[-2000:] if proc.poll() is not None else ""
-    proc.terminate()
-    assert proc.wait(90) == 143
+    # a session of its own, so that whatever happens no cell outlives the test
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    try:
+        logs = [out / "runs" / "il-lstm" / cell / "metrics.jsonl" for cell in ("seed-0", "seed-1")]
+        deadline = time.time() + 120
+        while not all(p.exists() for p in logs) and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+        assert all(p.exists() for p in logs), proc.stderr.read().decode()[-2000:] if proc.poll() is not None else ""
+        proc.terminate()
+        assert proc.wait(90) == 143
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass  # all gone, as they should be
     for cell in ("seed-0", "seed-1"):
         assert json.loads((out / "runs" / "il-lstm" / cell / "cell.json").read_text())["train_seconds"] > 0
     assert json.loads((out / "timings.json").read_text())["sessions"][0]["seconds"] > 0
