@@ -39,7 +39,7 @@ def test_frame_loss_predicts_next_frame(make_model):
 
 
 def test_presets_and_overrides():
-    assert set(PRESETS) == {"entl-tiny", "entl-10m", "entl-50m", "entl-100m"}
+    assert set(PRESETS) == {"entl-micro", "entl-tiny", "entl-small", "entl-10m", "entl-50m", "entl-100m"}
     cfg = ENTLConfig.preset("entl-tiny", vocab_size=64)
     assert cfg.vocab_size == 64 and ENTLConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="unknown preset"):

@@ -150,3 +150,14 @@ def test_a_cell_still_training_is_not_counted(tmp_path):
     (done / "eval" / "pointnav-val.json").write_text(json.dumps({"success": 0.5, "spl": 0.4}))
     cells = load_cells(tmp_path)
     assert [(c["model_seed"], c["results"]["pointnav-val"]["success"]) for c in cells] == [(0, 0.5)]
+
+
+def test_scaling_table_lists_the_planned_sizes_by_size():
+    cells = [cell("entl", 0, 0, 0.5, params=2_600_000), cell("entl-small", 0, 0, 0.6, params=5_800_000),
+             cell("entl-micro", 0, 0, 0.2, params=960_000)]
+    study = build_study(cells, rows=["entl", "entl-small", "entl-micro"], seeds=1,
+                        preset={"name": "cpu", "model": "entl-tiny"})
+    table = render_markdown(study).split("## Table 4: scaling")[1].split("## Table 5")[0]
+    models = [ln.split(" | ")[0].strip("| ") for ln in table.splitlines() if ln.startswith("| ENTL")]
+    assert models == ["ENTL `entl-micro`", "ENTL `entl-tiny` (ours)", "ENTL `entl-small`"]
+    assert "0.96M" in table and "5.80M" in table and "10m" not in table  # sizes the study did not plan stay out

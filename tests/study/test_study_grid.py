@@ -25,6 +25,9 @@ def test_plan_cells_grid_and_sensitivity():
     assert ("localization", "val") in eval_plan("entl") and ("frames", "val") in eval_plan("entl")
     assert eval_plan("ppo") == [("pointnav", "val"), ("pointnav", "shift")]
     assert len(eval_plan("il-lstm")) == 4
+    # a sensitivity cell is read on val only
+    assert eval_plan("entl", grid=False) == [("pointnav", "val"), ("objectnav", "val"), ("localization", "val"),
+                                             ("frames", "val")]
 
 
 @pytest.fixture
@@ -68,11 +71,12 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
             assert (run / "last.pt").exists()
             names = sorted(p.name for p in (run / "eval").glob("*.json"))
             assert len(names) == tasks and "pointnav-shift.json" in names
-    for cell in ("model-0-data-1", "model-1-data-0"):
-        assert (out / "runs" / "entl" / cell / "eval" / "pointnav-val.json").exists()
+    for cell in ("model-0-data-1", "model-1-data-0"):  # the sensitivity cells: val only
+        names = sorted(p.name for p in (out / "runs" / "entl" / cell / "eval").glob("*.json"))
+        assert names == ["frames-val.json", "localization-val.json", "objectnav-val.json", "pointnav-val.json"]
     frames = json.loads((out / "runs" / "entl" / "seed-0" / "eval" / "frames-val.json").read_text())
     assert "examples" not in frames and frames["study"]["episodes"] == 2 and frames["study"]["seed"] == 0
-    assert len(fake_eval) == 4 * 6 + 2 * 4
+    assert len(fake_eval) == 2 * 6 + 2 * 4 + 2 * 4  # entl grid, sensitivity, il-lstm
     assert {e[3] for e in fake_eval if e[1] == "pointnav"} == {2}
 
     study = json.loads((out / "study.json").read_text())
@@ -101,7 +105,7 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
     # a longer study continues every run from its checkpoint and re-evaluates it
     run_study(_config(tiny_inputs, out, steps=3))
     assert len(_trainings(calls)) == 6 and all("--resume" in a for a in _trainings(calls))
-    assert len(fake_eval) == 4 * 6 + 2 * 4
+    assert len(fake_eval) == 2 * 6 + 2 * 4 + 2 * 4  # entl grid, sensitivity, il-lstm
     assert json.loads((out / "study.json").read_text())["results"]["entl"]["frames"] == 3 * 2 * 16
 
     # --aggregate-only rewrites the tables from disk

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import json
 
+from entl.model.config import PRESETS as MODEL_PRESETS
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("model", help="inspect ENTL model presets")
     msub = p.add_subparsers(dest="model_command", metavar="COMMAND", parser_class=type(p))
     msub.required = True
     info = msub.add_parser("info", help="parameter counts per part of a preset")
-    info.add_argument("--preset", default="entl-tiny", help="entl-tiny | entl-10m | entl-50m | entl-100m")
+    info.add_argument("--preset", default="entl-tiny", help=" | ".join(MODEL_PRESETS))
     info.add_argument("--tokenizer", help="tokenizer file: take image tokens and vocabulary from it")
     info.add_argument("--image-tokens", type=int, help="override S (image tokens per frame)")
     info.add_argument("--vocab-size", type=int, help="override the image-token vocabulary")

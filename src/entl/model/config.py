@@ -87,8 +87,14 @@ class ENTLConfig:
 # Small presets assume the default 64×64 tokenizer (4×4 tokens, 1024 codes); the large ones
 # the paper's (16×16 tokens, 16384 codes). Training replaces both with the tokenizer's values.
 PRESETS: dict[str, dict] = {
+    # micro / tiny / small: three sizes a study trains on a 2-core CPU (about 0.3×, 1× and 3× the
+    # tiny's training FLOPs per frame); 10m and larger are for GPUs
+    "entl-micro": dict(n_spatial=2, n_temporal=2, n_head_layers=1, d_model=64, n_heads=2,
+                       image_tokens=16, vocab_size=1024, window=16),
     "entl-tiny": dict(n_spatial=2, n_temporal=2, n_head_layers=1, d_model=128, n_heads=4,
                       image_tokens=16, vocab_size=1024, window=16),
+    "entl-small": dict(n_spatial=3, n_temporal=3, n_head_layers=1, d_model=192, n_heads=6,
+                       image_tokens=16, vocab_size=1024, window=16),
     "entl-10m": dict(n_spatial=4, n_temporal=3, n_head_layers=2, d_model=256, n_heads=4,
                      image_tokens=16, vocab_size=1024, window=32),
     "entl-50m": dict(n_spatial=6, n_temporal=5, n_head_layers=2, d_model=512, n_heads=8,

@@ -213,7 +213,9 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
     lines += ["## Table 3: loss ablations", ""]
     lines += _table(["variant", "frames", "seeds", *abl_head], [head(r) + cells(r, abl) for r in ("entl", *ABLATION_ROWS)])
     lines += ["", "## Table 4: scaling", ""]
-    scale = ["entl", *(r for r in SCALING_ROWS if r != model)]
+    # by size, the preset's own model as the `entl` row, only the sizes this study planned
+    scale = ["entl" if r == model else r for r in SCALING_ROWS if r == model or r in study["rows"]]
+    scale = scale if "entl" in scale else ["entl", *scale]
 
     def params(row):
         r = res.get(row)

@@ -34,6 +34,7 @@ class Row:
         return dict(dict(self.eval_args).get(task, ()))
 
 
+SCALING_ROWS = ("entl-micro", "entl-tiny", "entl-small", "entl-10m", "entl-50m", "entl-100m")
 ROWS: dict[str, Row] = {r.name: r for r in (
     Row("entl", "entl", "ENTL (ours)"),
     Row("entl-no-frame-loss", "entl", "ENTL, no frame loss", ("--frame-loss-weight", "0")),
@@ -48,13 +49,12 @@ ROWS: dict[str, Row] = {r.name: r for r in (
     Row("entl-motion", "entl", "ENTL + motion encoder (RGB pairs, turn cost volume)",
         ("--set", "motion_encoder=8"),
         eval_args=(("localization", (("head_weight", 0.0), ("heading_weight", 1.0))),)),
-    *(Row(m, "entl", f"ENTL `{m}`", (), m) for m in ("entl-tiny", "entl-10m", "entl-50m", "entl-100m")),
+    *(Row(m, "entl", f"ENTL `{m}`", (), m) for m in SCALING_ROWS),
     Row("il-lstm", "il-lstm", "IL RGB + LSTM (behaviour cloning)"),
     Row("decision-transformer", "decision-transformer", "Decision Transformer"),
     Row("ppo", "ppo", "PPO (simulator, reward; PointNav only)"),
 )}
 ABLATION_ROWS = ("entl-no-frame-loss", "entl-no-pose-loss", "entl-no-hst")
-SCALING_ROWS = ("entl-tiny", "entl-10m", "entl-50m", "entl-100m")
 BASELINE_ROWS = ("il-lstm", "decision-transformer", "ppo")
 ENCODER_ROWS = ("entl-latents", "entl-motion")
 
@@ -104,13 +104,16 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
     StudyPreset("smoke", train_frames=600, val_frames=300, workers=1, tokenizer_steps=20, steps=4, batch_size=2,
                 warmup=2, episodes=2, rows=("entl", "il-lstm"), ppo_frames_multiple=1.0,
                 ppo_args=("--envs", "1", "--n-steps", "64", "--minibatches", "1", "--epochs", "1")),
-    # the demo's recipe on every row: about a day on a 2-core CPU machine with 3 seeds and --jobs 2
-    # (34 cells). PPO gets only 1x ENTL's frames here (about 75 min per seed at ~90 frames/s); the
-    # gpu preset gives it 10x.
+    # the demo's recipe on every row: a day or more on a 2-core CPU machine with 3 seeds and --jobs 2
+    # (37 cells). Scaling is micro / tiny / small: entl-10m (7.7x tiny's FLOPs per frame, twice its
+    # window) would take about 7 h per seed here. PPO gets only 1x ENTL's frames (about 75 min per
+    # seed at ~90 frames/s); the gpu preset gives it 10x. The rows run in this order: the cheap
+    # baselines early, so that the tables' comparisons fill in first.
     StudyPreset("cpu", train_frames=120000, val_frames=3000, workers=2, tokenizer_steps=1000, steps=1600,
                 batch_size=16, lr=1e-3, episodes=20, temperature=0.5,  # the demo's (`entl demo --help`)
-                rows=("entl", *ABLATION_ROWS, *ENCODER_ROWS, "entl-10m", "il-lstm", "decision-transformer", "ppo"),
-                ppo_frames_multiple=1.0, row_args={"entl-10m": ("--lr", "3e-4")}),
+                rows=("entl", "il-lstm", "decision-transformer", *ABLATION_ROWS, *ENCODER_ROWS, "entl-micro",
+                      "entl-small", "ppo"),
+                ppo_frames_multiple=1.0),
     StudyPreset("gpu", train_frames=200000, val_frames=20000, workers=8, tokenizer_steps=4000, model="entl-10m",
                 steps=20000, batch_size=64, lr=3e-4, warmup=500, episodes=100,
                 rows=("entl", *ABLATION_ROWS, *ENCODER_ROWS, "entl-tiny", "entl-50m", "il-lstm", "decision-transformer",

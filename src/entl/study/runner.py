@@ -79,13 +79,17 @@ def plan_cells(rows, seeds: int, sensitivity=("data", "model")) -> list[tuple[st
     return cells
 
 
-def eval_plan(kind: str) -> list[tuple[str, str]]:
-    """(task, split) a row's runs are evaluated on: ENTL has pose and frame heads; PPO trains one task."""
+def eval_plan(kind: str, grid: bool = True) -> list[tuple[str, str]]:
+    """(task, split) a row's runs are evaluated on: ENTL has pose and frame heads; PPO trains one
+    task. A sensitivity cell (``grid`` False: one seed fixed at 0) skips ``shift``, which no
+    sensitivity figure reads."""
     if kind == "entl":
-        return NAV + [("localization", "val"), ("frames", "val")]
-    if kind == "ppo":
-        return [("pointnav", "val"), ("pointnav", "shift")]
-    return list(NAV)
+        plan = NAV + [("localization", "val"), ("frames", "val")]
+    elif kind == "ppo":
+        plan = [("pointnav", "val"), ("pointnav", "shift")]
+    else:
+        plan = list(NAV)
+    return plan if grid else [(task, split) for task, split in plan if split != "shift"]
 
 
 def entl_frames(preset: StudyPreset) -> int:
@@ -223,7 +227,7 @@ class Study:
                 run.mkdir(parents=True, exist_ok=True)
                 atomic_write_json(info_path, info)
             self.progress(trained=1)
-        for task, split in eval_plan(kind):
+        for task, split in eval_plan(kind, grid=m == d):
             self.run_eval(run, row, task, split, target, where, info, info_path)
 
     def run_eval(self, run: Path, row: str, task: str, split: str, target: int, where: str, info: dict,

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from entl.model.config import PRESETS as MODEL_PRESETS
 from entl.precision import PRECISION_HELP, PRECISIONS
 
 
@@ -33,7 +34,7 @@ def add_parser(sub) -> None:
                         "quantization (a frame encoder's features; `entl tokenizer encode --latents` first)")
     p.add_argument("--val-data", help="validation dataset directory (same tokenizer)")
     p.add_argument("--val-tokens", help="validation tokens .npy (with --tokens)")
-    p.add_argument("--preset", default="entl-tiny", help="entl-tiny | entl-10m | entl-50m | entl-100m")
+    p.add_argument("--preset", default="entl-tiny", help=" | ".join(MODEL_PRESETS))
     p.add_argument("--set", action="append", default=[], type=_kv, metavar="KEY=VALUE",
                    help="override an ENTLConfig field, e.g. --set d_model=64 (repeatable)")
     p.add_argument("--out", required=True, help="run directory")
