@@ -12,6 +12,7 @@ from entl.errors import EntlError
 from entl.cli import main
 from entl.study.presets import get_preset
 from entl.study.runner import PUBLISH_BEGIN, PUBLISH_END, StudyConfig, eval_plan, plan_cells, run_study
+from entl.study.status import study_status
 
 ROWS = ("entl", "il-lstm")
 
@@ -79,6 +80,9 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
     assert len(fake_eval) == 2 * 6 + 2 * 4 + 2 * 4  # entl grid, sensitivity, il-lstm
     assert {e[3] for e in fake_eval if e[1] == "pointnav"} == {2}
 
+    assert json.loads((out / "study_config.json").read_text())["invocation_rows"] == list(ROWS)
+    status = study_status(out)  # --status reads the finished study as done, nothing left
+    assert status["done"] == len(status["cells"]) == 6 and status["cell_seconds_left"] == 0
     study = json.loads((out / "study.json").read_text())
     e = study["results"]["entl"]
     assert e["n_seeds"] == 2 and e["frames"] == 2 * 2 * 16

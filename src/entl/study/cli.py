@@ -19,6 +19,8 @@ def add_parser(sub) -> None:
                                                      "(docs/results.md)")
     p.add_argument("--aggregate-only", action="store_true",
                    help="train and evaluate nothing: rewrite study.md/json from what DIR holds")
+    p.add_argument("--status", action="store_true",
+                   help="train and evaluate nothing: say what DIR's cells have done and how long the rest will take")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--jobs", type=int, default=1,
                    help="cells trained and evaluated at once, each in its own process; with the cpu preset's "
@@ -29,6 +31,11 @@ def add_parser(sub) -> None:
 def _study(args) -> int:
     from entl.study.runner import StudyConfig, publish, run_study, write_study
 
+    if args.status:
+        from entl.study.status import render_status, study_status
+
+        print(render_status(study_status(args.out)))
+        return 0
     if args.aggregate_only:
         path = write_study(args.out)
         if args.publish:

@@ -92,6 +92,28 @@ def eval_plan(kind: str, grid: bool = True) -> list[tuple[str, str]]:
     return plan if grid else [(task, split) for task, split in plan if split != "shift"]
 
 
+def eval_settings(preset: StudyPreset, row: str, task: str, split: str, target: int) -> dict:
+    """What an evaluation result records under ``study``: a result with other settings is redone."""
+    nav = task in ("pointnav", "objectnav")
+    settings = {"task": task, "split": split, "episodes": preset.episodes if nav else preset.aux_episodes,
+                "seed": EVAL_SEED, "trained": target}
+    temperature = preset.temperature if nav else 0.0
+    if temperature:  # absent when greedy, so results evaluated before the setting stay valid
+        settings["temperature"] = temperature
+    extra = ROWS[row].eval_kwargs(task)
+    if extra:  # likewise absent when the row has none
+        settings["options"] = extra
+    return settings
+
+
+def evaluated(path: Path, settings: dict) -> bool:
+    """Whether ``path`` holds a result with these settings (a damaged file is recomputed)."""
+    try:
+        return json.loads(path.read_text()).get("study") == settings
+    except (OSError, ValueError):
+        return False
+
+
 def entl_frames(preset: StudyPreset) -> int:
     """Window frames the ``entl`` row trains on (steps × batch × window): PPO's yardstick."""
     from entl.model.config import PRESETS as MODEL_PRESETS
@@ -152,7 +174,9 @@ class Study:
             # a study grows: rows and seeds of earlier invocations stay in its tables
             rows = list(dict.fromkeys(old.get("rows", []) + rows))
             seeds = max(seeds, old.get("seeds", 0))
-        atomic_write_json(path, {"preset": dataclasses.asdict(self.p), "rows": rows, "seeds": seeds,
+        # rows: every row the study has run; invocation_rows: the ones this invocation plans (--status)
+        atomic_write_json(path, {"preset": dataclasses.asdict(self.p), "rows": rows,
+                                 "invocation_rows": list(self.cfg.rows), "seeds": seeds,
                                  "ppo_frames": ppo_frames(self.p) if "ppo" in rows else None,
                                  "data": str(self.train_dir), "val_data": str(self.val_dir),
                                  "tokenizer": str(self.tok)})
@@ -233,21 +257,10 @@ class Study:
     def run_eval(self, run: Path, row: str, task: str, split: str, target: int, where: str, info: dict,
                  info_path: Path) -> None:
         path = run / "eval" / f"{task}-{split}.json"
-        nav = task in ("pointnav", "objectnav")
-        episodes = self.p.episodes if nav else self.p.aux_episodes
-        settings = {"task": task, "split": split, "episodes": episodes, "seed": EVAL_SEED, "trained": target}
-        temperature = self.p.temperature if nav else 0.0
-        if temperature:  # absent when greedy, so results evaluated before the setting stay valid
-            settings["temperature"] = temperature
-        extra = ROWS[row].eval_kwargs(task)
-        if extra:  # likewise absent when the row has none
-            settings["options"] = extra
-        if path.exists():
-            try:
-                if json.loads(path.read_text()).get("study") == settings:
-                    return
-            except ValueError:
-                pass  # a damaged file is recomputed
+        settings = eval_settings(self.p, row, task, split, target)
+        if evaluated(path, settings):
+            return
+        episodes, temperature, extra = settings["episodes"], settings.get("temperature", 0.0), ROWS[row].eval_kwargs(task)
         from entl.eval.cli import run_eval
 
         self._say(f"== {where}: eval {task}/{split}, {episodes} episodes ==")
