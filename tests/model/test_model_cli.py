@@ -16,7 +16,7 @@ def test_model_info_json(capsys):
 
 def test_model_info_bad_preset(capsys):
     assert main(["model", "info", "--preset", "entl-7b"]) == 2
-    assert "valid: entl-tiny" in capsys.readouterr().err
+    assert "valid: entl-micro, entl-tiny" in capsys.readouterr().err
 
 
 def test_model_info_overrides(capsys):

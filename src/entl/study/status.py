@@ -65,7 +65,7 @@ def study_status(out) -> dict:
         raise EntlError(f"{out} holds no study (no readable study_config.json); start one with "
                         f"`entl study --preset P --out {out}`")
     p = _preset(config["preset"])
-    rows = config.get("invocation_rows") or config["rows"]
+    rows = [r for r in config.get("invocation_rows") or config["rows"] if r in ROWS]  # a retired row: skipped
     sessions = _read(out / "timings.json").get("sessions", [])
     jobs = sessions[-1].get("jobs", 1) if sessions else 1
     from entl.model.config import PRESETS as MODEL_PRESETS
