@@ -106,7 +106,7 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
                 ppo_args=("--envs", "1", "--n-steps", "64", "--minibatches", "1", "--epochs", "1")),
     # the demo's recipe on every row: a day or more on a 2-core CPU machine with 3 seeds and --jobs 2
     # (37 cells). Scaling is micro / tiny / small: entl-10m (7.7x tiny's FLOPs per frame, twice its
-    # window) would take about 7 h per seed here. PPO gets only 1x ENTL's frames (about 75 min per
+    # window) would take about 11 h per seed here. PPO gets only 1x ENTL's frames (about 75 min per
     # seed at ~90 frames/s); the gpu preset gives it 10x. The rows run in this order: the cheap
     # baselines early, so that the tables' comparisons fill in first.
     StudyPreset("cpu", train_frames=120000, val_frames=3000, workers=2, tokenizer_steps=1000, steps=1600,

@@ -3,10 +3,11 @@
 A study runs for a day on a CPU machine, its cells in processes of their own without progress
 bars. This reads only what the study writes (``study_config.json``, each run's
 ``metrics.jsonl``, ``cell.json`` and evaluation files) and says, per planned cell, whether it
-is done, training (step k of n) or evaluating, and what is left. The estimate divides each
-cell's remaining frames by the training speed measured on disk — the cell's own, else its
-row's, else another ENTL row's scaled by the models' training FLOPs per frame — and adds the
-evaluation seconds other cells took; a row with nothing to measure yet is named, not guessed.
+is done, how far it has trained or how many of its evaluations are done, and what is left.
+The estimate divides each cell's remaining frames by the training speed measured on disk —
+the cell's own, else its row's, else another ENTL row's scaled by the models' training FLOPs
+per frame — and adds the evaluation seconds other cells took; a row with nothing to measure
+yet is named, not guessed.
 """
 
 from __future__ import annotations
@@ -92,7 +93,8 @@ def study_status(out) -> dict:
             active = False
         cells.append({"row": row, "cell": cell_name(m, d), "kind": kind, "frames_done": min(done, target),
                       "frames_target": target, "trained": finished, "evals_missing": missing,
-                      "evals_planned": len(plan), "rate": statistics.median(rates[-20:]) if rates else None, "active": active and not finished,
+                      "evals_planned": len(plan), "active": active and not finished,
+                      "rate": statistics.median(rates[-20:]) if rates else None,  # frames/s of its latest steps
                       "eval_seconds": _read(run / "cell.json").get("eval_seconds", {})})
     _estimate(cells, p, config.get("tokenizer", ""))
     left = [c["seconds_left"] for c in cells if c["seconds_left"] is not None]
