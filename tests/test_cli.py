@@ -38,3 +38,13 @@ def test_demo_options_cover_its_config(monkeypatch):
     cfg = seen["cfg"]
     assert (cfg.out, cfg.perturb, cfg.noise, cfg.train_frames) == ("/tmp/x", 0.1, "stochastic", 5)
     assert cfg.workers == demo.DemoConfig().workers
+
+
+def test_a_closed_pipe_ends_quietly():
+    # `entl ... | head`: the reader is gone before the output is written
+    code = ("import os, sys\n"
+            "r, w = os.pipe(); os.close(r); os.dup2(w, 1)\n"
+            "from entl.cli import main\n"
+            "sys.exit(main(['model', 'info', '--preset', 'entl-tiny', '--json']))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 141 and "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr

@@ -67,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `entl ... | head`: the reader left; stop quietly, as other tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
+        return 141
     except (EntlError, ValueError, FileNotFoundError, FileExistsError) as exc:
         # Bad input reads as one line; ENTL_DEBUG=1 shows the traceback for bug reports.
         if os.environ.get("ENTL_DEBUG"):
