@@ -51,8 +51,9 @@ def test_info_fields_and_truncation(env):
     assert info["geodesic_distance"] > 0
 
 
-def test_stochastic_moves_differ_from_nominal():
+def test_stochastic_moves_differ_from_nominal(capfd):
     e = make_env("pointnav", split="val", seed=0, noise="stochastic")
+    assert "Falling back" not in capfd.readouterr().out  # MiniWorld's multisampling notice stays out of logs
     e.reset(seed=9)
     start = e.unwrapped.world.pose().copy()
     e.step(2)  # RotateLeft

@@ -12,6 +12,8 @@ forward = (cos θ, sin θ) and positive turns are counter-clockwise seen from ab
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 
 import numpy as np
@@ -67,8 +69,11 @@ class HouseWorld(MiniWorldEnv):
         self._start = (0.0, 0.0, 0.0)
         self.occupancy: Occupancy | None = None
         try:
-            super().__init__(max_episode_steps=2**31 - 1, obs_width=resolution, obs_height=resolution,
-                             window_width=top_view, window_height=top_view, params=params)
+            # MiniWorld asks for more multisampling than Mesa's software renderer has and prints
+            # "Falling back to num_samples=4" for each of its two frame buffers: noise in every log
+            with contextlib.redirect_stdout(io.StringIO()):
+                super().__init__(max_episode_steps=2**31 - 1, obs_width=resolution, obs_height=resolution,
+                                 window_width=top_view, window_height=top_view, params=params)
         except Exception as exc:
             if "NoSuchDisplay" in type(exc).__name__ or "EGL" in str(exc) or "GL" in type(exc).__name__:
                 raise gl_error(exc) from exc
