@@ -7,7 +7,8 @@ import re
 import pytest
 
 from entl.study.aggregate import (MISSING, aggregate_rows, build_study, cell_name, fmt, parse_cell_name,
-                                  plot_success_vs_frames, render_markdown, sensitivity, summarize, training_frames)
+                                  plot_success_vs_frames, render_markdown, sensitivity, step_seconds, summarize,
+                                  training_frames)
 
 T975_2 = 4.302652729911275  # Student t, 0.975 quantile, 2 degrees of freedom
 
@@ -131,10 +132,13 @@ def test_markdown_says_when_a_figure_covers_fewer_seeds_than_its_row():
     row = next(ln for ln in md.splitlines() if ln.startswith("| ENTL `entl-tiny`") and "0.300" in ln)
     assert "| 3 |" in row and "(n = 2)" in row
     # a seed trained outside the study has no training time: the wall-time row says so too
-    timed = [cell("entl", 0, 0, success=0.2) | {"train_seconds": 100.0},
-             cell("entl", 1, 1, success=0.4) | {"train_seconds": 300.0}, cell("entl", 2, 2, success=0.3)]
+    # (its step log still gives the steps' own time)
+    timed = [cell("entl", 0, 0, success=0.2) | {"train_seconds": 100.0, "step_seconds": 90.0},
+             cell("entl", 1, 1, success=0.4) | {"train_seconds": 300.0, "step_seconds": 270.0},
+             cell("entl", 2, 2, success=0.3) | {"step_seconds": 150.0}]
     wall = render_markdown(build_study(timed, rows=["entl"], seeds=3, preset={"name": "cpu"})).split("## Wall time")[1]
-    assert "| 3 | 200.0 ± " in wall and "(n = 2)" in wall
+    row = next(ln for ln in wall.splitlines() if ln.startswith("| ENTL"))
+    assert "| 3 | 170.0 ± " in row and "| 200.0 ± " in row and row.count("(n = 2)") == 1
 
 
 def test_a_cell_still_training_is_not_counted(tmp_path):
@@ -161,3 +165,15 @@ def test_scaling_table_lists_the_planned_sizes_by_size():
     models = [ln.split(" | ")[0].strip("| ") for ln in table.splitlines() if ln.startswith("| ENTL")]
     assert models == ["ENTL `entl-micro`", "ENTL `entl-tiny` (ours)", "ENTL `entl-small`"]
     assert "0.96M" in table and "5.80M" in table and "10m" not in table  # sizes the study did not plan stay out
+
+
+def test_step_seconds_sum_the_logged_steps():
+    entl_config = {"train": {"batch_size": 2, "window": None}, "model": {"window": 4}}  # 8 frames a step
+    log = [{"step": 0, "split": "val", "loss": 1.0},
+           {"step": 10, "split": "train", "frames_per_s": 8.0},    # 80 frames: 10 s
+           {"step": 20, "split": "train", "frames_per_s": 16.0},   # 80 frames: 5 s
+           {"step": 20, "split": "val", "loss": 0.5}]
+    assert step_seconds(log, entl_config) == pytest.approx(15.0)
+    ppo_log = [{"frames": 100, "frames_per_s": 50.0}, {"frames": 300, "frames_per_s": 100.0}]  # 2 s + 2 s
+    assert step_seconds(ppo_log, {"kind": "ppo"}) == pytest.approx(4.0)
+    assert step_seconds([], entl_config) is None and step_seconds(log, {}) is None

@@ -86,6 +86,7 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
     study = json.loads((out / "study.json").read_text())
     e = study["results"]["entl"]
     assert e["n_seeds"] == 2 and e["frames"] == 2 * 2 * 16
+    assert e["step_seconds"]["n"] == 2 and e["step_seconds"]["mean"] > 0  # from the runs' step logs
     # the fake success is 0.1·model seed + 0.01·data seed: grid seeds 0×0 and 1×1 -> 0 and 0.11
     assert e["metrics"]["pointnav_val_success"]["values"] == pytest.approx([0.0, 0.11])
     sens = study["sensitivity"]

@@ -113,6 +113,7 @@ def aggregate_rows(cells: list[dict], rows) -> dict:
             "n_seeds": len(grid), "frames": frames["mean"] if frames else None,
             "params": params["mean"] if params else None,
             "train_seconds": summarize([c.get("train_seconds") for c in grid]),
+            "step_seconds": summarize([c.get("step_seconds") for c in grid]),
             "metrics": {m: summarize([s["metrics"][m] for s in per_seed]) for m in (*METRICS, *RATIOS)},
             "per_seed": per_seed,
         }
@@ -266,12 +267,16 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
     lines += ["", "## Wall time", "",
               f"Study: {MISSING if wall is None else f'{wall / 3600:.2f} h ({wall:.0f} s)'} over {runs}{at_once} "
               "(collection, tokenizer, training and evaluation).", ""]
-    def timed(r):  # a seed trained outside the study (the same argv, run by hand) has no time
-        t = res[r]["train_seconds"]
+    def timed(r, key="train_seconds"):  # a seed trained outside the study (the same argv, by hand) has no time
+        t = res[r].get(key)
         return fmt(t, 1) + (f" (n = {t['n']})" if t and t["n"] < res[r]["n_seeds"] else "")
 
-    lines += _table(["row", "seeds", "training seconds per seed"],
-                    [[label(r), str(res[r]["n_seeds"]), timed(r)] for r in study["rows"]])
+    lines += ["Per seed: the training steps' own time, summed from each run's step log (what the recipe "
+              "costs), and the study's clock around each training, which also counts start-up, validation, "
+              "checkpoints and the steps redone after an interruption (a training killed before it could "
+              "record its time is missing from it).", ""]
+    lines += _table(["row", "seeds", "training steps (s per seed)", "study clock (s per seed)"],
+                    [[label(r), str(res[r]["n_seeds"]), timed(r, "step_seconds"), timed(r)] for r in study["rows"]])
     if plot_name:
         lines += ["", f"![PointNav val success vs training frames]({plot_name})", ""]
     return "\n".join(lines) + "\n"
@@ -333,19 +338,40 @@ def _read_json(path: Path):
         return None
 
 
+def step_seconds(log: list[dict], config: dict) -> float | None:
+    """Seconds the logged training steps took: each log line's frames since the previous line
+    over its ``frames_per_s``. A resumed run's log holds each counted step once, so this leaves
+    out what the wall clock around a training also counts: start-up, validation, checkpoints
+    and the steps a killed run redid after its last checkpoint."""
+    ppo = config.get("kind") == "ppo"
+    train = config.get("train", {})
+    window = train.get("window") or config.get("model", {}).get("window")
+    per_step = None if ppo else (train.get("batch_size") or 0) * (window or 0)
+    if not ppo and not per_step:
+        return None
+    total, prev, key = 0.0, 0, "frames" if ppo else "step"
+    for r in log:
+        if r.get("split", "train") != "train" or key not in r:
+            continue
+        if r.get("frames_per_s"):
+            total += (r[key] - prev) * (1 if ppo else per_step) / r["frames_per_s"]
+        prev = r[key]
+    return total or None
+
+
 def load_cell(row: str, cell_dir: Path) -> dict | None:
     seeds = parse_cell_name(cell_dir.name)
     if seeds is None:
         return None
     config = _read_json(cell_dir / "config.json") or {}
-    ppo_frames = None
-    if config.get("kind") == "ppo" and (cell_dir / "metrics.jsonl").exists():
-        logged = [json.loads(ln).get("frames", 0) for ln in (cell_dir / "metrics.jsonl").read_text().splitlines() if ln.strip()]
-        ppo_frames = max(logged) if logged else None
+    log_path = cell_dir / "metrics.jsonl"
+    log = [json.loads(ln) for ln in log_path.read_text().splitlines() if ln.strip()] if log_path.exists() else []
+    ppo_frames = max((r.get("frames", 0) for r in log), default=None) if config.get("kind") == "ppo" and log else None
     results = {p.stem: r for p in sorted((cell_dir / "eval").glob("*.json")) if (r := _read_json(p)) is not None}
     info = _read_json(cell_dir / "cell.json") or {}
     return {"row": row, "model_seed": seeds[0], "data_seed": seeds[1], "frames": training_frames(config, ppo_frames),
-            "params": config.get("params"), "train_seconds": info.get("train_seconds"), "results": results}
+            "params": config.get("params"), "train_seconds": info.get("train_seconds"),
+            "step_seconds": step_seconds(log, config), "results": results}
 
 
 def load_cells(out) -> list[dict]:
