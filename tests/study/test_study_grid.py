@@ -54,7 +54,7 @@ def _trainings(calls):
     return [a for a in calls if a[0] in ("train", "baseline")]
 
 
-def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, calls):
+def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, calls, capsys):
     out = tmp_path / "study"
     docs = tmp_path / "results.md"
     docs.write_text(f"# Results\n\n## Latest study\n\n{PUBLISH_BEGIN}\nno study yet\n{PUBLISH_END}\n\nfooter\n")
@@ -81,6 +81,8 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
     assert {e[3] for e in fake_eval if e[1] == "pointnav"} == {2}
 
     assert json.loads((out / "study_config.json").read_text())["invocation_rows"] == list(ROWS)
+    log = capsys.readouterr().out  # each finished cell says how long the rest will take
+    assert "== entl seed-0 done (1/6); about " in log and "== il-lstm seed-1 done (6/6); about 0.0 h left ==" in log
     status = study_status(out)  # --status reads the finished study as done, nothing left
     assert status["done"] == len(status["cells"]) == 6 and status["cell_seconds_left"] == 0
     study = json.loads((out / "study.json").read_text())

@@ -309,7 +309,7 @@ class Study:
                         continue
                     self._session_update(**counts)
                     done = len(cells) - len(queue) - len(running) - len(failed)
-                    self._say(f"== {row} {cell_name(m, d)} done ({done}/{len(cells)}) ==")
+                    self._say(f"== {row} {cell_name(m, d)} done ({done}/{len(cells)}){self._time_left()} ==")
                 self._session_update()
         except BaseException:  # Ctrl-C or a kill: stop the cells now; their checkpoints are on disk
             for proc, _, _ in running.values():
@@ -321,6 +321,17 @@ class Study:
         if failed:
             raise EntlError(f"{len(failed)} cell(s) failed: {', '.join(failed)}; see the messages above, fix the "
                             "cause and re-run the same `entl study` command (finished cells are kept)")
+
+    def _time_left(self) -> str:
+        """``; about 5.2 h left`` from ``entl study --status``'s estimate ("" if it has none)."""
+        from entl.study.status import study_status
+
+        try:
+            s = study_status(self.out)
+        except (OSError, ValueError, KeyError, EntlError):  # an estimate must never stop the study
+            return ""
+        rest = f" plus rows not yet measured ({', '.join(s['not_estimated'])})" if s["not_estimated"] else ""
+        return f"; about {s['wall_seconds_left'] / 3600:.1f} h left{rest}"
 
     def paths(self) -> tuple[Path, Path, Path]:
         return self.train_dir, self.val_dir, self.tok
@@ -353,6 +364,7 @@ class Study:
                 else:
                     for i, (row, m, d) in enumerate(cells, 1):
                         self.run_cell(row, m, d, i, len(cells))
+                        self._say(f"== {row} {cell_name(m, d)} done ({i}/{len(cells)}){self._time_left()} ==")
             finally:  # an interrupted invocation's time counts too
                 self._session_update()
         path = write_study(self.out)
