@@ -132,6 +132,7 @@ def test_tiny_training_writes_config_model_and_metrics(ppo_run):
         "kind": "ppo", "task": "pointnav", "obs": "rgb", "frames": 64, "seed": 3}
     assert config["ppo"]["n_steps"] == 16 and config["ppo"]["batch_size"] == 16  # 16 × 2 envs / 2 minibatches
     assert config["observation"] == {"image": [64, 64, 3], "goal": [2]}
+    assert config["train"]["house_episodes"] == 8  # the default, recorded
     assert (ppo_run / "last.zip").is_file() and not (ppo_run / "last.zip.tmp").exists()
     lines = [json.loads(ln) for ln in (ppo_run / "metrics.jsonl").read_text().splitlines()]
     assert [m["frames"] for m in lines] == [32, 64]
@@ -171,6 +172,8 @@ def test_wrong_task_and_options_are_one_line_errors(ppo_run, tmp_path, capsys):
     for args, needle in [(["--kind", "ppo", "--data", "d"], "reads no dataset"),
                          (["--kind", "il-lstm"], "--data"),
                          (["--kind", "il-lstm", "--data", "d", "--frames", "9"], "--frames is for --kind ppo"),
+                         (["--kind", "il-lstm", "--data", "d", "--house-episodes", "2"], "is for --kind ppo"),
+                         (["--kind", "ppo", "--house-episodes", "0"], "--house-episodes must be ≥ 1"),
                          (["--kind", "ppo", "--envs", "3", "--n-steps", "5"], "minibatches"),
                          (["--kind", "ppo", "--out", str(ppo_run)], "--resume")]:
         assert main(train + args) == 2

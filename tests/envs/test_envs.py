@@ -51,6 +51,27 @@ def test_info_fields_and_truncation(env):
     assert info["geodesic_distance"] > 0
 
 
+def test_house_episodes_keeps_the_house_for_unseeded_resets_only():
+    houses = lambda e, n: [e.reset()[1]["house"][1] for _ in range(n)]  # noqa: E731
+    once = make_env("pointnav", split="train", seed=7)
+    kept = make_env("pointnav", split="train", seed=7, house_episodes=3)
+    try:
+        h = houses(kept, 7)
+        assert h[0] == h[1] == h[2] and h[3] == h[4] == h[5] and len({h[0], h[3], h[6]}) == 3
+        starts = [kept.reset()[1]["pose"] for _ in range(2)]  # same house, new start each episode
+        assert not np.array_equal(starts[0], starts[1])
+        assert houses(once, 3)[0] == h[0] and len(set(houses(once, 3))) == 3  # default: a new house each
+        # a seeded reset is a fixed episode, whatever came before it
+        _, a = kept.reset(seed=42)
+        _, b = once.reset(seed=42)
+        assert a["house"] == b["house"] and np.array_equal(a["pose"], b["pose"])
+    finally:
+        kept.close()
+        once.close()
+    with pytest.raises(ValueError, match="house_episodes"):
+        make_env("pointnav", house_episodes=0)
+
+
 def test_stochastic_moves_differ_from_nominal(capfd):
     e = make_env("pointnav", split="val", seed=0, noise="stochastic")
     assert "Falling back" not in capfd.readouterr().out  # MiniWorld's multisampling notice stays out of logs

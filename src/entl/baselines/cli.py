@@ -14,7 +14,8 @@ from entl.precision import PRECISION_HELP, PRECISIONS
 KIND_NAMES = ("il-lstm", "decision-transformer")  # checked against models.KINDS in a test
 RL_KIND_NAMES = ("ppo",)  # entl.baselines.ppo.KIND: trained in the simulator, not on KIND_NAMES' windows
 # options only --kind ppo reads (default None, so giving one to another kind is caught)
-PPO_OPTIONS = ("task", "frames", "envs", "obs", "n_steps", "minibatches", "epochs", "noise", "resolution")
+PPO_OPTIONS = ("task", "frames", "envs", "obs", "n_steps", "minibatches", "epochs", "noise", "resolution",
+               "house_episodes")
 # options only the behaviour-cloning kinds read that name data (a ppo run given one would ignore it)
 DATA_OPTIONS = ("data", "tokenizer", "tokens", "val_data", "val_tokens")
 
@@ -70,6 +71,8 @@ def add_parser(sub) -> None:
     g.add_argument("--epochs", type=int, help="PPO epochs per rollout (default 4)")
     g.add_argument("--noise", choices=("none", "stochastic"), help="motion noise while training (default none)")
     g.add_argument("--resolution", type=int, choices=(64, 128, 256), help="frame size (default 64)")
+    g.add_argument("--house-episodes", type=int,
+                   help="episodes per house before a worker builds the next (default 8; 1: a new house each)")
     t.set_defaults(func=cmd_train)
 
 
@@ -132,7 +135,8 @@ def _train_ppo(args) -> int:
     if args.resume and Path(args.out, "config.json").is_file():
         # a resumed run keeps its settings (as the BC kinds'); one given that differs would be ignored
         saved = read_config(args.out).get("train", {})
-        for key in ("task", "obs", "envs", "n_steps", "minibatches", "epochs", "noise", "resolution", "lr"):
+        for key in ("task", "obs", "envs", "n_steps", "minibatches", "epochs", "noise", "resolution", "lr",
+                    "house_episodes"):
             if key in opts and key in saved and opts[key] != saved[key]:
                 raise ValueError(f"{args.out} was trained with --{key.replace('_', '-')} {saved[key]}; "
                                  f"resume it with the same value (or start a new --out)")

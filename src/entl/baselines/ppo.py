@@ -4,10 +4,13 @@ Stable-Baselines3 PPO with a ``MultiInputPolicy`` (NatureCNN on the 64×64 image
 convolutions leave a 4×4 map — beside the goal vector) trains on the train houses through
 ``ppo_env``'s shaped reward and observation, in ``--envs`` forkserver workers. Defaults follow
 DD-PPO (Wijmans et al. 2020): 128-step rollouts per worker, 4 epochs of 2 minibatches,
-lr 2.5e-4, clip 0.2, γ 0.99, GAE λ 0.95, entropy 0.01, gradient norm 0.2. Unlike DD-PPO the
-policy is feed-forward (SB3's PPO has no recurrent policy; sb3-contrib's RecurrentPPO would add
-one), so it has no memory of where it has been — and, as the envs give no pose sensor, no way
-to track a PointNav goal once it has moved away from the start.
+lr 2.5e-4, clip 0.2, γ 0.99, GAE λ 0.95, entropy 0.01, gradient norm 0.2. A worker runs 8
+episodes in one house (``--house-episodes``), each from a new start to a new goal, before it
+builds the next: an untrained policy stops within a few steps, and building a house (~65 ms)
+would otherwise take most of the collection time. A run still meets thousands of houses.
+Unlike DD-PPO the policy is feed-forward (SB3's PPO has no recurrent policy; sb3-contrib's
+RecurrentPPO would add one), so it has no memory of where it has been — and, as the envs give
+no pose sensor, no way to track a PointNav goal once it has moved away from the start.
 
 A run directory holds ``config.json`` (``"kind": "ppo"``, task, obs, frames, seed, the
 resolved settings and SB3 hyperparameters), ``metrics.jsonl`` (one line per rollout once it is
@@ -56,6 +59,9 @@ class PPOTrainConfig:
     """policy initialisation and env-stream seed"""
     resolution: int = 64
     noise: str = "none"
+    house_episodes: int = 8
+    """episodes a worker runs in one house (new start and goal each) before it draws the next:
+    building a house costs ~65 ms, and an untrained policy's episodes last a few steps"""
     success_bonus: float = SUCCESS_BONUS
     time_penalty: float = TIME_PENALTY
     n_steps: int = 128
@@ -79,7 +85,7 @@ class PPOTrainConfig:
         check_choice("--obs", self.obs, OBS_KINDS)
         # entl.envs.world.NOISE_PROFILES, not imported: it loads MiniWorld, which only the workers need
         check_choice("noise profile", self.noise, ("none", "stochastic"))
-        for name in ("frames", "envs", "n_steps", "minibatches", "epochs", "save_every"):
+        for name in ("frames", "envs", "n_steps", "minibatches", "epochs", "save_every", "house_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be ≥ 1, got {getattr(self, name)}")
         if (self.n_steps * self.envs) % self.minibatches:
@@ -95,7 +101,7 @@ class PPOTrainConfig:
 
     def env_kwargs(self) -> dict:
         return {"resolution": self.resolution, "noise": self.noise, "success_bonus": self.success_bonus,
-                "time_penalty": self.time_penalty}
+                "time_penalty": self.time_penalty, "house_episodes": self.house_episodes}
 
 
 def _atomic_save_model(model, path: Path) -> None:

@@ -122,16 +122,23 @@ class Occupancy:
             free = self.free
             rows, cols, w = [], [], []
             ids = np.arange(nz * nx).reshape(nz, nx)
+            shifted: dict[tuple[int, int], np.ndarray] = {}
+
+            def free_at(oz: int, ox: int) -> np.ndarray:
+                # the 40 moves test ~400 cells on their lines but only ~50 distinct shifts
+                if (oz, ox) not in shifted:
+                    shifted[oz, ox] = _shifted(free, oz, ox)
+                return shifted[oz, ox]
+
             for dx, dz in OFFSETS:
                 # every cell the straight move passes through must be free
                 steps = max(abs(dx), abs(dz)) * 2
                 ok = free.copy()
                 for s in range(1, steps + 1):
-                    ox = int(np.rint(dx * s / steps)); oz = int(np.rint(dz * s / steps))
-                    ok &= _shifted(free, oz, ox)
+                    ok &= free_at(int(np.rint(dz * s / steps)), int(np.rint(dx * s / steps)))
                     if abs(dx) + abs(dz) > 1:  # diagonal moves must not cut a wall corner
-                        ok &= _shifted(free, int(np.floor(dz * s / steps)), int(np.floor(dx * s / steps)))
-                        ok &= _shifted(free, int(np.ceil(dz * s / steps)), int(np.ceil(dx * s / steps)))
+                        ok &= free_at(int(np.floor(dz * s / steps)), int(np.floor(dx * s / steps)))
+                        ok &= free_at(int(np.ceil(dz * s / steps)), int(np.ceil(dx * s / steps)))
                 src = ids[ok]
                 r, c = np.nonzero(ok)
                 rows.append(src)

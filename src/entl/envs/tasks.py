@@ -70,14 +70,18 @@ class NavEnv(gym.Env):
     task = ""
 
     def __init__(self, split: str = "val", seed: int | None = None, resolution: int = 64,
-                 noise: str = "none", max_steps: int = MAX_STEPS, render_mode: str | None = None):
+                 noise: str = "none", max_steps: int = MAX_STEPS, render_mode: str | None = None,
+                 house_episodes: int = 1):
         from entl.envs.world import ACTIONS, NOISE_PROFILES, HouseWorld
 
         check_choice("split", split, SPLITS)
         check_choice("noise profile", noise, NOISE_PROFILES)
         if resolution not in (64, 128, 256):
             raise ValueError(f"unknown resolution {resolution}; valid: 64, 128, 256")
+        if house_episodes < 1:
+            raise ValueError(f"house_episodes must be ≥ 1, got {house_episodes}")
         self.split, self.noise, self.resolution, self.max_steps = split, noise, resolution, max_steps
+        self.house_episodes, self._house_uses = int(house_episodes), 0
         self.render_mode = render_mode
         self._default_seed = seed
         self.world = HouseWorld(resolution)
@@ -92,10 +96,16 @@ class NavEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is None and self._default_seed is not None:
             seed, self._default_seed = self._default_seed, None
+        # a seeded reset is one fixed episode: it draws its own house
+        reuse = seed is None and 0 < self._house_uses < self.house_episodes
         super().reset(seed=seed)
         rng = self.np_random
-        for _attempt in range(100):
-            house = int(rng.integers(HOUSE_POOL[self.split]))
+        for attempt in range(100):
+            if attempt == 0 and reuse:
+                house = self.house
+            else:
+                house = int(rng.integers(HOUSE_POOL[self.split]))
+                self._house_uses = 0
             self.world.load(generate_house(self.split, house))
             free = self.world.occupancy.free_points()
             start = free[int(rng.integers(len(free)))]
@@ -106,6 +116,7 @@ class NavEnv(gym.Env):
             raise RuntimeError("could not sample a reachable episode in 100 houses")
         self._noise_rng = np.random.default_rng(int(rng.integers(2**63)))
         self.house = house
+        self._house_uses += 1
         self.steps = 0
         self.path_length = 0.0
         self.start_pose = self.world.pose()
@@ -220,8 +231,13 @@ class ObjectNavEnv(NavEnv):
 
 
 def make_env(task: str, split: str = "val", seed: int = 0, resolution: int = 64, noise: str = "none",
-             max_steps: int = MAX_STEPS) -> NavEnv:
-    """A gymnasium env for ``task`` in {pointnav, objectnav}; the first reset uses ``seed``."""
+             max_steps: int = MAX_STEPS, house_episodes: int = 1) -> NavEnv:
+    """A gymnasium env for ``task`` in {pointnav, objectnav}; the first reset uses ``seed``.
+
+    ``house_episodes`` > 1: unseeded resets keep the house for that many episodes (new start
+    and goal each), skipping the house's build: for RL, whose early episodes are a few steps
+    long and would otherwise spend most of their time building houses."""
     check_choice("task", task, TASKS)
     cls = PointNavEnv if task == "pointnav" else ObjectNavEnv
-    return cls(split=split, seed=seed, resolution=resolution, noise=noise, max_steps=max_steps)
+    return cls(split=split, seed=seed, resolution=resolution, noise=noise, max_steps=max_steps,
+               house_episodes=house_episodes)
