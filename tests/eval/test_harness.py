@@ -41,3 +41,35 @@ def test_a_stop_without_a_path_on_the_grid_is_counted_not_averaged(monkeypatch):
     assert r["per_episode"][0]["distance_to_goal"] is None and r["no_path_at_stop"] == 1
     rest = [e["distance_to_goal"] for e in r["per_episode"][1:]]
     assert None not in rest and r["distance_to_goal"] == pytest.approx(sum(rest) / 2)
+
+
+class _Fixed:
+    """Takes one action, always."""
+
+    def __init__(self, action):
+        self.action, self.name = action, f"fixed-{action}"
+
+    def reset(self, env, obs, info):
+        pass
+
+    def act(self, obs, info):
+        return self.action
+
+
+def test_outcomes_and_blocked_moves():
+    from entl.envs.world import STEP
+    from entl.eval.harness import format_table
+
+    ahead = evaluate(_Fixed(0), "pointnav", "val", episodes=2, seed=3, progress=False, max_steps=120)
+    for e in ahead["per_episode"]:
+        # no motion noise: a move goes the full step or, blocked, nowhere; no room is 30 m long
+        assert e["outcome"] == "timeout" and e["moves"] == 120
+        assert e["blocked_moves"] == 120 - round(e["path_length"] / STEP) > 0
+    assert ahead["outcomes"] == {"success": 0, "stopped": 0, "timeout": 2}
+    assert ahead["blocked_move_fraction"] == sum(e["blocked_moves"] for e in ahead["per_episode"]) / 240
+    assert "0 stopped away from the goal, 2 ran out of steps" in format_table(ahead)
+
+    stop = evaluate(_Fixed(6), "pointnav", "val", episodes=2, seed=3, progress=False)
+    assert stop["outcomes"] == {"success": 0, "stopped": 2, "timeout": 0} and stop["blocked_move_fraction"] == 0
+    expert = evaluate(ExpertAgent(), "pointnav", "val", episodes=2, seed=3, progress=False)
+    assert expert["outcomes"]["success"] == 2

@@ -177,3 +177,25 @@ def test_step_seconds_sum_the_logged_steps():
     ppo_log = [{"frames": 100, "frames_per_s": 50.0}, {"frames": 300, "frames_per_s": 100.0}]  # 2 s + 2 s
     assert step_seconds(ppo_log, {"kind": "ppo"}) == pytest.approx(4.0)
     assert step_seconds([], entl_config) is None and step_seconds(log, {}) is None
+
+
+def test_failure_shares_per_row_from_each_episode_and_older_results():
+    def eps(*ends):  # an episode per end: s(uccess), t(imeout) or x (stopped away); old ones lack "outcome"
+        out = []
+        for e in ends:
+            old = e.isupper()
+            ep = {"success": e.lower() == "s", "steps": 500 if e.lower() == "t" else 40}
+            if not old:
+                ep["outcome"] = {"s": "success", "t": "timeout", "x": "stopped"}[e]
+            out.append(ep)
+        return out
+
+    cells = [cell("entl", k, k, 0.5) for k in range(2)]
+    cells[0]["results"]["pointnav-val"]["per_episode"] = eps("s", "t", "t", "x")
+    cells[1]["results"]["pointnav-val"]["per_episode"] = eps("S", "S", "T", "X")  # written before outcomes
+    m = aggregate_rows(cells, ["entl"])["entl"]["metrics"]
+    assert m["pointnav_val_timeout"]["values"] == [0.5, 0.25] and m["pointnav_val_stopped"]["values"] == [0.25, 0.25]
+    assert m["objectnav_val_timeout"] is None  # not evaluated: missing, not 0
+    md = render_markdown(build_study(cells, rows=["entl"], seeds=2))
+    table = md.split("## How the episodes fail")[1].split("## Table 3")[0]
+    assert re.search(r"\| ENTL .*\| 0\.25 / 0\.38 \| — \| — \| — \|", table)

@@ -3,6 +3,11 @@
 Episode ``i`` of the set ``(split, seed)`` always resets the env with the same seed
 (``entl.envs.tasks.episode_seed``), so every agent, run and machine sees the same houses,
 starts and goals.
+
+Besides the scores, each episode's ``outcome`` says how it ended — ``success``, ``stopped``
+(Stop away from the goal) or ``timeout`` (out of steps) — with its ``blocked_moves`` (moves
+that left the agent where it was: a wall or an object in the way). An agent that times out
+with most of its moves blocked is pressing into a wall, not exploring.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
     check_choice("task", task, TASKS)
     from tqdm import tqdm
 
+    from entl.envs.world import MOVE_AHEAD, MOVE_BACK  # MiniWorld: loaded only to evaluate
+
     env = make_env(task, split=split, seed=None, resolution=resolution, noise=noise,
                    **({"max_steps": max_steps} if max_steps else {}))
     rows = []
@@ -30,16 +37,22 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
                   unit="ep", disable=not progress, dynamic_ncols=True):
         obs, info = env.reset(seed=episode_seed(split, seed, i))
         agent.reset(env, obs, info)
-        steps = 0
+        steps = moves = blocked = 0
         while True:
-            obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+            action, travelled = agent.act(obs, info), float(info.get("path_length", 0.0))
+            obs, _, terminated, truncated, info = env.step(action)
             steps += 1
+            if action in (MOVE_AHEAD, MOVE_BACK):
+                moves += 1
+                blocked += float(info["path_length"]) == travelled  # MiniWorld leaves a blocked agent in place
             if terminated or truncated:
                 break
+        outcome = "success" if info["success"] else ("stopped" if terminated else "timeout")
         rows.append({"episode": i, "house": int(env.house), "success": bool(info["success"]),
                      "shortest_path_length": float(info["shortest_path_length"]),
                      "path_length": float(info["path_length"]),
-                     "distance_to_goal": _distance(info["geodesic_distance"]), "steps": steps})
+                     "distance_to_goal": _distance(info["geodesic_distance"]), "steps": steps,
+                     "outcome": outcome, "moves": moves, "blocked_moves": blocked})
     env.close()
     s = np.array([r["success"] for r in rows], float)
     terms = spl_terms(s, [r["shortest_path_length"] for r in rows], [r["path_length"] for r in rows])
@@ -57,9 +70,14 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
         "distance_to_goal": dist, "distance_to_goal_ci95": dist_ci,
         "no_path_at_stop": len(rows) - len(reached),
         "mean_steps": float(np.mean([r["steps"] for r in rows])),
+        "outcomes": {k: sum(r["outcome"] == k for r in rows) for k in OUTCOMES},
+        "blocked_move_fraction": sum(r["blocked_moves"] for r in rows) / max(1, sum(r["moves"] for r in rows)),
         "seconds": round(time.time() - started, 2),
         "per_episode": rows,
     }
+
+
+OUTCOMES = ("success", "stopped", "timeout")
 
 
 def _distance(geodesic: float) -> float | None:
@@ -73,7 +91,13 @@ def format_table(result: dict) -> str:
     def cell(k):
         v, ci = result[k], result.get(k + "_ci95")
         return f"{v:.3f} ± {ci:.3f}" if ci == ci and ci is not None else f"{v:.3f}"
-    head = f"{'agent':<12} {'task':<10} {'split':<6} {'noise':<10} {'eps':>4}  {'success':<15} {'spl':<15} dist@stop (m)"
-    row = (f"{result['agent']:<12} {result['task']:<10} {result['split']:<6} {result['noise']:<10} "
+    w = max(12, len(result["agent"]))
+    head = f"{'agent':<{w}} {'task':<10} {'split':<6} {'noise':<10} {'eps':>4}  {'success':<15} {'spl':<15} dist@stop (m)"
+    row = (f"{result['agent']:<{w}} {result['task']:<10} {result['split']:<6} {result['noise']:<10} "
            f"{result['episodes']:>4}  {cell('success'):<15} {cell('spl'):<15} {cell('distance_to_goal')}")
-    return head + "\n" + row
+    lines = [head, row]
+    if "outcomes" in result:  # results written before the outcomes were recorded have none
+        o = result["outcomes"]
+        lines.append(f"failures: {o['stopped']} stopped away from the goal, {o['timeout']} ran out of steps; "
+                     f"{100 * result['blocked_move_fraction']:.0f}% of all moves were blocked")
+    return "\n".join(lines)

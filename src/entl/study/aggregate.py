@@ -70,11 +70,29 @@ def summarize(values) -> dict | None:
     return {"mean": mean, "ci95": None if math.isnan(half) else half, "std": std, "n": n, "values": vals}
 
 
+# metric -> (evaluation result, outcome): the share of its episodes that ended so (failures only)
+OUTCOME_METRICS = {f"{t}_{s}_{o}": (f"{t}-{s}", o) for t in ("pointnav", "objectnav") for s in ("val", "shift")
+                   for o in ("stopped", "timeout")}
+
+
+def _outcome(episode: dict) -> str:
+    """An episode's end; results written before outcomes were recorded had every episode that
+    neither succeeded nor used all its steps stop (the envs' 500-step limit)."""
+    from entl.envs.tasks import MAX_STEPS
+
+    if "outcome" in episode:
+        return episode["outcome"]
+    return "success" if episode["success"] else ("timeout" if episode["steps"] >= MAX_STEPS else "stopped")
+
+
 def cell_metrics(results: dict) -> dict:
     """{metric: value or None} of one cell's evaluation results."""
     out = {m: _number(results.get(key, {}).get(field)) for m, (key, field) in METRICS.items()}
     for m, (num, den) in RATIOS.items():
         out[m] = out[num] / out[den] if out[num] is not None and out[den] else None
+    for m, (key, outcome) in OUTCOME_METRICS.items():
+        eps = results.get(key, {}).get("per_episode") or []
+        out[m] = sum(_outcome(e) == outcome for e in eps) / len(eps) if eps else None
     return out
 
 
@@ -114,7 +132,7 @@ def aggregate_rows(cells: list[dict], rows) -> dict:
             "params": params["mean"] if params else None,
             "train_seconds": summarize([c.get("train_seconds") for c in grid]),
             "step_seconds": summarize([c.get("step_seconds") for c in grid]),
-            "metrics": {m: summarize([s["metrics"][m] for s in per_seed]) for m in (*METRICS, *RATIOS)},
+            "metrics": {m: summarize([s["metrics"][m] for s in per_seed]) for m in (*METRICS, *RATIOS, *OUTCOME_METRICS)},
             "per_seed": per_seed,
         }
     return out
@@ -208,6 +226,20 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
         lines += _table(["method", "frames", "seeds", "val success", "val SPL", "shift success", "shift SPL"],
                         [head(r) + cells(r, ms) for r in NAV_ROWS])
         lines.append("")
+    lines += ["## How the episodes fail", "",
+              "Share of the episodes that ended with Stop away from the goal / that ran out of steps "
+              "(500); the rest succeeded. An agent that runs out of steps is mostly stuck: pressing into a "
+              "wall or turning in place (`entl eval` counts the blocked moves).", ""]
+
+    def failures(row, task, split):
+        r = res.get(row)
+        ms = [r["metrics"].get(f"{task}_{split}_{o}") if r else None for o in ("stopped", "timeout")]
+        return MISSING if None in ms else f"{ms[0]['mean']:.2f} / {ms[1]['mean']:.2f}"
+
+    lines += _table(["method", "PointNav val", "PointNav shift", "ObjectNav val", "ObjectNav shift"],
+                    [[label(r), *[failures(r, t, s) for t in ("pointnav", "objectnav") for s in ("val", "shift")]]
+                     for r in NAV_ROWS if r in study["rows"]])
+    lines.append("")
     abl = ["pointnav_val_success", "pointnav_val_spl", "objectnav_val_success", "localization_error", "ssim_1step"]
     abl_head = ["PointNav val success", "PointNav val SPL", "ObjectNav val success", "localization error (m)",
                 "SSIM 1 step"]
