@@ -1,6 +1,7 @@
 """Shared fixtures: one MiniWorld world per test session (GL start-up costs seconds),
 single-threaded torch (tests use tiny tensors; spinning threads on a shared machine cost 10x),
-and a builder of tiny synthetic datasets (random walks, a few visible-object states)."""
+a builder of tiny synthetic datasets (random walks, a few visible-object states) and one such
+dataset at 64x64 with an untrained tokenizer's view."""
 
 import json
 
@@ -46,6 +47,29 @@ def _make_dataset(root, *, episodes=3, length=30, res=4, seed=0, vocab=16, pertu
 def make_dataset():
     """``make_dataset(root, episodes=, length=, res=, seed=)`` → (root, tokens (N, 2, 2))."""
     return _make_dataset
+
+
+@pytest.fixture(scope="session")
+def tokenized(tmp_path_factory, make_dataset):
+    """A 64x64 dataset, an untrained (random-weight) FSQ tokenizer file and its tokenized view:
+    the files `entl baseline train` and `entl eval` read, in about a second."""
+    import torch
+
+    from entl.tokenizer import Tokenizer
+    from entl.tokenizer.config import TokenizerConfig
+    from entl.tokenizer.model import VQModel
+    from entl.tokenizer.view import write_view
+
+    torch.set_num_threads(1)
+    base = tmp_path_factory.mktemp("tok-data")
+    root, _ = make_dataset(base / "train", episodes=2, length=24, res=64, seed=3)
+    cfg = TokenizerConfig(resolution=64, grid=4, patch=4, channels=(8, 8, 8), latent_dim=8, quantizer="fsq",
+                          fsq_levels=(4, 4))
+    torch.manual_seed(0)
+    tok = Tokenizer(VQModel(cfg))
+    tok.save(base / "tok.pt")
+    write_view(root, Tokenizer.load(base / "tok.pt"))
+    return {"data": root, "tokenizer": base / "tok.pt"}
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -55,3 +55,27 @@ def test_bench_runs_small(capsys):
     assert main(["bench", "tokenizer", "--json", "--presets", "quick", "--frames", "2", "--repeats", "1"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["quick_fp32_encode_fps"] > 0 and result["quick_bf16_decode_fps"] > 0
+
+
+def test_object_frames_one_per_category_alone_in_view():
+    import numpy as np
+
+    from entl.tokenizer.recon import object_frames
+
+    vis = np.zeros((10, 3), bool)
+    vis[[1, 4, 7], 0] = True   # category 0 alone at 1, 4, 7: the middle one is 4
+    vis[5, [1, 2]] = True      # two at once: no category's frame
+    vis[8, 2] = True
+    frames, cats = object_frames(vis, np.arange(10), n=8)
+    assert frames.tolist() == [4, 8] and cats == [0, 2]
+    assert object_frames(vis, np.arange(10), n=1)[1] == [0]
+    assert object_frames(vis, np.arange(6), n=8)[0].tolist() == [4]  # only the frames of the index
+
+
+def test_recon_objects_names_the_columns(tokenized, tmp_path, capsys):
+    png = tmp_path / "objects.png"
+    args = ["tokenizer", "recon", "--tokenizer", str(tokenized["tokenizer"]), "--data", str(tokenized["data"]),
+            "--out", str(png), "--objects", "--split", "all"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"{png}: columns ") and set(out.split("columns ")[1].strip().split(", ")) <= {"ball", "box", "key"}

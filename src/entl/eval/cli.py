@@ -6,15 +6,18 @@ import json
 from pathlib import Path
 
 NAV_TASKS = ("pointnav", "objectnav")
-TASKS = NAV_TASKS + ("localization", "frames")
+TASKS = NAV_TASKS + ("localization", "frames", "goal-probe")
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("eval", help="evaluate an agent on a fixed, seeded episode set")
     p.add_argument("--agent", required=True, help="expert, random, or a training run directory")
-    p.add_argument("--task", required=True, help="pointnav, objectnav, localization or frames")
+    p.add_argument("--task", required=True,
+                   help="pointnav, objectnav, localization, frames, or goal-probe (ENTL runs: does the Stop "
+                        "depend on the ObjectNav goal? read on the run's validation tours)")
     p.add_argument("--split", default="val", help="val or shift (train houses are for training)")
-    p.add_argument("--episodes", type=int, default=30, help="number of episodes of the fixed set")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="number of episodes of the fixed set (default 30; goal-probe: windows, default 200)")
     p.add_argument("--seed", type=int, default=0, help="which fixed episode set")
     p.add_argument("--noise", default=None,
                    help="motion noise profile: none or stochastic (default: none; stochastic for localization)")
@@ -39,9 +42,10 @@ def _eval(args) -> int:
 
     check_choice("task", args.task, TASKS)
     check_choice("split", args.split, ("val", "shift"))
-    if args.episodes <= 0:
+    if args.episodes is not None and args.episodes <= 0:
         raise ValueError(f"--episodes must be positive, got {args.episodes}")
-    result = run_eval(args.agent, args.task, split=args.split, episodes=args.episodes, seed=args.seed,
+    episodes = args.episodes or (200 if args.task == "goal-probe" else 30)
+    result = run_eval(args.agent, args.task, split=args.split, episodes=episodes, seed=args.seed,
                       noise=args.noise, resolution=args.resolution, progress=not args.quiet,
                       pose_sensor=args.pose_sensor, temperature=args.temperature, threads=args.threads,
                       tokenizer=args.tokenizer, head_weight=args.pose_head_weight,
@@ -82,6 +86,12 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
                          f"{agent_spec} is not one")
     from entl.agent import Agent
 
+    if task == "goal-probe":
+        from entl.eval.goal_probe import run_goal_probe
+
+        if split != "val":
+            raise ValueError("--task goal-probe reads the run's validation tours (val houses); drop --split")
+        return run_goal_probe(agent_spec, tokenizer=tokenizer, n_windows=episodes, seed=seed, progress=progress)
     if task == "localization":
         from entl.eval.localization import evaluate_localization
 
@@ -105,6 +115,10 @@ def format_result(result: dict) -> str:
 
     if result["task"] in NAV_TASKS:
         return format_table(result)
+    if result["task"] == "goal-probe":
+        from entl.eval.goal_probe import format_probe
+
+        return format_probe(result)
     if result["task"] == "localization":
         return (f"localization ({result['split']}, {result['noise']} motion, {result['episodes']} x {result['steps']} steps): "
                 f"error {result['error_mean']:.3f} ± {result['error_ci95']:.3f} m (std {result['error_std']:.3f}); "

@@ -55,6 +55,8 @@ def add_parser(sub) -> None:
     r.add_argument("--out", required=True, help="PNG file to write")
     r.add_argument("--n", type=int, default=8, help="frames in the grid")
     r.add_argument("--split", default="auto", choices=EVAL_SPLITS)
+    r.add_argument("--objects", action="store_true",
+                   help="one frame per object category, that category alone in view (does the tokenizer keep them?)")
     r.set_defaults(func=cmd_recon)
 
 
@@ -132,5 +134,6 @@ def cmd_encode(args) -> int:
 def cmd_recon(args) -> int:
     from entl.tokenizer.recon import write_recon_grid
 
-    print(write_recon_grid(_load(args), args.data, args.out, n=args.n, split=args.split))
+    path, names = write_recon_grid(_load(args), args.data, args.out, n=args.n, split=args.split, objects=args.objects)
+    print(path if not names else f"{path}: columns {', '.join(names)}")
     return 0
