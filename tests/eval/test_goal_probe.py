@@ -84,5 +84,6 @@ def test_the_command_on_a_tiny_run(tokenized, tmp_path, capsys):
     r = json.loads(out.read_text())
     assert r["task"] == "goal-probe" and 0 < r["states"] <= r["windows"] <= 20
     assert 0 <= r["p_stop_goal_in_view"] <= 1 and 0 <= r["p_stop_goal_absent"] <= 1
+    assert main(["eval", "--agent", str(run / "last.pt"), "--task", "goal-probe", "--episodes", "4", "--quiet"]) == 0
     assert main(["eval", "--agent", str(run), "--task", "goal-probe", "--split", "shift", "--quiet"]) == 2
     assert "validation tours" in capsys.readouterr().err

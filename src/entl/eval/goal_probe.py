@@ -84,12 +84,14 @@ def goal_probe(model, windows, *, n_windows: int = 200, seed: int = 0, batch_siz
 
 def run_goal_probe(run: str | Path, *, tokenizer: str | None = None, n_windows: int = 200, seed: int = 0,
                    progress: bool = True) -> dict:
-    """The probe for a training run on the validation tours it was trained beside."""
+    """The probe for a training run (its directory, or one of its checkpoints) on the validation
+    tours it was trained beside."""
     from entl.agent import Agent
     from entl.agent.agent import run_config
     from entl.train.data import WindowDataset, load_tokens
 
-    train = run_config(run).get("train", {})
+    run = Path(run)
+    train = run_config(run if run.is_dir() else run.parent).get("train", {})
     val = train.get("val_data")
     if not val or not Path(val).exists():
         raise EntlError(f"{run} was trained without --val-data (or {val} is gone): the goal probe reads "
