@@ -120,6 +120,12 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
     calls.clear()
     assert main(["study", "--out", str(out), "--aggregate-only"]) == 0
     assert (out / "study.md").exists() and _trainings(calls) == []
+    # a row an earlier invocation planned and the latest dropped before any cell ran is not in the tables
+    cfg = json.loads((out / "study_config.json").read_text())
+    (out / "study_config.json").write_text(json.dumps({**cfg, "rows": [*cfg["rows"], "entl-10m"]}))
+    assert main(["study", "--out", str(out), "--aggregate-only"]) == 0
+    assert json.loads((out / "study.json").read_text())["rows"] == list(ROWS)
+    assert "entl-10m" not in (out / "study.md").read_text()
 
 
 def test_navigation_temperature_reaches_the_evaluations_and_is_part_of_their_settings(tiny_inputs, tmp_path, fake_eval):

@@ -435,8 +435,12 @@ def write_study(out) -> Path:
     notes = {"invocations": len(sessions), "jobs": max((s.get("jobs", 1) for s in sessions), default=1)}
     if config.get("ppo_frames"):
         notes["ppo_frames"] = config["ppo_frames"]
-    study = build_study(load_cells(out), rows=config["rows"], seeds=config["seeds"], preset=preset,
-                        wall_seconds=wall, notes=notes)
+    cells = load_cells(out)
+    # a row an earlier invocation planned, that the latest one dropped before any of its cells ran, is
+    # no part of the study
+    planned = set(config.get("invocation_rows") or config["rows"]) | {c["row"] for c in cells}
+    study = build_study(cells, rows=[r for r in config["rows"] if r in planned], seeds=config["seeds"],
+                        preset=preset, wall_seconds=wall, notes=notes)
     study["data"] = {k: config.get(k) for k in ("data", "val_data", "tokenizer")}
     plot_success_vs_frames(study, out / "success_vs_frames.png")
     atomic_write_json(out / "study.json", study)
