@@ -50,9 +50,10 @@ def make_dataset():
 
 
 @pytest.fixture(scope="session")
-def tokenized(tmp_path_factory, make_dataset):
-    """A 64x64 dataset, an untrained (random-weight) FSQ tokenizer file and its tokenized view:
-    the files `entl baseline train` and `entl eval` read, in about a second."""
+def make_tokenized(make_dataset):
+    """``make_tokenized(base, length=, seed=)``: a 2-episode 64x64 dataset in ``base/train``, an
+    untrained (random-weight) FSQ tokenizer ``base/tok.pt`` and its tokenized view — the files
+    `entl train`, `entl baseline train` and `entl eval` read, in about a second."""
     import torch
 
     from entl.tokenizer import Tokenizer
@@ -60,16 +61,23 @@ def tokenized(tmp_path_factory, make_dataset):
     from entl.tokenizer.model import VQModel
     from entl.tokenizer.view import write_view
 
-    torch.set_num_threads(1)
-    base = tmp_path_factory.mktemp("tok-data")
-    root, _ = make_dataset(base / "train", episodes=2, length=24, res=64, seed=3)
-    cfg = TokenizerConfig(resolution=64, grid=4, patch=4, channels=(8, 8, 8), latent_dim=8, quantizer="fsq",
-                          fsq_levels=(4, 4))
-    torch.manual_seed(0)
-    tok = Tokenizer(VQModel(cfg))
-    tok.save(base / "tok.pt")
-    write_view(root, Tokenizer.load(base / "tok.pt"))
-    return {"data": root, "tokenizer": base / "tok.pt"}
+    def make(base, length=24, seed=3):
+        torch.set_num_threads(1)
+        root, _ = make_dataset(base / "train", episodes=2, length=length, res=64, seed=seed)
+        cfg = TokenizerConfig(resolution=64, grid=4, patch=4, channels=(8, 8, 8), latent_dim=8, quantizer="fsq",
+                              fsq_levels=(4, 4))
+        torch.manual_seed(0)
+        Tokenizer(VQModel(cfg)).save(base / "tok.pt")
+        write_view(root, Tokenizer.load(base / "tok.pt"))
+        return {"data": root, "tokenizer": base / "tok.pt"}
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def tokenized(tmp_path_factory, make_tokenized):
+    """One ``make_tokenized`` dataset for the whole session."""
+    return make_tokenized(tmp_path_factory.mktemp("tok-data"))
 
 
 @pytest.fixture(autouse=True, scope="module")

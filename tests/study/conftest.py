@@ -6,25 +6,11 @@ import json
 from pathlib import Path
 
 import pytest
-import torch
 
 
 @pytest.fixture(scope="session")
-def tiny_inputs(tmp_path_factory, make_dataset):
-    from entl.tokenizer import Tokenizer
-    from entl.tokenizer.config import TokenizerConfig
-    from entl.tokenizer.model import VQModel
-    from entl.tokenizer.view import write_view
-
-    torch.set_num_threads(1)
-    base = tmp_path_factory.mktemp("study-in")
-    root, _ = make_dataset(base / "train", episodes=2, length=40, res=64, seed=5)
-    cfg = TokenizerConfig(resolution=64, grid=4, patch=4, channels=(8, 8, 8), latent_dim=8, quantizer="fsq",
-                          fsq_levels=(4, 4))
-    torch.manual_seed(0)
-    Tokenizer(VQModel(cfg)).save(base / "tok.pt")
-    write_view(root, Tokenizer.load(base / "tok.pt"))
-    return {"data": root, "tokenizer": base / "tok.pt"}
+def tiny_inputs(tmp_path_factory, make_tokenized):
+    return make_tokenized(tmp_path_factory.mktemp("study-in"), length=40, seed=5)
 
 
 @pytest.fixture
