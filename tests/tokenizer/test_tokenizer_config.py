@@ -28,7 +28,7 @@ def test_bad_config_says_what_to_change(kw, msg):
 
 
 def test_unknown_preset_lists_valid_ones():
-    with pytest.raises(ValueError, match="quick, base, paper"):
+    with pytest.raises(ValueError, match="quick, mid, base, paper"):
         preset("huge")
 
 

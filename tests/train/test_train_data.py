@@ -157,3 +157,21 @@ def test_exploring_objectnav_episodes_keep_their_category_and_expert_labels(tiny
             s -= n
             assert (w["goal"] == tk.objectnav_goal(2)).all()
             assert np.array_equal(w["action_label"], obj["expert_action"][s:s + 8])
+
+
+def test_the_state_where_a_tour_sees_its_target_ends_that_targets_leg():
+    from entl.train.hst import hindsight_relabel
+
+    # two episodes; the tour recorded the frames where it saw a target under the next one
+    target = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2, 2, 0, 0])
+    visible = np.zeros((12, 3), bool)
+    visible[3, 0] = True   # category 0 reached: recorded under target 1
+    visible[6, 1] = True   # the second episode's first frame: no leg of the first one ends here
+    arrays = {"action": np.zeros(12, np.int64), "pose": np.zeros((12, 3)), "visible": visible, "target": target}
+    ds = WindowDataset(np.zeros((12, 4), np.int64), arrays, [0, 6], [6, 12], window=4)
+    assert ds.target.tolist() == [0, 0, 0, 0, 1, 1, 2, 2, 2, 2, 0, 0]
+    assert np.flatnonzero(ds.leg_start).tolist() == [3, 10]  # PointNav's leg boundaries stay where they were
+    for seed in range(5):  # a stop state of category 0, whatever the incidental draws
+        goal, label = hindsight_relabel(ds.visible[:6], np.zeros((6, 3), np.int64), ds.action[:6],
+                                        np.random.default_rng(seed), task=tk.TASK_OBJECTNAV, target=ds.target[:6])
+        assert label[3] == tk.STOP and goal[3, 1] == 0 and (label[:3] != tk.STOP).all()

@@ -12,7 +12,7 @@ from pathlib import Path
 from entl.precision import PRECISION_HELP, PRECISIONS
 from entl.tokenizer.frames import EVAL_SPLITS
 
-PRESET_NAMES = ("quick", "base", "paper")  # checked against config.PRESETS in a test
+PRESET_NAMES = ("quick", "mid", "base", "paper")  # checked against config.PRESETS in a test
 
 
 def add_parser(sub) -> None:

@@ -116,10 +116,17 @@ class TokenizerConfig:
 # scored; `entl tokenizer eval`), repeat-last-frame baseline SSIM on the same frames 0.62:
 #   quick  SSIM 0.742, PSNR 24.6 dB, usage 100%, 1000 steps in 7 min on one busy core
 #   base   SSIM 0.937, PSNR 33.4 dB, usage 100%, 4000 steps in ~60 min on one busy core
+# On 750 held-out frames of the cpu study's val tours (stochastic motion), each trained 1000 steps
+# on its 120k train frames: quick SSIM 0.793, PSNR 26.7 dB; mid SSIM 0.852, PSNR 29.7 dB (38 min on
+# a core shared with two trainings). `entl tokenizer recon --objects`: quick erases most objects,
+# mid keeps the larger ones (duckie, barrel, chair), but saturated colours still come out wrong.
 PRESETS: dict[str, TokenizerConfig] = {
     # CPU demo: 16 tokens per 64x64 frame, sized to train in <= 10 minutes on 2 cores. Small
     # objects blur away at this size; use `base` where frames must be read back.
     "quick": TokenizerConfig(),
+    # 64 tokens per frame (8x8): more of the objects an ObjectNav agent must tell apart, at 3x the
+    # tiny ENTL training cost per frame of quick's 16 tokens.
+    "mid": TokenizerConfig(grid=8, channels=(64, 128)),
     # Quality: 64x64 -> 16x16 tokens (the paper's 256 tokens per frame, downsampling 4), all
     # layers at 16x16 after a 4x4 pixel unshuffle, so SSIM clears the repeat-last baseline.
     "base": TokenizerConfig(grid=16, patch=4, channels=(128,), res_blocks=3, steps=4000),

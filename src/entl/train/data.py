@@ -79,7 +79,7 @@ class WindowDataset:
         self.target = None if target is None else np.asarray(target, np.int64)
         self.leg_start = np.zeros(n, bool)
         if target is not None:
-            self.leg_start[1:] = np.asarray(target)[1:] != np.asarray(target)[:-1]
+            self.leg_start[1:] = self.target[1:] != self.target[:-1]
         if len(self.tokens) != n:
             raise EntlError(f"tokens cover {len(self.tokens)} frames but the dataset has {n}; "
                             "re-run `entl tokenizer encode` for this dataset")
@@ -88,6 +88,15 @@ class WindowDataset:
         self.lookahead = self.pointnav_gap if lookahead is None else int(lookahead)
         starts, ends = np.asarray(episode_starts, np.int64), np.asarray(episode_ends, np.int64)
         self.leg_start[starts[starts < n]] = False  # an episode's first frame ends no leg
+        if self.target is not None:
+            # A tour records the state where it sees its target under the next target: it moves
+            # its queue on before recording. That state ends the leg it reached (an ObjectNav stop
+            # state of the reached category), not the next one's start, where HST would call the
+            # reached target an incidental sighting and label "go on" half of the time.
+            reached = np.flatnonzero(self.leg_start & (np.roll(self.target, 1) >= 0))
+            reached = reached[self.visible[reached, self.target[reached - 1]]]
+            self.target = self.target.copy()
+            self.target[reached] = self.target[reached - 1]
         self.episode_of_start, win = [], []
         for e, (a, b) in enumerate(zip(starts, ends)):
             if b - a >= self.window:
