@@ -38,10 +38,11 @@ def test_cached_steps_equal_recompute_over_100_steps():
     assert policy.stream.frames == 7  # slid: the next frame sees these 7 and itself (window 8)
 
 
-def test_a_model_with_a_motion_encoder_streams_its_rgb_pairs():
-    """The RGB pair (I_{t-1}, I_t) and a_{t-1} reach the pose head through the cache as in a full
-    forward; the pixels matter."""
-    policy = StreamingPolicy(random_model(window=8, motion_encoder=4))
+@pytest.mark.parametrize("encoder", ["motion_encoder", "pixel_encoder"])
+def test_a_model_that_reads_pixels_streams_them(encoder):
+    """The frames' pixels (the motion encoder: the RGB pair (I_{t-1}, I_t) and a_{t-1}) reach the
+    heads through the cache as in a full forward; the pixels matter."""
+    policy = StreamingPolicy(random_model(window=8, **{encoder: 4}))
     policy.reset(tk.pointnav_goal(np.array([2.0, -1.0])))
     rng = np.random.default_rng(0)
     worst = 0.0

@@ -1,9 +1,12 @@
 """ENTL model: shapes, presets, parameter counts, losses, streaming encoder equals full recompute."""
 
+import math
+
 import pytest
 import torch
 
 from entl.model import ENTL, ENTLConfig, KVCache, PRESETS
+from entl.model.model import object_labels
 from entl.model import tokens as tk
 
 
@@ -57,11 +60,13 @@ def test_paper_model_has_96m_parameters():
     assert abs(n - 96e6) <= 0.1 * 96e6, n
 
 
-def test_the_motion_encoder_is_counted_apart_and_needs_rgb():
-    cfg = ENTLConfig.preset("entl-tiny", motion_encoder=8)
+@pytest.mark.parametrize("encoder", ["motion_encoder", "pixel_encoder"])
+def test_a_pixel_reading_encoder_is_counted_apart_and_needs_rgb(encoder):
+    cfg = ENTLConfig.preset("entl-tiny", **{encoder: 8})
+    assert cfg.reads_rgb and not ENTLConfig.preset("entl-tiny").reads_rgb
     model = ENTL(cfg)
     counts = model.param_counts()
-    assert counts["motion_encoder"] == sum(p.numel() for p in model.motion_encoder.parameters()) > 0
+    assert counts[encoder] == sum(p.numel() for p in getattr(model, encoder).parameters()) > 0
     assert sum(v for k, v in counts.items() if k != "params") == counts["params"]
     batch = ENTL.example_batch(cfg, B=1, T=3, resolution=32)
     assert batch["rgb"].shape == (1, 3, 32, 32, 3) and batch["rgb"].dtype == torch.uint8
@@ -69,7 +74,31 @@ def test_the_motion_encoder_is_counted_apart_and_needs_rgb():
     with pytest.raises(ValueError, match="rgb"):
         model({k: v for k, v in batch.items() if k != "rgb"})
     with pytest.raises(ValueError, match="channel count"):
-        ENTLConfig.preset("entl-tiny", motion_encoder=-1)
+        ENTLConfig.preset("entl-tiny", **{encoder: -1})
+
+
+def test_the_pixel_encoder_fills_the_token_grid_row_major():
+    """One feature per token slot, slot (i, j) from the pixels of grid cell (i, j): changing only
+    the top-right quadrant of a 64×64 frame changes the top-right slots of the 4×4 grid most.
+    It starts at zero."""
+    from entl.model.pixels import PixelEncoder
+
+    torch.manual_seed(0)
+    enc = PixelEncoder(4, 8, 16)
+    rgb = torch.randint(0, 256, (1, 1, 64, 64, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        assert not enc(rgb).any()  # it starts at zero: the tokens-only model
+        torch.nn.init.normal_(enc.net[-1].weight)
+    other = rgb.clone()
+    other[..., :32, 32:, :] = 255 - other[..., :32, 32:, :]  # the top-right quadrant
+    with torch.no_grad():
+        a, b = enc(rgb), enc(other)
+    assert a.shape == (1, 1, 16, 8)
+    change = (a - b).abs().sum(-1).view(4, 4)  # row-major slots
+    quadrants = change.view(2, 2, 2, 2).transpose(1, 2).mean((2, 3))  # [[top-left, top-right], [bottom-...]]
+    assert int(quadrants.argmax()) == 1 and quadrants[0, 1] > 3 * quadrants[1, 0]
+    with pytest.raises(ValueError, match="square"):
+        PixelEncoder(4, 8, 12)
 
 
 def test_streaming_encoder_equals_full_recompute(make_model):
@@ -164,3 +193,45 @@ def test_backward_reaches_every_parameter(make_model):
     model(ENTL.example_batch(model.config, B=2, T=4)).loss.backward()
     missing = [n for n, p in model.named_parameters() if p.grad is None]
     assert not missing, missing
+
+
+def test_the_object_head_reads_what_is_in_view_from_the_image_slots(make_model):
+    """``object_loss_weight``: logits (B, T, categories + none) of the image slots only; with a
+    zero output layer every logit is 0 and the loss is ln(C + 1), added to the total with its weight."""
+    model = make_model(object_loss_weight=0.5)
+    batch = ENTL.example_batch(model.config, B=2, T=4)
+    C = model.config.num_categories
+    batch["visible"] = torch.zeros(2, 4, C)
+    batch["visible"][0, 1, 2] = batch["visible"][1, 3, [0, 4]] = 1
+    assert object_labels(batch["visible"]).tolist() == [[C, 2, C, C], [C, C, C, -100]]  # none, one, several
+    with torch.no_grad():
+        model.object_out.weight.zero_()
+        model.object_out.bias.zero_()
+    out = model(batch)
+    assert out.logits["object"].shape == (2, 4, C + 1)
+    assert out.losses["object"].item() == pytest.approx(math.log(C + 1), rel=1e-6)
+    rest = sum(out.losses[k] for k in ("pose", "action", "frame"))
+    assert out.loss.item() == pytest.approx((rest + 0.5 * out.losses["object"]).item(), rel=1e-6)
+    # a goal, pose or action of frame t does not reach it (group C)
+    other = {**batch, "goal": torch.zeros_like(batch["goal"]), "action": (batch["action"] + 1) % tk.NUM_ACTIONS}
+    assert torch.equal(model(other, compute_loss=False).logits["object"][:, :1],
+                       model(batch, compute_loss=False).logits["object"][:, :1])
+    with pytest.raises(ValueError, match="visible"):
+        model({k: v for k, v in batch.items() if k != "visible"})
+    assert "object" not in make_model()(batch).losses  # off by default: no head, no loss
+
+
+def test_the_task_slot_carries_the_objectnav_category(make_model):
+    """Two categories give different task slots; a checkpoint from before that feature loads
+    with it zero (the model it was trained as)."""
+    model = make_model()
+    goal = torch.tensor([[[tk.TASK_OBJECTNAV, 1, 0], [tk.TASK_OBJECTNAV, 2, 0]]])
+    task_slots = model.embed_goal(goal)[0, :, 0]
+    assert not torch.equal(task_slots[0], task_slots[1])
+    state = {k: v for k, v in model.state_dict().items() if k != "task_category.weight"}
+    fresh = make_model()
+    fresh.load_weights(state)
+    assert not fresh.task_category.weight.any()
+    pn = torch.tensor([[[tk.TASK_POINTNAV, 5, 6]]])
+    assert torch.equal(fresh.embed_goal(goal)[0, 0, 0], fresh.embed_goal(goal)[0, 1, 0])  # old: category not there
+    assert torch.equal(fresh.embed_goal(pn), model.embed_goal(pn))  # PointNav goals: unchanged

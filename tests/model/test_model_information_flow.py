@@ -44,7 +44,7 @@ def same(a, b):
     return torch.equal(a, b)
 
 
-SETUPS = [(i, p) for i in ("tokens", "features", "motion") for p in ("fp32", "bf16")]
+SETUPS = [(i, p) for i in ("tokens", "features", "motion", "pixels") for p in ("fp32", "bf16")]
 
 
 @pytest.fixture(params=SETUPS, ids=lambda p: "-".join(p))
@@ -52,13 +52,14 @@ def setup(request, make_model):
     return make_setup(make_model, *request.param)
 
 
-@pytest.fixture(params=[s for s in SETUPS if s[0] == "motion"], ids=lambda p: "-".join(p))
-def motion_setup(request, make_model):
-    return make_setup(make_model, *request.param)
+@pytest.fixture(params=[s for s in SETUPS if s[0] in ("motion", "pixels")], ids=lambda p: "-".join(p))
+def rgb_setup(request, make_model):
+    return make_setup(make_model, *request.param), request.param[0]
 
 
 def make_setup(make_model, inputs, precision):
-    model = make_model(frame_features=24 if inputs == "features" else 0, motion_encoder=4 if inputs == "motion" else 0)
+    model = make_model(frame_features=24 if inputs == "features" else 0, motion_encoder=4 if inputs == "motion" else 0,
+                       pixel_encoder=4 if inputs == "pixels" else 0)
     batch = ENTL.example_batch(model.config, B=2, T=T, seed=1, resolution=16)
     if inputs == "features":
         # a randomly initialised frame encoder: patches of random images → per-patch features
@@ -104,14 +105,14 @@ def test_image_t(setup, t):
 
 
 @pytest.mark.parametrize("t", range(T))
-def test_rgb_t(motion_setup, t):
-    """The motion encoder's pixels of I_t reach every head from step t on, none before (I_0 from
-    step 1: the first frame has no pair)."""
-    model, batch, precision = motion_setup
+def test_rgb_t(rgb_setup, t):
+    """The pixels of I_t reach every head from step t on, none before (through the motion
+    encoder I_0 reaches them from step 1: the first frame has no pair)."""
+    (model, batch, precision), inputs = rgb_setup
     b = {k: v.clone() for k, v in batch.items()}
     b["rgb"][:, t] = 255 - b["rgb"][:, t]
     a, b = run(model, batch, precision), run(model, b, precision)
-    first = max(t, 1)
+    first = max(t, 1) if inputs == "motion" else t
     for head in ("pose", "action", "frame"):
         assert same(a[head][:, :first], b[head][:, :first]), head
         assert not same(a[head][:, first], b[head][:, first]), head

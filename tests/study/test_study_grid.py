@@ -320,4 +320,6 @@ def test_every_row_trains_with_a_valid_command(preset, tmp_path):
     assert no_hst.hst is False and no_hst.frame_loss_weight == 1.0
     assert parser.parse_args(study.train_argv("entl-no-frame-loss", 0, 0, tmp_path / "x", False)).frame_loss_weight == 0
     assert parser.parse_args(study.train_argv("entl-latents", 0, 0, tmp_path / "x", False)).frame_input == "latents"
+    pixels = parser.parse_args(study.train_argv("entl-pixels", 0, 0, tmp_path / "x", False))
+    assert dict(pixels.set)["pixel_encoder"] == 16 and pixels.frame_input == "tokens"
     assert parser.parse_args(study.train_argv("entl", 0, 0, tmp_path / "x", False)).frame_input == "tokens"

@@ -28,6 +28,8 @@ def test_windows_and_batch(tiny_data):
     assert (first["prev_image"][0] == -1).all()  # an episode's first frame has no previous frame
     assert np.array_equal(later["prev_image"][0], ds.tokens[ds.starts[3] - 1])
     assert b["image"].dtype == torch.int64 and b["action_label"].shape == (5, 8)
+    # what is in view, per frame: the object head's labels
+    assert np.array_equal(later["visible"], ds.visible[ds.starts[3]:ds.starts[3] + 8])
     # labels are the expert's actions (not the perturbed ones taken), bar HST's Stop labels
     expert = torch.stack([torch.from_numpy(ds.expert_action[s:s + 8]) for s in ds.starts[ds_order(ds, 5)]])
     changed = b["action_label"] != expert

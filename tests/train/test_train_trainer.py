@@ -136,11 +136,13 @@ def test_resume_is_exact_in_bf16(tiny_data, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_a_motion_encoder_trains_on_the_datasets_frames(make_dataset, tmp_path):
-    """`--set motion_encoder=C` reads the RGB frames of train and val data; the run resumes exactly."""
+@pytest.mark.parametrize("encoder", ["motion_encoder", "pixel_encoder"])
+def test_a_pixel_reading_encoder_trains_on_the_datasets_frames(make_dataset, tmp_path, encoder):
+    """`--set motion_encoder=C` (or `pixel_encoder=C`) reads the RGB frames of train and val data;
+    the run resumes exactly."""
     data, tokens = make_dataset(tmp_path / "train", res=16, seed=0)
     val, val_tokens = make_dataset(tmp_path / "val", episodes=2, res=16, seed=1)
-    model = {**TINY_MODEL, "motion_encoder": 4}
+    model = {**TINY_MODEL, encoder: 4}
     c = TrainConfig(**{**cfg({"data": data}, tmp_path / "a", steps=6, model=model).__dict__,
                        "val_data": str(val), "val_every": 3, "keep_every": 5})
     train(c, tokens=tokens, val_tokens=val_tokens)
@@ -149,6 +151,6 @@ def test_a_motion_encoder_trains_on_the_datasets_frames(make_dataset, tmp_path):
     train(r, resume=True, tokens=tokens)
     a, b = weights(tmp_path / "a"), weights(tmp_path / "b")
     first = torch.load(tmp_path / "a" / "ckpt-0000005.pt", weights_only=True)["model"]
-    assert not torch.equal(first["motion_encoder.net.0.weight"], a["motion_encoder.net.0.weight"])  # it learns
+    assert not torch.equal(first[f"{encoder}.net.0.weight"], a[f"{encoder}.net.0.weight"])  # it learns
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert any(json.loads(x)["split"] == "val" for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines())

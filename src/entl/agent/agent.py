@@ -110,7 +110,7 @@ class StreamingPolicy:
             (the first frame is the origin by definition).
         :param features: (S, F) the frame's features, for a model that reads them (default:
             ``token_features`` of the tokens).
-        :param rgb: (H, W, 3) uint8, the frame itself, for a model with a motion encoder.
+        :param rgb: (H, W, 3) uint8, the frame itself, for a model that reads pixels (``reads_rgb``).
         """
         image = _long(image_tokens).view(1, 1, -1)
         frame = {"image": image}
@@ -121,9 +121,9 @@ class StreamingPolicy:
                                      "token_features")
                 features = self.token_features(image.view(-1))
             frame["features"] = torch.as_tensor(features, dtype=torch.float32).view(1, 1, image.shape[-1], -1)
-        if self.model.config.motion_encoder:
+        if self.model.config.reads_rgb:
             if rgb is None:
-                raise ValueError("this model reads RGB frames (motion_encoder > 0): pass rgb=")
+                raise ValueError("this model reads RGB frames (motion_encoder or pixel_encoder > 0): pass rgb=")
             frame["rgb"] = torch.as_tensor(np.asarray(rgb)).view(1, 1, *np.shape(rgb))
         prev = self.history[-1] if self.history else None
         prev_pose = (prev["pose"] if prev else _START_POSE).view(1, 1, 3)
@@ -412,7 +412,7 @@ class Agent:
             pose_tokens = tk.pose_tokens(np.asarray(pose, float)[None, :3], origin=self.start_pose)[0]
         feats = self.frame_features(np.asarray(rgb)[None])
         return self.policy.step(self.encode(rgb), pose_tokens, action, None if feats is None else feats[0],
-                                rgb=rgb if self.policy.model.config.motion_encoder else None)
+                                rgb=rgb if self.policy.model.config.reads_rgb else None)
 
     def pose(self) -> np.ndarray:
         """The agent's pose estimate at its last step: (forward, left m, θ°) in the start frame

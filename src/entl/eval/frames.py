@@ -42,7 +42,7 @@ def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0
         true_tokens = tok.encode(rgb).reshape(len(rgb), -1)                 # (T, S)
         feats = agent.frame_features(rgb)                                   # (T, S, F) or None
         fe = (lambda t: None) if feats is None else (lambda t: feats[t])
-        motion = bool(policy.model.config.motion_encoder)  # a model that also reads the pixels
+        motion = policy.model.config.reads_rgb  # a model that also reads the pixels
         px = (lambda t: rgb[t]) if motion else (lambda t: None)
         recon = tok.decode(true_tokens.view(len(rgb), *tok.grid))           # (T, H, W, 3)
         pose = tk.pose_tokens(traj["pose"])

@@ -101,7 +101,7 @@ def run_goal_probe(run: str | Path, *, tokenizer: str | None = None, n_windows: 
     cfg = model.config
     features = [load_tokens(val, tok_path, kind="latents")] if cfg.frame_features else None
     windows = WindowDataset.from_dirs([val], [load_tokens(val, tok_path)], features=features,
-                                      rgb=bool(cfg.motion_encoder), window=cfg.window, hst=True)
+                                      rgb=cfg.reads_rgb, window=cfg.window, hst=True)
     result = goal_probe(model, windows, n_windows=n_windows, seed=seed, progress=progress)
     result["agent"] = agent.name
     return result

@@ -38,6 +38,10 @@ class ENTLConfig:
     motion_encoder: int = 0
     """0: off; C > 0: a CNN of C channels reads each RGB pair (I_{t-1}, I_t) into the
     previous-action slot (:mod:`entl.model.motion`); the batch then carries ``rgb``"""
+    pixel_encoder: int = 0
+    """0: off; C > 0: a CNN of C channels reads each frame's RGB into its image-token slots, added
+    to the token embeddings (:mod:`entl.model.pixels`: the objects the tokens erase); the batch
+    then carries ``rgb``"""
     dropout: float = 0.0
     rope_base: float = 10000.0
     tie_frame_embedding: bool = True
@@ -45,6 +49,9 @@ class ENTLConfig:
     frame_loss_weight: float = 1.0
     pose_loss_weight: float = 1.0
     action_loss_weight: float = 1.0
+    object_loss_weight: float = 0.0
+    """an auxiliary loss (0 = off, no head): which object category frame t shows as a valid
+    ObjectNav goal, or none (the data's ``visible``), read linearly from its image slots"""
 
     def __post_init__(self):
         if self.d_model % self.n_heads:
@@ -55,11 +62,17 @@ class ENTLConfig:
                      "num_categories", "window"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
-        if self.motion_encoder < 0:
-            raise ValueError(f"motion_encoder is a channel count (0 = off), got {self.motion_encoder}")
-        for name in ("frame_loss_weight", "pose_loss_weight", "action_loss_weight"):
+        for name in ("motion_encoder", "pixel_encoder"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} is a channel count (0 = off), got {getattr(self, name)}")
+        for name in ("frame_loss_weight", "pose_loss_weight", "action_loss_weight", "object_loss_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be ≥ 0 (0 switches that loss off)")
+
+    @property
+    def reads_rgb(self) -> bool:
+        """Whether the model reads the frames' pixels besides their tokens (batches carry ``rgb``)."""
+        return bool(self.motion_encoder or self.pixel_encoder)
 
     @property
     def head_dim(self) -> int:

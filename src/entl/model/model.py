@@ -19,12 +19,14 @@ G → C, P, G; A → C, P, A. Temporal layers attend, per slot, to the same slot
 
 The previous pose/action enter as context slots because in divided attention an image slot
 at t+1 can only reach the same slot at t; without them the pose head could never use a_<t.
-The task slot of G also carries a PointNav goal in the frame of p_t (:func:`ego_goal_features`),
-and the x slot of P the motion from p_{t-1} to p_t (:func:`motion_features`); each image slot
-of C says whether its token is the one of I_{t-1} (a move blocked by a wall changes nothing);
-with ``motion_encoder`` the previous-action slot also carries what the motion encoder reads of
-the RGB pair (I_{t-1}, I_t) (:mod:`entl.model.motion`): fixed functions of inputs the heads that
-read them may see. The pose head does not see the goal: under hindsight relabelling a PointNav
+The task slot of G also carries a PointNav goal in the frame of p_t (:func:`ego_goal_features`)
+or the ObjectNav category, and the x slot of P the motion from p_{t-1} to p_t
+(:func:`motion_features`); each image slot of C says whether its token is the one of I_{t-1}
+(a move blocked by a wall changes nothing); with ``motion_encoder`` the previous-action slot
+also carries what the motion encoder reads of the RGB pair (I_{t-1}, I_t)
+(:mod:`entl.model.motion`), and with ``pixel_encoder`` each image slot what a CNN reads of
+I_t's pixels there (:mod:`entl.model.pixels`): fixed functions of inputs the heads that read
+them may see. The pose head does not see the goal: under hindsight relabelling a PointNav
 stop state's goal *is* its own position, which would leak p_t. Masked keys get softmax weight
 exactly 0, so the separation is bit-exact (tests perturb every input at every step to prove it).
 
@@ -283,6 +285,15 @@ HEADING_PERIODS = tuple(tk.HEADING_BINS / k for k in (1, 2, 3, 4))
 EGO_PERIODS = tuple(0.4 * 50.0 ** (i / 7) for i in range(8))  # metres: 0.4 m .. 20 m
 
 
+def object_labels(visible: torch.Tensor) -> torch.Tensor:
+    """(…, C) valid-goal flags → the object head's class: the one category in view, C for none,
+    -100 (ignored) where several are (one frame in ten thousand of tours)."""
+    visible = visible > 0.5
+    n = visible.sum(-1)
+    C = visible.shape[-1]
+    return torch.where(n == 0, C, torch.where(n == 1, visible.float().argmax(-1), -100))
+
+
 def ego_goal_features(pose: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
     """A PointNav goal in the frame of pose p_t: sin/cos features of its forward and left
     offsets, its distance and bearing (B, T, F); zeros for other goals.
@@ -354,7 +365,8 @@ class ENTL(nn.Module):
     ``prev_pose`` (B,T,3) / ``prev_action`` (B,T) / ``prev_image`` (B,T,S) to override the
     one-step shift (a window's first frame, streaming; ``NO_TOKEN`` where there is none). With
     ``config.motion_encoder``: ``rgb`` (B,T,H,W,3) uint8 frames, and optionally ``prev_rgb``
-    (the same shift; ignored where ``prev_action`` says there is no previous frame).
+    (the same shift; ignored where ``prev_action`` says there is no previous frame). With
+    ``config.pixel_encoder``: ``rgb``.
     """
 
     def __init__(self, config: ENTLConfig):
@@ -374,6 +386,9 @@ class ENTL(nn.Module):
         self.action_embed = nn.Embedding(tk.NUM_ACTIONS + 1, d)
         self.task_embed = nn.Embedding(tk.NUM_TASKS, d)
         self.category_embed = nn.Embedding(cfg.num_categories, d)
+        # the ObjectNav category also in the task slot, the action head's readout: its first spatial
+        # layer can then look for the category in the image slots, instead of first fetching it
+        self.task_category = nn.Embedding(cfg.num_categories, d)
         self.goal_pad = nn.Parameter(torch.zeros(d))
         self.ego_goal = nn.Linear(2 * len(EGO_PERIODS) * 2 + 5, d, bias=False)
         self.ego_motion = nn.Linear(5, d, bias=False)
@@ -381,6 +396,10 @@ class ENTL(nn.Module):
             from entl.model.motion import MotionEncoder
 
             self.motion_encoder = MotionEncoder(cfg.motion_encoder, d)
+        if cfg.pixel_encoder:
+            from entl.model.pixels import PixelEncoder
+
+            self.pixel_encoder = PixelEncoder(cfg.pixel_encoder, d, cfg.image_tokens)
         self.slot_embed = nn.Parameter(torch.zeros(self.layout.N, d))
         self.encoder = nn.ModuleList()
         for i in range(max(cfg.n_spatial, cfg.n_temporal)):  # S T S T ... alternating
@@ -393,6 +412,10 @@ class ENTL(nn.Module):
         self.pose_out = nn.ModuleList([nn.Linear(d, tk.POS_BINS), nn.Linear(d, tk.POS_BINS),
                                        nn.Linear(d, tk.HEADING_BINS)])
         self.action_out = nn.Linear(d, tk.NUM_ACTIONS)
+        if cfg.object_loss_weight:
+            # dense supervision for the image slots: at 4x4 tokens, a Stop label every dozen
+            # ObjectNav frames was too little to learn what object is in view
+            self.object_out = nn.Linear(d, cfg.num_categories + 1)  # the categories and "none"
         self.tied = cfg.tie_frame_embedding and not cfg.frame_features
         if self.tied:
             self.frame_bias = nn.Parameter(torch.zeros(cfg.vocab_size))
@@ -414,9 +437,10 @@ class ENTL(nn.Module):
                 nn.init.zeros_(m.bias)
 
     def load_weights(self, state: dict) -> None:
-        """``load_state_dict``, also for checkpoints from before the motion and same-token
-        features: those are zero for them, which is the model they were trained as."""
-        added = {"ego_motion.weight": self.ego_motion.weight, "same_token": getattr(self, "same_token", None)}
+        """``load_state_dict``, also for checkpoints from before the motion, same-token and
+        task-slot category features: those are zero for them, which is the model they were trained as."""
+        added = {"ego_motion.weight": self.ego_motion.weight, "same_token": getattr(self, "same_token", None),
+                 "task_category.weight": self.task_category.weight}
         missing, unexpected = self.load_state_dict(state, strict=False)
         if unexpected or set(missing) - set(added):
             self.load_state_dict(state)  # raises, naming what does not match
@@ -437,7 +461,8 @@ class ENTL(nn.Module):
         g1 = torch.where(pn, self.pose_x(a.clamp(0, tk.POS_BINS - 1)),
                          torch.where(on, self.category_embed(a.clamp(0, self.config.num_categories - 1)), pad))
         g2 = torch.where(pn, self.pose_y(b.clamp(0, tk.POS_BINS - 1)), pad)
-        return torch.stack([self.task_embed(task), g1, g2], -2)
+        category = torch.where(on, self.task_category(a.clamp(0, self.config.num_categories - 1)), 0)
+        return torch.stack([self.task_embed(task) + category, g1, g2], -2)
 
     def _goal_slots(self, pose, goal, goal_embedding=None):  # task slot: also the goal in p_t's frame
         g = self.embed_goal(goal) if goal_embedding is None else goal_embedding
@@ -470,6 +495,8 @@ class ENTL(nn.Module):
             img = self.image_embed(batch["image"])
             if prev_image is not None:
                 img = img + (batch["image"] == prev_image)[..., None] * self.same_token
+        if self.config.pixel_encoder:
+            img = img + self.pixel_encoder(self._rgb(batch)).to(img.dtype)
         act = self.action_embed(prev_action)
         if self.config.motion_encoder:
             act = act + self.motion_encoder(*self._rgb_pair(batch), prev_action).to(act.dtype)
@@ -477,11 +504,17 @@ class ENTL(nn.Module):
         return x + self.slot_embed[:self.layout.pose]
 
     @staticmethod
-    def _rgb_pair(batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        """(I_t, I_{t-1}) RGB of every frame; I_{t-1} by default the one-step shift (zeros first)."""
+    def _rgb(batch: dict) -> torch.Tensor:
         rgb = batch.get("rgb")
         if rgb is None:
-            raise ValueError("this model reads RGB frames (motion_encoder > 0): give the batch `rgb` (B,T,H,W,3) uint8")
+            raise ValueError("this model reads RGB frames (motion_encoder or pixel_encoder > 0): "
+                             "give the batch `rgb` (B,T,H,W,3) uint8")
+        return rgb
+
+    @classmethod
+    def _rgb_pair(cls, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """(I_t, I_{t-1}) RGB of every frame; I_{t-1} by default the one-step shift (zeros first)."""
+        rgb = cls._rgb(batch)
         prev = batch.get("prev_rgb")
         if prev is None:
             prev = torch.cat([torch.zeros_like(rgb[:, :1]), rgb[:, :-1]], 1)
@@ -597,18 +630,29 @@ class ENTL(nn.Module):
         return self.heads(self.encode(self.embed(frame), c, max_context=max_context), which)
 
     def forward(self, batch: dict, *, compute_loss: bool = True) -> ENTLOutput:
-        logits = self.heads(self.encode(self.embed(batch)))
+        h = self.encode(self.embed(batch))
+        logits = self.heads(h)
+        if self.config.object_loss_weight:
+            logits["object"] = self.object_logits(h[:, :, :self.layout.S])
         if not compute_loss:
             return ENTLOutput(None, {}, logits)
         losses = self.losses(logits, batch)
         c = self.config
         loss = (c.pose_loss_weight * losses["pose"] + c.action_loss_weight * losses["action"]
                 + c.frame_loss_weight * losses["frame"])
+        if "object" in losses:
+            loss = loss + c.object_loss_weight * losses["object"]
         return ENTLOutput(loss, losses, logits)
+
+    def object_logits(self, hi: torch.Tensor) -> torch.Tensor:
+        """Image-slot outputs (B, T, S, D) → (B, T, categories + 1) logits of which category is in
+        view as a valid ObjectNav goal, the last "none" (the auxiliary head of ``object_loss_weight``)."""
+        return self.object_out(hi.mean(2))
 
     @staticmethod
     def losses(logits: dict, batch: dict) -> dict:
-        """Cross-entropy per head (fp32): pose (mean of x, y, θ), action, frame (t < T-1)."""
+        """Cross-entropy per head (fp32): pose (mean of x, y, θ), action, frame (t < T-1), and
+        with object logits the category in view (:func:`object_labels`)."""
         pose = batch["pose"]
         pl = logits["pose"].float()
         lp = (F.cross_entropy(pl[:, :, 0].flatten(0, 1), pose[..., 0].flatten())
@@ -621,7 +665,14 @@ class ENTL(nn.Module):
             lf = F.cross_entropy(fl.float().flatten(0, 2), batch["image"][:, 1:].flatten())
         else:
             lf = logits["frame"].sum().float() * 0  # one frame: nothing to predict
-        return {"pose": lp, "action": la, "frame": lf}
+        out = {"pose": lp, "action": la, "frame": lf}
+        if "object" in logits:
+            if "visible" not in batch:
+                raise ValueError("object_loss_weight > 0: give the batch `visible` (B,T,categories), "
+                                 "the categories in view as valid ObjectNav goals")
+            out["object"] = F.cross_entropy(logits["object"].float().flatten(0, 1), object_labels(batch["visible"]).flatten(),
+                                            ignore_index=-100)
+        return out
 
     # ---- bookkeeping ----------------------------------------------------------------------
 
@@ -630,8 +681,9 @@ class ENTL(nn.Module):
         parts = {"embeddings": [], "encoder": [self.encoder, self.ln_enc], "pose_head": [self.pose_head, self.pose_out],
                  "action_head": [self.action_head, self.action_out],
                  "frame_head": [self.frame_head] + ([] if self.tied else [self.frame_out])}
-        if self.config.motion_encoder:
-            parts["motion_encoder"] = [self.motion_encoder]
+        for name in ("motion_encoder", "pixel_encoder"):
+            if getattr(self.config, name):
+                parts[name] = [getattr(self, name)]
         counted = {id(p) for mods in parts.values() for m in mods for p in m.parameters()}
         out = {k: sum(p.numel() for m in mods for p in m.parameters()) for k, mods in parts.items()}
         out["embeddings"] = sum(p.numel() for p in self.parameters() if id(p) not in counted)
@@ -643,7 +695,7 @@ class ENTL(nn.Module):
 
         Matmuls only: linear layers, attention scores and weighted sums (causal temporal
         attention counted at its mean context (T+1)/2), and the output layers; not the optional
-        motion encoder's convolutions.
+        motion and pixel encoders' convolutions.
         """
         c, L = self.config, self.layout
         d, N, S = c.d_model, L.N, L.S
@@ -671,7 +723,7 @@ class ENTL(nn.Module):
     @staticmethod
     def example_batch(config: ENTLConfig, B: int = 2, T: int = 6, *, seed: int = 0, resolution: int = 64) -> dict:
         """A valid random batch (with a mix of PointNav, ObjectNav and empty goals; ``rgb`` frames
-        of ``resolution`` pixels for a model with a motion encoder)."""
+        of ``resolution`` pixels for a model that reads them)."""
         g = torch.Generator().manual_seed(seed)
         S = config.image_tokens
         pose = torch.stack([torch.randint(0, tk.POS_BINS, (B, T), generator=g),
@@ -692,6 +744,6 @@ class ENTL(nn.Module):
         batch["action_label"] = batch["action"].clone()
         if config.frame_features:
             batch["features"] = torch.randn(B, T, S, config.frame_features, generator=g)
-        if config.motion_encoder:
+        if config.reads_rgb:
             batch["rgb"] = torch.randint(0, 256, (B, T, resolution, resolution, 3), generator=g, dtype=torch.uint8)
         return batch

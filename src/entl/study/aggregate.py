@@ -260,8 +260,9 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
               "The paper feeds CLIP features; nothing pretrained can be fetched here, so the frame encoder is the "
               "tokenizer's own encoder, its continuous latents before quantization (`entl train --frame-input "
               "latents`). `entl-motion` keeps the tokens and adds the motion encoder, which reads each pair of "
-              "consecutive RGB frames (warped by the commanded turn) into the previous action's slot. Every row "
-              "predicts the next frame's VQ tokens.", ""]
+              "consecutive RGB frames (warped by the commanded turn) into the previous action's slot; "
+              "`entl-pixels` keeps them too and adds a small CNN that reads each frame's pixels into its "
+              "image-token slots (the objects the tokens erase). Every row predicts the next frame's VQ tokens.", ""]
     lines += _table(["frame input", "frames", "seeds", *abl_head],
                     [head(r) + cells(r, abl) for r in ("entl", *ENCODER_ROWS)])
     lines.append("")

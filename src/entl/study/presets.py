@@ -49,6 +49,10 @@ ROWS: dict[str, Row] = {r.name: r for r in (
     Row("entl-motion", "entl", "ENTL + motion encoder (RGB pairs, turn cost volume)",
         ("--set", "motion_encoder=8"),
         eval_args=(("localization", (("head_weight", 0.0), ("heading_weight", 1.0))),)),
+    # the tokens and, in their slots, what a CNN reads of the frame's pixels (entl.model.pixels):
+    # at 4x4 tokens a classifier reads the category in view 24% of the time, from the pixels 92%
+    Row("entl-pixels", "entl", "ENTL + pixel encoder (RGB CNN into the image-token slots)",
+        ("--set", "pixel_encoder=16")),
     *(Row(m, "entl", f"ENTL `{m}`", (), m) for m in SCALING_ROWS),
     Row("il-lstm", "il-lstm", "IL RGB + LSTM (behaviour cloning)"),
     Row("decision-transformer", "decision-transformer", "Decision Transformer"),
@@ -56,7 +60,7 @@ ROWS: dict[str, Row] = {r.name: r for r in (
 )}
 ABLATION_ROWS = ("entl-no-frame-loss", "entl-no-pose-loss", "entl-no-hst")
 BASELINE_ROWS = ("il-lstm", "decision-transformer", "ppo")
-ENCODER_ROWS = ("entl-latents", "entl-motion")
+ENCODER_ROWS = ("entl-latents", "entl-motion", "entl-pixels")
 
 
 @dataclass(frozen=True)

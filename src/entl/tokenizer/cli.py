@@ -59,6 +59,18 @@ def add_parser(sub) -> None:
                    help="one frame per object category, that category alone in view (does the tokenizer keep them?)")
     r.set_defaults(func=cmd_recon)
 
+    o = tsub.add_parser("probe", help="can the object category in view be read from the tokens, the latents, "
+                                      "the pixels? (a classifier trained on --data, scored on --val-data)")
+    _tok_data_args(o)
+    o.add_argument("--val-data", required=True, help="dataset to score on (e.g. the val tours: other houses)")
+    o.add_argument("--inputs", default="tokens,latents,pixels",
+                   help="comma-separated: tokens, latents (before quantization), pixels (the RGB frame)")
+    o.add_argument("--epochs", type=int, default=10, help="training epochs of each classifier")
+    o.add_argument("--max-frames", type=int, default=20000, help="cap on --data frames used (0: all)")
+    o.add_argument("--seed", type=int, default=0)
+    o.add_argument("--json", dest="json_out", metavar="OUT", help="also write the results to this JSON file")
+    o.set_defaults(func=cmd_probe)
+
 
 def _device_args(p) -> None:
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
@@ -136,4 +148,20 @@ def cmd_recon(args) -> int:
 
     path, names = write_recon_grid(_load(args), args.data, args.out, n=args.n, split=args.split, objects=args.objects)
     print(path if not names else f"{path}: columns {', '.join(names)}")
+    return 0
+
+
+def cmd_probe(args) -> int:
+    from entl.tokenizer.probe import format_probe, object_probe
+
+    if args.epochs < 1:
+        raise ValueError("--epochs must be at least 1")
+    inputs = [k.strip() for k in args.inputs.split(",") if k.strip()]
+    result = object_probe(_load(args), args.data, args.val_data, inputs=inputs, epochs=args.epochs,
+                          max_frames=args.max_frames or None, seed=args.seed, progress=sys.stderr.isatty())
+    if args.json_out:
+        out = Path(args.json_out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2) + "\n")
+    print(format_probe(result))
     return 0

@@ -181,7 +181,7 @@ class WindowDataset:
             prev_action = np.concatenate([[tk.NUM_ACTIONS], action[:T - 1]])
             prev_image = np.concatenate([np.full((1, self.tokens.shape[1]), NO_TOKEN), self.tokens[s:s + T - 1]])
         out = {"image": self.tokens[s:s + T].astype(np.int64), "pose": pose[:T], "action": action[:T],
-               "goal": goal[:T], "action_label": label[:T],
+               "goal": goal[:T], "action_label": label[:T], "visible": self.visible[s:s + T].astype(np.float32),
                "prev_pose": prev_pose.astype(np.int64), "prev_action": prev_action.astype(np.int64),
                "prev_image": prev_image.astype(np.int64)}
         if self.features is not None:

@@ -164,7 +164,7 @@ class Trainer:
         if latents and not cfg.tokenizer:
             raise ValueError("--frame-input latents needs --tokenizer (its latents view of each directory)")
         roots = [cfg.data, *cfg.extra_data]
-        rgb = ENTLConfig.preset(cfg.preset, **cfg.model).motion_encoder > 0  # the motion encoder reads pixels
+        rgb = ENTLConfig.preset(cfg.preset, **cfg.model).reads_rgb  # a motion or pixel encoder
         self.data = WindowDataset.from_dirs(roots, [tokens, *extra], window=self.window_for(cfg), hst=cfg.hst,
                                             random_origin=cfg.random_origin, rgb=rgb,
                                             features=[load_tokens(d, cfg.tokenizer, "latents") for d in roots]
@@ -261,26 +261,25 @@ class Trainer:
         self.sched.step()
         self.opt.zero_grad(set_to_none=True)
         self.step += 1
-        vals = torch.stack([out.loss.detach()] + [out.losses[k].detach() for k in ("pose", "action", "frame")]).float()
+        names = ["loss", *out.losses]  # pose, action, frame (and object, where that head is on)
+        vals = torch.stack([out.loss.detach()] + [v.detach() for v in out.losses.values()]).float()
         if self.world > 1:  # report the global-batch mean
             dist.all_reduce(vals)
             vals /= self.world
-        loss, pose, action, frame = vals.tolist()
-        return {"loss": loss, "pose": pose, "action": action, "frame": frame, "lr": lr,
-                "grad_norm": float(grad_norm)}
+        return {**dict(zip(names, vals.tolist())), "lr": lr, "grad_norm": float(grad_norm)}
 
     @torch.no_grad()
     def validate(self) -> dict:
         self.model.eval()
-        sums, n = {"loss": 0.0, "pose": 0.0, "action": 0.0, "frame": 0.0}, 0
+        sums, n = {"loss": 0.0}, 0
         for batch in self.val.fixed_batches(self.cfg.val_windows, self.cfg.batch_size):
             batch = {k: v.to(self.device) for k, v in batch.items()}
             with autocast(self.device, self.cfg.precision):
                 out = self.model(batch)
             b = len(batch["action"])
             sums["loss"] += float(out.loss) * b
-            for k in ("pose", "action", "frame"):
-                sums[k] += float(out.losses[k]) * b
+            for k, v in out.losses.items():
+                sums[k] = sums.get(k, 0.0) + float(v) * b
             n += b
         return {k: v / n for k, v in sums.items()}
 
