@@ -670,8 +670,8 @@ class ENTL(nn.Module):
             if "visible" not in batch:
                 raise ValueError("object_loss_weight > 0: give the batch `visible` (B,T,categories), "
                                  "the categories in view as valid ObjectNav goals")
-            out["object"] = F.cross_entropy(logits["object"].float().flatten(0, 1), object_labels(batch["visible"]).flatten(),
-                                            ignore_index=-100)
+            target = object_labels(batch["visible"]).flatten()
+            out["object"] = F.cross_entropy(logits["object"].float().flatten(0, 1), target, ignore_index=-100)
         return out
 
     # ---- bookkeeping ----------------------------------------------------------------------
