@@ -321,5 +321,5 @@ def test_every_row_trains_with_a_valid_command(preset, tmp_path):
     assert parser.parse_args(study.train_argv("entl-no-frame-loss", 0, 0, tmp_path / "x", False)).frame_loss_weight == 0
     assert parser.parse_args(study.train_argv("entl-latents", 0, 0, tmp_path / "x", False)).frame_input == "latents"
     pixels = parser.parse_args(study.train_argv("entl-pixels", 0, 0, tmp_path / "x", False))
-    assert dict(pixels.set)["pixel_encoder"] == 16 and pixels.frame_input == "tokens"
+    assert dict(pixels.set) == {"pixel_encoder": 16, "object_loss_weight": 1} and pixels.frame_input == "tokens"
     assert parser.parse_args(study.train_argv("entl", 0, 0, tmp_path / "x", False)).frame_input == "tokens"

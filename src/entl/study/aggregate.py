@@ -262,7 +262,8 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
               "latents`). `entl-motion` keeps the tokens and adds the motion encoder, which reads each pair of "
               "consecutive RGB frames (warped by the commanded turn) into the previous action's slot; "
               "`entl-pixels` keeps them too and adds a small CNN that reads each frame's pixels into its "
-              "image-token slots (the objects the tokens erase). Every row predicts the next frame's VQ tokens.", ""]
+              "image-token slots (the objects the tokens erase) and a head that says which object is in "
+              "view. Every row predicts the next frame's VQ tokens.", ""]
     lines += _table(["frame input", "frames", "seeds", *abl_head],
                     [head(r) + cells(r, abl) for r in ("entl", *ENCODER_ROWS)])
     lines.append("")

@@ -50,9 +50,10 @@ ROWS: dict[str, Row] = {r.name: r for r in (
         ("--set", "motion_encoder=8"),
         eval_args=(("localization", (("head_weight", 0.0), ("heading_weight", 1.0))),)),
     # the tokens and, in their slots, what a CNN reads of the frame's pixels (entl.model.pixels):
-    # at 4x4 tokens a classifier reads the category in view 24% of the time, from the pixels 92%
-    Row("entl-pixels", "entl", "ENTL + pixel encoder (RGB CNN into the image-token slots)",
-        ("--set", "pixel_encoder=16")),
+    # at 4x4 tokens a classifier reads the category in view 24% of the time, from the pixels 92%;
+    # with the object head, which labels what is in view at every frame
+    Row("entl-pixels", "entl", "ENTL + pixel encoder (RGB CNN into the image-token slots) + object head",
+        ("--set", "pixel_encoder=16", "--set", "object_loss_weight=1")),
     *(Row(m, "entl", f"ENTL `{m}`", (), m) for m in SCALING_ROWS),
     Row("il-lstm", "il-lstm", "IL RGB + LSTM (behaviour cloning)"),
     Row("decision-transformer", "decision-transformer", "Decision Transformer"),
