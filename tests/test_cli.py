@@ -13,6 +13,8 @@ def test_unknown_task_is_one_line_listing_valid():
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "pointnav" in lines[0] and "objectnav" in lines[0]
+    r = run("eval", "--agent", "random", "--task", "localization", "--maps", "maps")
+    assert r.returncode == 2 and "--maps draws navigation episodes" in r.stderr
 
 
 def test_unknown_split_and_missing_dataset():

@@ -1,5 +1,6 @@
 """The evaluation harness: fixed episode sets, the expert succeeds, the random agent does not."""
 
+import numpy as np
 import pytest
 
 from entl.eval.agents import ExpertAgent, RandomAgent
@@ -73,3 +74,15 @@ def test_outcomes_and_blocked_moves():
     assert stop["outcomes"] == {"success": 0, "stopped": 2, "timeout": 0} and stop["blocked_move_fraction"] == 0
     expert = evaluate(ExpertAgent(), "pointnav", "val", episodes=2, seed=3, progress=False)
     assert expert["outcomes"]["success"] == 2
+
+
+def test_maps_draw_each_episode_with_its_outcome(tmp_path):
+    from PIL import Image
+
+    evaluate(_Fixed(0), "pointnav", "val", episodes=2, seed=3, progress=False, max_steps=20, maps=tmp_path)
+    evaluate(ExpertAgent(), "objectnav", "val", episodes=1, seed=3, progress=False, maps=tmp_path)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["objectnav-val-000-success.png", "pointnav-val-000-timeout.png", "pointnav-val-001-timeout.png"]
+    for p in tmp_path.iterdir():
+        img = np.asarray(Image.open(p).convert("RGB"))
+        assert img.shape[0] > 300 and img.std() > 10  # a drawn map, not a blank canvas

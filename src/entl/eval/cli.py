@@ -33,6 +33,8 @@ def add_parser(sub) -> None:
                    help="torch threads for learned agents (one frame per step: 1 is fastest for small models)")
     p.add_argument("--resolution", type=int, default=64, help="frame size: 64, 128 or 256")
     p.add_argument("--json", dest="json_out", default=None, help="write the result here")
+    p.add_argument("--maps", default=None,
+                   help="pointnav/objectnav: draw each episode's top-down map (path, blocked moves, goal) in this directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_eval)
 
@@ -49,7 +51,7 @@ def _eval(args) -> int:
                       noise=args.noise, resolution=args.resolution, progress=not args.quiet,
                       pose_sensor=args.pose_sensor, temperature=args.temperature, threads=args.threads,
                       tokenizer=args.tokenizer, head_weight=args.pose_head_weight,
-                      heading_weight=args.heading_weight)
+                      heading_weight=args.heading_weight, maps=args.maps)
     print(format_result(result))
     if args.json_out:
         write_result(result, args.json_out)
@@ -59,7 +61,7 @@ def _eval(args) -> int:
 def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, noise=None, resolution=64,
              progress=True, pose_sensor="none", temperature=0.0, threads: int | None = 1,
              tokenizer: str | None = None, head_weight: float | None = None,
-             heading_weight: float | None = None) -> dict:
+             heading_weight: float | None = None, maps: str | None = None) -> dict:
     """The Python API behind ``entl eval``: one task's result dict."""
     from entl.eval.agents import make_agent
 
@@ -78,7 +80,9 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
                 opts[k] = w
         agent = make_agent(agent_spec, task, seed=seed, **opts)
         return evaluate(agent, task, split=split, episodes=episodes, seed=seed, noise=noise or "none",
-                        resolution=resolution, progress=progress)
+                        resolution=resolution, progress=progress, maps=maps)
+    if maps:
+        raise ValueError(f"--maps draws navigation episodes (pointnav, objectnav), not --task {task}")
     from entl.baselines.agent import run_kind
 
     if agent_spec in ("expert", "random") or run_kind(agent_spec) is not None:

@@ -7,12 +7,14 @@ starts and goals.
 Besides the scores, each episode's ``outcome`` says how it ended — ``success``, ``stopped``
 (Stop away from the goal) or ``timeout`` (out of steps) — with its ``blocked_moves`` (moves
 that left the agent where it was: a wall or an object in the way). An agent that times out
-with most of its moves blocked is pressing into a wall, not exploring.
+with most of its moves blocked is pressing into a wall, not exploring. With ``maps`` set, each
+episode's top-down map (path, blocked moves, goal, frames along the way) is drawn there too.
 """
 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -22,8 +24,10 @@ from entl.eval.metrics import mean_ci, spl_terms
 
 
 def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int = 0, noise: str = "none",
-             resolution: int = 64, progress: bool = True, max_steps: int | None = None) -> dict:
-    """Success, SPL and distance to goal at stop of ``agent`` on ``episodes`` episodes."""
+             resolution: int = 64, progress: bool = True, max_steps: int | None = None,
+             maps: str | Path | None = None) -> dict:
+    """Success, SPL and distance to goal at stop of ``agent`` on ``episodes`` episodes; with
+    ``maps``, one map per episode in that directory (``{task}-{split}-{i:03d}-{outcome}.png``)."""
     check_choice("task", task, TASKS)
     from tqdm import tqdm
 
@@ -31,6 +35,9 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
 
     env = make_env(task, split=split, seed=None, resolution=resolution, noise=noise,
                    **({"max_steps": max_steps} if max_steps else {}))
+    if maps is not None:
+        maps = Path(maps)
+        maps.mkdir(parents=True, exist_ok=True)
     rows = []
     started = time.time()
     for i in tqdm(range(episodes), desc=f"eval {getattr(agent, 'name', 'agent')} {task}/{split}",
@@ -38,16 +45,27 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
         obs, info = env.reset(seed=episode_seed(split, seed, i))
         agent.reset(env, obs, info)
         steps = moves = blocked = 0
+        trace = {"rgb": [obs["rgb"]], "path": [env.world.agent_xz()], "blocked": []} if maps else None
         while True:
             action, travelled = agent.act(obs, info), float(info.get("path_length", 0.0))
             obs, _, terminated, truncated, info = env.step(action)
             steps += 1
             if action in (MOVE_AHEAD, MOVE_BACK):
                 moves += 1
-                blocked += float(info["path_length"]) == travelled  # MiniWorld leaves a blocked agent in place
+                stuck = float(info["path_length"]) == travelled  # MiniWorld leaves a blocked agent in place
+                blocked += stuck
+                if trace and stuck:
+                    trace["blocked"].append(env.world.agent_xz())
+            if trace:
+                trace["rgb"].append(obs["rgb"])
+                trace["path"].append(env.world.agent_xz())
             if terminated or truncated:
                 break
         outcome = "success" if info["success"] else ("stopped" if terminated else "timeout")
+        if trace:
+            _draw_map(env, trace, maps / f"{task}-{split}-{i:03d}-{outcome}.png",
+                      f"{task} {split} episode {i} (house {env.house}): {outcome} after {steps} steps, "
+                      f"{blocked} of {moves} moves blocked")
         rows.append({"episode": i, "house": int(env.house), "success": bool(info["success"]),
                      "shortest_path_length": float(info["shortest_path_length"]),
                      "path_length": float(info["path_length"]),
@@ -78,6 +96,18 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
 
 
 OUTCOMES = ("success", "stopped", "timeout")
+
+
+def _draw_map(env, trace: dict, path: Path, title: str) -> None:
+    """The episode on the house's top view: path, blocked moves, the goal (ObjectNav: every
+    instance of the category) and frames along the way."""
+    from entl.report.figures import rollout_figure
+
+    w = env.world
+    goal = env.goal_xz if env.task == "pointnav" else w.object_xz[w.object_category == env.goal_category]
+    top, scale = w.render_top_view(w.vis_fb, render_agent=True, return_scale=True)
+    rollout_figure(top, scale, np.array(trace["path"]), goal, trace["rgb"], path, title,
+                   blocked_xz=np.array(trace["blocked"]).reshape(-1, 2))
 
 
 def _distance(geodesic: float) -> float | None:

@@ -43,21 +43,30 @@ def training_curves(run: Path, path: Path) -> Path | None:
 
 
 def rollout_figure(top: np.ndarray, scale: dict, path_xz: np.ndarray, goal_xz, frames: list, path: Path,
-                   title: str = "") -> Path:
-    """Top-down map with the agent's path (left) beside first-person frames along it (right)."""
+                   title: str = "", blocked_xz: np.ndarray | None = None) -> Path:
+    """Top-down map with the agent's path (left) beside first-person frames along it (right).
+
+    ``goal_xz`` is one point (x, z) or several (an ObjectNav goal's instances); ``blocked_xz``
+    marks where moves were blocked (a wall or an object in the way).
+    """
     plt = _plt()
     fig = plt.figure(figsize=(12, 5))
-    ax = fig.add_axes([0.0, 0.0, 0.42, 0.92])
+    ax = fig.add_axes([0.0, 0.08, 0.42, 0.84])  # room below for the legend
     ax.imshow(top)
-    px = path_xz[:, 0] * scale["x_scale"] + scale["x_offset"]
-    pz = path_xz[:, 1] * scale["z_scale"] + scale["z_offset"]
-    ax.plot(px, pz, "-", color="orange", lw=2)
-    ax.plot(px[0], pz[0], "o", color="lime", ms=8, label="start")
-    ax.plot(px[-1], pz[-1], "s", color="red", ms=7, label="stop")
+
+    def px(xz):
+        xz = np.asarray(xz, float).reshape(-1, 2)
+        return xz[:, 0] * scale["x_scale"] + scale["x_offset"], xz[:, 1] * scale["z_scale"] + scale["z_offset"]
+
+    x, z = px(path_xz)
+    ax.plot(x, z, "-", color="orange", lw=2)
+    ax.plot(x[0], z[0], "o", color="lime", ms=8, label="start")
+    ax.plot(x[-1], z[-1], "s", color="red", ms=7, label="stop")
     if goal_xz is not None:
-        ax.plot(goal_xz[0] * scale["x_scale"] + scale["x_offset"], goal_xz[1] * scale["z_scale"] + scale["z_offset"],
-                "*", color="magenta", ms=14, label="goal")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3, fontsize=8)
+        ax.plot(*px(goal_xz), "*", color="magenta", ms=14, ls="none", label="goal")
+    if blocked_xz is not None and len(blocked_xz):
+        ax.plot(*px(blocked_xz), "x", color="red", ms=6, ls="none", label=f"blocked move ({len(blocked_xz)})")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=4, fontsize=8)
     ax.set_title(title, fontsize=10)
     ax.axis("off")
     k = min(8, len(frames))
