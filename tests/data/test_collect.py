@@ -115,3 +115,33 @@ def test_perturbed_expert_records_its_own_action_as_label(reference, tmp_path):
     assert expert[-1] == taken[-1] == 6
     with pytest.raises(EntlError, match="perturb"):
         collect(tmp_path, frames=10, perturb=0.1, **KW)
+
+
+def test_keep_clear_tours_stay_off_the_walls_and_are_a_setting(reference, tmp_path):
+    from entl.data.collect import collection_settings
+    from entl.envs.house import generate_house
+    from entl.envs.tasks import HOUSE_POOL
+    from entl.envs.world import HouseWorld
+
+    collect(tmp_path, frames=10**6, max_shards=3, keep_clear=0.3, **KW)
+    assert json.loads((tmp_path / "collection.json").read_text())["keep_clear"] == 0.3
+    assert "keep_clear" not in collection_settings("train", 64, "none", 3)  # older datasets still match
+
+    world = HouseWorld(64)  # the same three houses, on the plain grid: how far from the walls?
+
+    def clearance(root):
+        ds, out = Dataset(root), []
+        for e in range(ds.num_episodes):
+            ep = ds.episode(e)
+            house = int(np.random.default_rng(ep["episode_seed"]).integers(HOUSE_POOL["train"]))  # as collect draws it
+            world.load(generate_house("train", house))
+            xz = np.stack([ep["pose"][:, 0], -ep["pose"][:, 1]], 1)
+            out.append(world.occupancy.clearance()[tuple(world.occupancy.to_cell(xz).T)])
+        return np.concatenate(out)
+
+    plain, kept = clearance(reference), clearance(tmp_path)
+    assert (kept < 0.05).mean() < 0.5 * (plain < 0.05).mean()  # far fewer steps beside a wall
+    with pytest.raises(EntlError, match="keep_clear"):
+        collect(tmp_path, frames=10, **KW)  # resuming needs the same setting
+    with pytest.raises(ValueError, match="keep-clear"):
+        collect(tmp_path / "bad", frames=10, keep_clear=-0.1, **KW)

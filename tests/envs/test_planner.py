@@ -67,6 +67,39 @@ def test_wall_with_gap_goes_through_the_gap():
     assert w.path <= geodesic * 1.06 + STEP
 
 
+def test_keeping_clear_goes_through_the_middle_of_the_doorway():
+    walls = box(0, 10, 0, 10) + [[[5, 0], [5, 4.5]], [[5, 5.5], [5, 10]]]
+    crossings = {}
+    for keep_clear in (0.0, 0.3):
+        w = GridWorld(walls, [(0, 10, 0, 10)], (2, 1), heading=0.0)
+        w.occupancy.set_keep_clear(keep_clear)
+        g = PointGoal(w, (8, 1))
+        xs = []
+        for _ in range(500):
+            a = expert_action(w, g)
+            if a == STOP:
+                break
+            before = w.xz.copy()
+            w.apply(a)
+            if (before[0] - 5) * (w.xz[0] - 5) <= 0 and a == MOVE_AHEAD:
+                xs.append(float(np.interp(5, [before[0], w.xz[0]], [before[1], w.xz[1]])))
+        assert a == STOP and len(xs) == 1
+        crossings[keep_clear] = xs[0]
+        # where it keeps clear the path is a little longer, never much
+        assert w.path <= float(w.occupancy.lookup(g.field, np.array([2.0, 1.0]))) * (1.06 if keep_clear == 0 else 1.15) + STEP
+    assert crossings[0.0] < 4.85            # past the frame's lower edge (free from z 4.78)
+    assert 4.85 < crossings[0.3] < 5.15     # through the middle
+
+
+def test_exploring_expert_keeps_the_maps_clearance():
+    walls = box(0, 10, 0, 10) + [[[5, 0], [5, 10]]]
+    occ = Occupancy.build(np.asarray(walls, float), [(0, 10, 0, 10)], np.zeros((0, 3)), 0.2, keep_clear=0.3)
+    seen = SeenMap(occ)
+    assert seen.belief.keep_clear == 0.3
+    assert seen.observe(np.array([2.0, 5.0]), 0.0)  # the wall came into view: a new belief map
+    assert seen.belief.keep_clear == 0.3
+
+
 def test_u_shaped_corridor():
     walls = box(0, 6, 0, 6) + [[[2, 0], [2, 4]], [[4, 2], [4, 6]]]
     w = GridWorld(walls, [(0, 6, 0, 6)], (1, 1), heading=math.pi)

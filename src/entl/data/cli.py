@@ -17,6 +17,9 @@ def add_parser(sub) -> None:
     p.add_argument("--perturb", type=float, default=0.0,
                    help="probability per step of a random motion instead of the expert's (DART; a "
                         "MoveAhead goes on until a wall blocks it); the expert's action stays the label")
+    p.add_argument("--keep-clear", type=float, default=0.0, metavar="M",
+                   help="the expert keeps M metres clear of walls and objects where it can (through the middle of "
+                        "doorways), at a cost up to 3× per metre beside them; 0: plain shortest paths")
     p.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds derive from it)")
     p.add_argument("--episodes-per-shard", type=int, default=None, help="episodes per shard store (default 2)")
     p.add_argument("--policy", help="an ENTL run that drives PointNav episodes instead of expert tours; the "
@@ -53,7 +56,7 @@ def _collect(args) -> int:
     explore = explore_settings(args.explore, args.max_steps) if args.explore else None
     m = collect(args.out, args.frames, workers=args.workers, split=args.split, resolution=args.resolution,
                 noise=args.noise, perturb=args.perturb, seed=args.seed, episodes_per_shard=args.episodes_per_shard or EPISODES_PER_SHARD,
-                progress=not args.quiet, policy=policy, explore=explore)
+                progress=not args.quiet, policy=policy, explore=explore, keep_clear=args.keep_clear)
     print(f"{args.out}: {m['frames']} frames, {m['episodes']} episodes, {len(m['shards'])} shards, "
           f"shortest episode {m['min_episode_len']} steps")
     return 0

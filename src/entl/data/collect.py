@@ -33,6 +33,8 @@ KEYS = ("format", "split", "resolution", "noise", "perturb", "seed", "episodes_p
 # and those of a policy-driven collection (``--policy``) or of the exploring expert
 # (``--explore``: ``expert``, ``task``), present only in one
 POLICY_KEYS = ("policy", "policy_checksum", "temperature", "expert_prob", "max_steps", "expert", "task")
+# and the expert's clearance from walls, present only where it keeps clear (> 0)
+OPTIONAL_KEYS = ("keep_clear",)
 
 
 def policy_settings(policy: str | os.PathLike, temperature: float = 0.5, expert_prob: float = 0.0,
@@ -62,7 +64,7 @@ def explore_settings(task: str = "pointnav", max_steps: int = 300) -> dict:
 
 def collection_settings(split: str, resolution: int, noise: str, seed: int,
                         episodes_per_shard: int = EPISODES_PER_SHARD, min_episode_len: int = 100,
-                        perturb: float = 0.0) -> dict:
+                        perturb: float = 0.0, keep_clear: float = 0.0) -> dict:
     from entl.envs.world import NOISE_PROFILES
 
     check_choice("split", split, SPLITS)
@@ -71,10 +73,12 @@ def collection_settings(split: str, resolution: int, noise: str, seed: int,
         raise ValueError(f"unknown resolution {resolution}; valid: 64, 128, 256")
     if not 0.0 <= perturb < 1.0:
         raise ValueError(f"--perturb is a probability per step in [0, 1), got {perturb}")
+    if not 0.0 <= keep_clear <= 1.0:
+        raise ValueError(f"--keep-clear is metres of clearance in [0, 1], got {keep_clear}")
     return {"format": FORMAT, "split": split, "resolution": int(resolution), "noise": noise,
             "perturb": float(perturb), "seed": int(seed),
             "episodes_per_shard": int(episodes_per_shard), "min_episode_len": int(min_episode_len),
-            "categories": list(CATEGORY_NAMES)}
+            "categories": list(CATEGORY_NAMES)} | ({"keep_clear": float(keep_clear)} if keep_clear > 0 else {})
 
 
 def _episode_seed(settings: dict, shard: int, j: int) -> int:
@@ -106,6 +110,7 @@ def _episode(world, rng: np.random.Generator, settings: dict, seed: int) -> dict
     """One episode of a collection: an expert tour, a policy-driven PointNav episode, or one of
     the exploring expert."""
     expert = settings.get("expert", "planner")
+    world.keep_clear = settings.get("keep_clear", 0.0)  # the planner's labels (and a tour's path) keep clear
     if "policy" in settings:
         from entl.expert.dagger import run_dagger_episode
 
@@ -156,7 +161,7 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
             on_episode(len(ep["action"]))
         elif _PROGRESS is not None:
             _PROGRESS.put(len(ep["action"]))
-    attrs = {k: settings[k] for k in KEYS + POLICY_KEYS if k in settings} | {"categories": settings["categories"],
+    attrs = {k: settings[k] for k in KEYS + POLICY_KEYS + OPTIONAL_KEYS if k in settings} | {"categories": settings["categories"],
                                                                              "shard": shard}
     entry = publish_shard(root, shard, buf, attrs, extra={"started": started, "seconds": time.time() - started})
     return entry
@@ -175,7 +180,7 @@ def check_settings(root: Path, settings: dict) -> None:
             raise EntlError(f"{root} holds shards but no {SETTINGS}; use an empty directory")
         return
     old = json.loads(path.read_text())
-    for k in KEYS + POLICY_KEYS:
+    for k in KEYS + POLICY_KEYS + OPTIONAL_KEYS:
         if old.get(k) != settings.get(k):
             raise EntlError(f"{root} was collected with {k}={old.get(k)!r}, not {settings.get(k)!r}; "
                             f"use the same settings to resume, or another --out directory")
@@ -184,13 +189,14 @@ def check_settings(root: Path, settings: dict) -> None:
 def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = "train", resolution: int = 64,
             noise: str = "none", seed: int = 0, episodes_per_shard: int = EPISODES_PER_SHARD,
             progress: bool = True, max_shards: int | None = None, perturb: float = 0.0,
-            policy: dict | None = None, explore: dict | None = None) -> dict:
+            policy: dict | None = None, explore: dict | None = None, keep_clear: float = 0.0) -> dict:
     """Collect expert tours into ``out`` until it holds at least ``frames`` frames.
 
     :param policy: :func:`policy_settings`: a trained agent drives PointNav episodes instead,
         labelled by the expert (:mod:`entl.expert.dagger`).
     :param explore: :func:`explore_settings`: the exploring expert drives PointNav or ObjectNav
         episodes instead (or, with ``policy``, labels its PointNav episodes).
+    :param keep_clear: metres the expert keeps clear of walls and objects (``Occupancy.keep_clear``).
     :returns: the manifest (``shards``, ``frames``, ``episodes``, ``min_episode_len``).
     """
     if frames <= 0:
@@ -200,7 +206,7 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     if policy and explore and explore["task"] != "pointnav":
         raise ValueError("a policy drives PointNav episodes only; use --explore pointnav with --policy")
     root = Path(out)
-    settings = collection_settings(split, resolution, noise, seed, episodes_per_shard, perturb=perturb,
+    settings = collection_settings(split, resolution, noise, seed, episodes_per_shard, perturb=perturb, keep_clear=keep_clear,
                                    **({"min_episode_len": 1} if policy or explore else {})
                                    ) | (explore or {}) | (policy or {})
     root.mkdir(parents=True, exist_ok=True)

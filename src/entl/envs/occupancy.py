@@ -7,6 +7,13 @@ checked for a clear line), whose paths in open space are at most 1.3% longer tha
 line (the 8-connected grid's error is up to 8%, 16-connected 2.7%) — SPL divides by these
 distances, so their bias matters. Between cells, a point's distance is the best of its free
 neighbours' distances plus the straight hop to them.
+
+The expert may plan on a second kind of field (``plan=True``) that keeps clear of walls and
+objects, as a robot's costmap inflation does: with ``keep_clear`` = c > 0 metres, a move costs
+up to ``1 + KEEP_CLEAR_COST`` times its length where it passes beside the inflated boundary,
+falling linearly to its length c beyond it. Its paths go through the middle of doorways,
+not past the frame's edge, so a policy that imitates them has room for error. Metrics (SPL,
+distance to goal) always read the plain geodesic fields.
 """
 
 from __future__ import annotations
@@ -14,10 +21,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 CELL = 0.1  # metres
+KEEP_CLEAR_COST = 2.0  # a move beside the inflated boundary costs 3× its length when keeping clear
 # Neighbour offsets: the 32-neighbourhood, one move per direction (dx, dz) with gcd 1.
 _BASE = [(1, 0), (1, 1), (2, 1), (3, 1), (3, 2)]
 OFFSETS = sorted({(sx * a, sz * b) for a, b in _BASE for sx in (1, -1) for sz in (1, -1)}
@@ -56,16 +65,20 @@ class Occupancy:
 
     :param free: bool (nz, nx), True where the agent's centre may be.
     :param origin: (x0, z0) of cell (0, 0)'s centre, MiniWorld coordinates.
+    :param keep_clear: metres beyond the inflated boundary within which the planning fields
+        (``plan=True``) charge extra; 0 makes them the plain geodesic fields.
     """
 
     free: np.ndarray
     origin: tuple[float, float]
     walls: np.ndarray                     # (K, 2, 2) wall segments in (x, z)
-    _graph: csr_matrix | None = field(default=None, repr=False)
+    keep_clear: float = 0.0
+    _edges: tuple | None = field(default=None, repr=False)
+    _graphs: dict = field(default_factory=dict, repr=False)
 
     @classmethod
     def build(cls, walls: np.ndarray, rooms: list[tuple[float, float, float, float]],
-              obstacles: np.ndarray, radius: float, margin: float = 0.05) -> "Occupancy":
+              obstacles: np.ndarray, radius: float, margin: float = 0.05, keep_clear: float = 0.0) -> "Occupancy":
         """Grid for wall segments (K, 2, 2), room boxes (min_x, max_x, min_z, max_z),
         and disc obstacles (n, 3) as (x, z, r), inflated by ``radius + margin``."""
         x0 = min(r[0] for r in rooms); x1 = max(r[1] for r in rooms)
@@ -84,7 +97,7 @@ class Occupancy:
             free[chunk] = segment_distances(pts[chunk], walls).min(axis=1) > clear
         for (ox, oz, r) in np.asarray(obstacles, float).reshape(-1, 3):
             free &= np.hypot(pts[:, 0] - ox, pts[:, 1] - oz) > r + clear
-        return cls(free.reshape(gx.shape), (float(xs[0]), float(zs[0])), walls)
+        return cls(free.reshape(gx.shape), (float(xs[0]), float(zs[0])), walls, keep_clear)
 
     # -- coordinates -------------------------------------------------------------------------
     @property
@@ -115,9 +128,9 @@ class Occupancy:
         return self.cell_center(np.argwhere(self.free))
 
     # -- geodesics ---------------------------------------------------------------------------
-    def graph(self) -> csr_matrix:
-        """Sparse 32-connected graph over free cells (built once per house)."""
-        if self._graph is None:
+    def _moves(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every move of the 32-connected graph over free cells: (source, target, length)."""
+        if self._edges is None:
             nz, nx = self.shape
             free = self.free
             rows, cols, w = [], [], []
@@ -144,15 +157,45 @@ class Occupancy:
                 rows.append(src)
                 cols.append(ids[r + dz, c + dx])
                 w.append(np.full(len(src), CELL * np.hypot(dx, dz)))
-            n = nz * nx
-            self._graph = csr_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(n + 1, n + 1))
-        return self._graph
+            self._edges = (np.concatenate(rows), np.concatenate(cols), np.concatenate(w))
+        return self._edges
 
-    def distance_field(self, goals_xz: np.ndarray) -> np.ndarray:
+    def clearance(self) -> np.ndarray:
+        """Metres from each free cell to the nearest blocked one, less a cell: 0 beside the
+        inflated boundary (nz, nx; 0 on blocked cells)."""
+        return np.maximum(distance_transform_edt(self.free) - 1.0, 0.0) * CELL
+
+    def move_cost(self) -> np.ndarray:
+        """Cost factor of a move that ends on each cell when keeping clear (nz, nx): from
+        ``1 + KEEP_CLEAR_COST`` beside the boundary down to 1 at ``keep_clear`` metres from it."""
+        if self.keep_clear <= 0:
+            return np.ones(self.shape)
+        return 1.0 + KEEP_CLEAR_COST * np.clip(1.0 - self.clearance() / self.keep_clear, 0.0, 1.0)
+
+    def set_keep_clear(self, metres: float) -> None:
+        if metres != self.keep_clear:
+            self.keep_clear = float(metres)
+            self._graphs.pop(True, None)  # the planning graph's costs depend on it
+
+    def graph(self, plan: bool = False) -> csr_matrix:
+        """Sparse 32-connected graph over free cells (built once per house): edge weights are
+        the moves' lengths, or with ``plan`` their keep-clear costs (mean of the two ends')."""
+        plan = plan and self.keep_clear > 0
+        if plan not in self._graphs:
+            rows, cols, w = self._moves()
+            if plan:
+                factor = self.move_cost().ravel()
+                w = w * 0.5 * (factor[rows] + factor[cols])
+            n = self.free.size
+            self._graphs[plan] = csr_matrix((w, (rows, cols)), shape=(n + 1, n + 1))
+        return self._graphs[plan]
+
+    def distance_field(self, goals_xz: np.ndarray, plan: bool = False) -> np.ndarray:
         """Geodesic distance (m) from every cell to the nearest goal point: array (nz, nx).
 
         Goal points are joined to the free cells around them by their exact straight-line
         distance (through a virtual source node), so a goal between cells is not rounded.
+        With ``plan``, the keep-clear cost to reach the goal instead (the expert's field).
         """
         goals_xz = np.asarray(goals_xz, float).reshape(-1, 2)
         nz, nx = self.shape
@@ -171,17 +214,18 @@ class Occupancy:
             src_w.append(np.linalg.norm(centers - gxz, axis=-1))
         src_cells = np.concatenate(src_cells) if src_cells else np.zeros(0, int)
         src_w = np.concatenate(src_w) if src_w else np.zeros(0)
-        base = self.graph()
+        base = self.graph(plan)
         extra = csr_matrix((np.maximum(src_w, 1e-6), (np.full(len(src_cells), n), src_cells)), shape=base.shape)
         dist = dijkstra(base + extra, directed=True, indices=n)
         return dist[:n].reshape(nz, nx)
 
-    def region_field(self, mask: np.ndarray) -> np.ndarray:
-        """Geodesic distance (m) from every cell to the nearest cell of ``mask`` (nz, nx)."""
+    def region_field(self, mask: np.ndarray, plan: bool = False) -> np.ndarray:
+        """Geodesic distance (m) from every cell to the nearest cell of ``mask`` (nz, nx);
+        with ``plan``, the keep-clear cost instead."""
         nz, nx = self.shape
         n = nz * nx
         src = np.flatnonzero(mask & self.free)
-        base = self.graph()
+        base = self.graph(plan)
         extra = csr_matrix((np.full(len(src), 1e-9), (np.full(len(src), n), src)), shape=base.shape)
         return dijkstra(base + extra, directed=True, indices=n)[:n].reshape(nz, nx)
 

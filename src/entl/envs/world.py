@@ -68,6 +68,7 @@ class HouseWorld(MiniWorldEnv):
         self._spec: HouseSpec = generate_house("train", 0)
         self._start = (0.0, 0.0, 0.0)
         self.occupancy: Occupancy | None = None
+        self._keep_clear = 0.0  # the expert's clearance from walls (Occupancy.keep_clear)
         try:
             # MiniWorld asks for more multisampling than Mesa's software renderer has and prints
             # "Falling back to num_samples=4" for each of its two frame buffers: noise in every log
@@ -81,6 +82,19 @@ class HouseWorld(MiniWorldEnv):
         self.load(self._spec)
 
     # -- scene -------------------------------------------------------------------------------
+    @property
+    def keep_clear(self) -> float:
+        """Metres the expert keeps clear of walls and objects, on this and every later house."""
+        return self._keep_clear
+
+    @keep_clear.setter
+    def keep_clear(self, metres: float) -> None:
+        if metres < 0:
+            raise ValueError(f"keep_clear is a distance in metres (≥ 0), got {metres}")
+        self._keep_clear = float(metres)
+        if self.occupancy is not None:
+            self.occupancy.set_keep_clear(self._keep_clear)
+
     def load(self, spec: HouseSpec) -> None:
         """Build ``spec`` (no-op if it is already loaded) and its occupancy grid."""
         if self.occupancy is not None and spec.seed == self._spec.seed and spec.split == self._spec.split:
@@ -94,7 +108,7 @@ class HouseWorld(MiniWorldEnv):
         obstacles = np.array([[o.pos[0], o.pos[2], o.radius] for o in self.objects]).reshape(-1, 3)
         # the margin covers the nearest-cell rounding (half a cell diagonal), so a move the grid
         # calls free is never blocked by MiniWorld's exact collision test
-        self.occupancy = Occupancy.build(walls, rooms, obstacles, AGENT_RADIUS, margin=0.08)
+        self.occupancy = Occupancy.build(walls, rooms, obstacles, AGENT_RADIUS, margin=0.08, keep_clear=self._keep_clear)
         cats = np.array([o.category for o in self.objects], int)
         self.object_xz = obstacles[:, :2]
         self.object_category = cats

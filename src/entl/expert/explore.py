@@ -49,7 +49,8 @@ class SeenMap:
         self.half_fov = np.radians(fov_deg / 2)
         self.seen = np.zeros(occupancy.shape, bool)
         self.centres = occupancy.cell_center(np.argwhere(np.ones(occupancy.shape, bool))).reshape(*occupancy.shape, 2)
-        self.belief = Occupancy(np.ones(occupancy.shape, bool), occupancy.origin, occupancy.walls)
+        self.belief = Occupancy(np.ones(occupancy.shape, bool), occupancy.origin, occupancy.walls,
+                                occupancy.keep_clear)
 
     def observe(self, xz: np.ndarray, heading_rad: float) -> bool:
         """Mark the cells in view from ``xz`` (MiniWorld ``dir`` heading) as seen.
@@ -70,7 +71,7 @@ class SeenMap:
             return False
         free = self.belief.free.copy()
         free.flat[blocked] = False
-        self.belief = Occupancy(free, self.truth.origin, self.truth.walls)
+        self.belief = Occupancy(free, self.truth.origin, self.truth.walls, self.truth.keep_clear)
         return True
 
     def frontier(self, xz: np.ndarray) -> np.ndarray:

@@ -5,10 +5,14 @@ rotations (current heading + k·30°), it takes the one whose next 0.25 m step l
 geodesic distance field is lowest, counting a tiny cost per rotation so it never dithers. It
 moves when that heading is the current one and rotates towards it otherwise. Because the
 distance field comes from the true map and the pose is re-read each step, motion noise only
-changes which action comes next, never derails the plan.
+changes which action comes next, never derails the plan. Where the map keeps clear of walls
+(``Occupancy.keep_clear``), it plans on the keep-clear costs (``plan_field``) and stays off
+door frames and walls; the goal's ``field`` stays the plain geodesic distance.
 """
 
 from __future__ import annotations
+
+from functools import cached_property
 
 import numpy as np
 
@@ -26,7 +30,15 @@ class PointGoal:
     def __init__(self, world, xz, occupancy=None):
         """:param occupancy: the map to plan on (default: the house's true map)."""
         self.xz = np.asarray(xz, float)
-        self.field = (world.occupancy if occupancy is None else occupancy).distance_field(self.xz[None])
+        self.occupancy = world.occupancy if occupancy is None else occupancy
+        self.field = self.occupancy.distance_field(self.xz[None])
+
+    @cached_property
+    def plan_field(self) -> np.ndarray:
+        """The planner's cost to the goal (the plain field where the map does not keep clear)."""
+        if self.occupancy.keep_clear <= 0:
+            return self.field
+        return self.occupancy.distance_field(self.xz[None], plan=True)
 
     def reached(self, world) -> bool:
         return float(np.linalg.norm(world.agent_xz() - self.xz)) < POINT_STOP_RADIUS
@@ -42,7 +54,15 @@ class ViewGoal:
         """:param occupancy: the map to plan on (default: the house's true map)."""
         self.instances = np.atleast_1d(np.asarray(instances, int))
         self.region = world.view_region(self.instances, max_dist)
-        self.field = (world.occupancy if occupancy is None else occupancy).region_field(self.region)
+        self.occupancy = world.occupancy if occupancy is None else occupancy
+        self.field = self.occupancy.region_field(self.region)
+
+    @cached_property
+    def plan_field(self) -> np.ndarray:
+        """The planner's cost to the view region (the plain field where the map does not keep clear)."""
+        if self.occupancy.keep_clear <= 0:
+            return self.field
+        return self.occupancy.region_field(self.region, plan=True)
 
     def reached(self, world) -> bool:
         return bool(world.visible_instances()[self.instances].any())
@@ -80,7 +100,7 @@ def expert_action(world, goal, reached: bool | None = None, occupancy=None) -> i
     dirs = world.agent.dir + np.radians(TURN) * _K
     nxt = xz[None] + STEP * np.stack([np.cos(dirs), -np.sin(dirs)], -1)   # (12, 2) in (x, z)
     occ = world.occupancy if occupancy is None else occupancy
-    cost = occ.lookup(goal.field, nxt) + TURN_COST * _TURNS
+    cost = occ.lookup(goal.plan_field, nxt) + TURN_COST * _TURNS
     cost[~occ.is_free(nxt)] = np.inf
     if not np.isfinite(cost).any():
         return ROTATE_LEFT  # boxed in: turning opens new headings
