@@ -1,6 +1,7 @@
 """The expert planner on hand-made layouts, with an exact stand-in for the simulator's motion."""
 
 import math
+import signal
 
 import numpy as np
 import pytest
@@ -160,3 +161,30 @@ def test_frontier_is_the_seen_free_edge_of_the_unseen():
     assert f[tuple(occ.to_cell(np.array([5.95, 5.0])))] and not f[tuple(occ.to_cell(np.array([4.0, 5.0])))]
     seen.seen[:] = True
     assert not seen.frontier(np.array([2.0, 5.0])).any()  # all seen: nothing left to explore
+
+
+def test_a_tour_whose_only_reachable_target_is_in_view_ends(monkeypatch):
+    # a start from which one target is reachable and already in view, the others beyond a
+    # blocked doorway: every pass over the targets takes no step, so the tour must give up
+    # (the collector draws another seed) instead of cycling for ever
+    import entl.expert.tour as tour
+    from entl.envs.house import generate_house
+    from entl.envs.world import HouseWorld
+
+    world = HouseWorld(64)
+    world.load(generate_house("train", 0))
+    n = len(world.object_xz)
+    assert n >= 2
+    monkeypatch.setattr(tour, "reachable", lambda w, goal: int(goal.instances[0]) == 0)
+    monkeypatch.setattr(world, "visible_instances", lambda: np.arange(n) == 0)
+
+    def hung(*_):
+        raise TimeoutError("run_tour cycles over targets in view without taking a step")
+
+    signal.signal(signal.SIGALRM, hung)
+    signal.alarm(30)
+    try:
+        assert tour.run_tour(world, np.random.default_rng(0), min_steps=100) is None
+    finally:
+        signal.alarm(0)
+    world.close()

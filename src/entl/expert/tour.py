@@ -82,10 +82,16 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
     order: list[int] = []
     queue = [int(i) for i in rng.permutation(n)]
     target_steps = 0
+    steps_at_refill = -1
     while len(frames["action"]) < max_steps:
         if not queue:
             if len(frames["action"]) >= min_steps or not order:
                 break
+            if len(frames["action"]) == steps_at_refill:
+                # a whole pass took no step: the reachable targets are all in view already
+                # (the rest lie beyond a blocked doorway), so the tour would never grow
+                return None
+            steps_at_refill = len(frames["action"])
             queue = [int(i) for i in rng.permutation(n)]
         target = queue[0]
         if target not in goals:
