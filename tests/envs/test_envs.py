@@ -109,3 +109,34 @@ def test_missing_gl_names_debian_packages(monkeypatch):
     monkeypatch.setattr(importlib, "import_module", fail)
     with pytest.raises(EntlError, match="libegl1 libgl1-mesa-dri"):
         render.import_miniworld()
+
+
+def test_a_key_blocks_where_its_body_is_not_round_it():
+    from entl.envs.house import CATEGORY_NAMES, generate_house
+    from entl.envs.world import AGENT_RADIUS, HouseWorld
+
+    world = HouseWorld(64)
+    key = CATEGORY_NAMES.index("key")
+    for house in range(50):
+        world.load(generate_house("val", house))
+        keys = [o for o in world.objects if o.category == key]
+        if keys:
+            break
+    k = keys[0]
+    (_, _), (hx, hz) = k.footprint
+    assert hx < 0.1 < 0.4 < hz < k.radius  # a bar: 0.14 m × 0.85 m, inside a 0.43 m circle
+    c, s = np.cos(k.dir), np.sin(k.dir)
+    across, along = np.array([c, -s]), np.array([s, c])  # the key's short and long axes (x, z)
+
+    def blocked(offset):
+        xz = np.array([k.pos[0], k.pos[2]]) + offset
+        return world.intersect(world.agent, np.array([xz[0], 0.0, xz[1]]), AGENT_RADIUS) is k
+
+    # beside its long side the agent's body (0.2 m) meets the key at hx + 0.2 from the centre,
+    # well inside the circle (0.63 m) that MiniWorld would test
+    assert blocked(across * (hx + AGENT_RADIUS - 0.02)) and not blocked(across * (hx + AGENT_RADIUS + 0.02))
+    assert blocked(along * (hz + AGENT_RADIUS - 0.02)) and not blocked(along * (hz + AGENT_RADIUS + 0.02))
+    # the grid agrees, with its margin: free beside the long side, at a distance the circle covered
+    beside = np.array([k.pos[0], k.pos[2]]) + across * (hx + AGENT_RADIUS + 0.2)
+    assert world.occupancy.is_free(beside) and np.linalg.norm(beside - [k.pos[0], k.pos[2]]) < k.radius + AGENT_RADIUS
+    world.close()

@@ -44,6 +44,17 @@ def segment_distances(points: np.ndarray, segs: np.ndarray) -> np.ndarray:
     return np.linalg.norm(points[:, None, :] - closest, axis=-1)
 
 
+def rectangle_distances(points: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """Distance (m) from points (n, 2) in (x, z) to a rectangle (x, z, dir, cx, cz, hx, hz): an
+    object at (x, z) turned by ``dir`` about the vertical (MiniWorld's convention), whose
+    footprint is centred at (cx, cz) in its own frame with half extents (hx, hz); 0 inside."""
+    x, z, yaw, cx, cz, hx, hz = box
+    dx, dz = points[:, 0] - x, points[:, 1] - z
+    c, s = np.cos(yaw), np.sin(yaw)
+    q = np.abs(np.stack([c * dx - s * dz - cx, s * dx + c * dz - cz], -1)) - [hx, hz]
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+
+
 def segments_cross(p: np.ndarray, q: np.ndarray, segs: np.ndarray) -> np.ndarray:
     """Whether each segment p[i]→q[i] (M, 2) properly crosses any wall segment: bool (M,)."""
     if len(segs) == 0 or len(p) == 0:
@@ -78,9 +89,12 @@ class Occupancy:
 
     @classmethod
     def build(cls, walls: np.ndarray, rooms: list[tuple[float, float, float, float]],
-              obstacles: np.ndarray, radius: float, margin: float = 0.05, keep_clear: float = 0.0) -> "Occupancy":
-        """Grid for wall segments (K, 2, 2), room boxes (min_x, max_x, min_z, max_z),
-        and disc obstacles (n, 3) as (x, z, r), inflated by ``radius + margin``."""
+              obstacles: np.ndarray, radius: float, margin: float = 0.05, keep_clear: float = 0.0,
+              boxes: np.ndarray | None = None) -> "Occupancy":
+        """Grid for wall segments (K, 2, 2), room boxes (min_x, max_x, min_z, max_z), disc
+        obstacles (n, 3) as (x, z, r) and rectangular ones (``boxes``, (m, 7) as x, z, dir and
+        the rectangle's centre and half extents in the object's frame, see
+        ``world.footprint_distance``), all inflated by ``radius + margin``."""
         x0 = min(r[0] for r in rooms); x1 = max(r[1] for r in rooms)
         z0 = min(r[2] for r in rooms); z1 = max(r[3] for r in rooms)
         xs = np.arange(x0 + CELL / 2, x1, CELL)
@@ -97,6 +111,8 @@ class Occupancy:
             free[chunk] = segment_distances(pts[chunk], walls).min(axis=1) > clear
         for (ox, oz, r) in np.asarray(obstacles, float).reshape(-1, 3):
             free &= np.hypot(pts[:, 0] - ox, pts[:, 1] - oz) > r + clear
+        for box in np.zeros((0, 7)) if boxes is None else np.asarray(boxes, float).reshape(-1, 7):
+            free &= rectangle_distances(pts, box) > clear
         return cls(free.reshape(gx.shape), (float(xs[0]), float(zs[0])), walls, keep_clear)
 
     # -- coordinates -------------------------------------------------------------------------

@@ -19,12 +19,13 @@ import math
 import numpy as np
 
 from entl.envs.house import CATEGORIES, WALL_HEIGHT, HouseSpec, generate_house
-from entl.envs.occupancy import Occupancy, segments_cross
+from entl.envs.occupancy import Occupancy, rectangle_distances, segments_cross
 from entl.envs.render import gl_error, import_miniworld
 from entl.envs.visibility import GOAL_RADIUS, visible_categories, visible_instances
 
 miniworld = import_miniworld()
 from miniworld.entity import Box, MeshEnt  # noqa: E402
+from miniworld.math import intersect_circle_segs  # noqa: E402
 from miniworld.miniworld import MiniWorldEnv  # noqa: E402
 from miniworld.params import DEFAULT_PARAMS  # noqa: E402
 
@@ -52,10 +53,25 @@ class _StaticBox(Box):
 
 def _entity(kind: str, name: str, height: float, color: str):
     if kind == "box":
-        return _StaticBox(color=color, size=height)
-    if kind in ("ball", "key"):
-        return MeshEnt(mesh_name=f"{kind}_{color}", height=height, static=True)
-    return MeshEnt(mesh_name={"chair": "office_chair"}.get(name, name), height=height, static=True)
+        ent = _StaticBox(color=color, size=height)
+        ent.footprint = (np.zeros(2), ent.size[[0, 2]] / 2.0)
+        return ent
+    mesh = f"{kind}_{color}" if kind in ("ball", "key") else {"chair": "office_chair"}.get(name, name)
+    ent = MeshEnt(mesh_name=mesh, height=height, static=True)
+    lo, hi = ent.mesh.min_coords[[0, 2]] * ent.scale, ent.mesh.max_coords[[0, 2]] * ent.scale
+    ent.footprint = ((lo + hi) / 2.0, (hi - lo) / 2.0)  # (centre, half extents) in the object's frame
+    return ent
+
+
+def footprint_box(ent) -> np.ndarray:
+    """``ent``'s footprint as ``Occupancy.build``'s rectangle: x, z, dir, centre, half extents."""
+    centre, half = ent.footprint
+    return np.array([ent.pos[0], ent.pos[2], ent.dir, *centre, *half], float)
+
+
+def footprint_distance(xz: np.ndarray, ent) -> float:
+    """Distance (m) from the point ``xz`` to ``ent``'s footprint rectangle (0 inside it)."""
+    return float(rectangle_distances(np.asarray(xz, float).reshape(1, 2), footprint_box(ent))[0])
 
 
 class HouseWorld(MiniWorldEnv):
@@ -105,15 +121,15 @@ class HouseWorld(MiniWorldEnv):
         MiniWorldEnv.reset(self, seed=0)
         walls = self.wall_segs[:, :, [0, 2]].astype(float)
         rooms = [(r.min_x, r.max_x, r.min_z, r.max_z) for r in self.rooms]
-        obstacles = np.array([[o.pos[0], o.pos[2], o.radius] for o in self.objects]).reshape(-1, 3)
+        boxes = np.array([footprint_box(o) for o in self.objects]).reshape(-1, 7)
         # the margin covers the nearest-cell rounding (half a cell diagonal), so a move the grid
-        # calls free is never blocked by MiniWorld's exact collision test
-        self.occupancy = Occupancy.build(walls, rooms, obstacles, AGENT_RADIUS, margin=0.08, keep_clear=self._keep_clear)
+        # calls free is never blocked by the exact collision test (``intersect``)
+        self.occupancy = Occupancy.build(walls, rooms, np.zeros((0, 3)), AGENT_RADIUS, margin=0.08,
+                                         keep_clear=self._keep_clear, boxes=boxes)
         cats = np.array([o.category for o in self.objects], int)
-        self.object_xz = obstacles[:, :2]
+        self.object_xz = boxes[:, :2]
         self.object_category = cats
         self.object_height = np.array([CATEGORIES[c][2] for c in cats], float)
-        self.object_radius = obstacles[:, 2]
 
     @property
     def spec(self) -> HouseSpec:
@@ -138,6 +154,25 @@ class HouseWorld(MiniWorldEnv):
         self.agent.radius = AGENT_RADIUS
         r0 = spec.rooms[0]
         self.place_agent(pos=np.array([(r0.min_x + r0.max_x) / 2, 0.0, (r0.min_z + r0.max_z) / 2]), dir=0.0)
+
+    def intersect(self, ent, pos, radius):
+        """MiniWorld's collision test, with an object's footprint rectangle in place of the circle
+        round it: a key's circle (0.43 m) reaches 0.36 m past the side that the camera sees, so
+        the agent saw open floor that it could not enter. The occupancy grid uses the same
+        rectangles, so the planner and the physics agree."""
+        xz = np.array([pos[0], pos[2]], float)
+        if intersect_circle_segs(np.array([xz[0], 0.0, xz[1]]), radius, self.wall_segs):
+            return True
+        for other in self.entities:
+            if other is ent:
+                continue
+            if hasattr(other, "footprint"):
+                hit = footprint_distance(xz, other) < radius
+            else:
+                hit = np.hypot(xz[0] - other.pos[0], xz[1] - other.pos[2]) < radius + other.radius
+            if hit:
+                return other
+        return None
 
     # -- agent -------------------------------------------------------------------------------
     def set_agent(self, x: float, z: float, dir_rad: float, pitch: float = 0.0) -> None:
