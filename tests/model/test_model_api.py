@@ -77,6 +77,25 @@ def test_a_pixel_reading_encoder_is_counted_apart_and_needs_rgb(encoder):
         ENTLConfig.preset("entl-tiny", **{encoder: -1})
 
 
+def test_training_flops_count_the_pixel_encoders_convolutions():
+    plain, pixels = ENTL(ENTLConfig.preset("entl-tiny")), ENTL(ENTLConfig.preset("entl-tiny", pixel_encoder=16))
+    assert plain.rgb_encoder_flops() == 0
+    # 2 × outputs × fan-in per convolution on a 64 × 64 frame, C = 16 channels, d = 128
+    convs = (2 * 32 * 32 * 16 * 3 * 9      # 3 -> C, stride 2: 32 × 32
+             + 2 * 16 * 16 * 32 * 16 * 9   # C -> 2C, stride 2: 16 × 16
+             + 2 * 8 * 8 * 64 * 32 * 9     # 2C -> 4C, stride 2: 8 × 8
+             + 2 * 8 * 8 * 64 * 64 * 9     # 4C -> 4C at 8 × 8
+             + 2 * 4 * 4 * 128 * 64)       # pooled to the 4 × 4 grid, 1 × 1 to d
+    assert pixels.rgb_encoder_flops(64) == 3 * convs
+    assert pixels.flops_per_frame(16) - plain.flops_per_frame(16) == 3 * convs
+    assert pixels.rgb_encoder_flops(128) == 4 * pixels.rgb_encoder_flops(64) - 3 * 3 * 2 * 4 * 4 * 128 * 64
+    motion = ENTL(ENTLConfig.preset("entl-tiny", motion_encoder=8))
+    assert motion.flops_per_frame(16) > plain.flops_per_frame(16)
+    # the window only changes temporal attention's mean context, (T + 1) / 2 frames
+    c, N = plain.config, plain.layout.N
+    assert plain.flops_per_frame(32) - plain.flops_per_frame(16) == pytest.approx(3 * c.n_temporal * N * 4 * c.d_model * 8)
+
+
 def test_the_pixel_encoder_fills_the_token_grid_row_major():
     """One feature per token slot, slot (i, j) from the pixels of grid cell (i, j): changing only
     the top-right quadrant of a 64×64 frame changes the top-right slots of the 4×4 grid most.

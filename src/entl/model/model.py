@@ -690,13 +690,33 @@ class ENTL(nn.Module):
         out["params"] = sum(p.numel() for p in self.parameters())
         return out
 
-    def flops_per_frame(self, T: int) -> float:
+    def flops_per_frame(self, T: int, resolution: int = 64) -> float:
         """Training FLOPs (forward + backward ≈ 3 × forward) per frame of a T-frame window.
 
-        Matmuls only: linear layers, attention scores and weighted sums (causal temporal
-        attention counted at its mean context (T+1)/2), and the output layers; not the optional
-        motion and pixel encoders' convolutions.
+        Matmuls: linear layers, attention scores and weighted sums (causal temporal attention
+        counted at its mean context (T+1)/2), and the output layers; plus, for a model that reads
+        RGB frames of ``resolution`` pixels, its motion and pixel encoders' convolutions
+        (:meth:`rgb_encoder_flops`).
         """
+        return self._transformer_flops(T) + self.rgb_encoder_flops(resolution)
+
+    def rgb_encoder_flops(self, resolution: int = 64) -> float:
+        """Training FLOPs per frame of the motion and pixel encoders (3 × their forward's
+        convolutions and matmuls, as torch's FlopCounterMode counts them on one frame); 0
+        for a model that reads no RGB."""
+        if not self.config.reads_rgb:
+            return 0.0
+        from torch.utils.flop_counter import FlopCounterMode
+
+        rgb = torch.zeros(1, 1, resolution, resolution, 3, dtype=torch.uint8, device=self.slot_embed.device)
+        with FlopCounterMode(display=False) as counter, torch.no_grad():
+            if self.config.pixel_encoder:
+                self.pixel_encoder(rgb)
+            if self.config.motion_encoder:
+                self.motion_encoder(rgb, rgb, torch.zeros(1, 1, dtype=torch.long, device=rgb.device))
+        return 3.0 * counter.get_total_flops()
+
+    def _transformer_flops(self, T: int) -> float:
         c, L = self.config, self.layout
         d, N, S = c.d_model, L.N, L.S
         per_tok_layer = 2 * (4 + 2 * c.mlp_ratio) * d * d  # qkv + proj + MLP
