@@ -69,9 +69,13 @@ def test_outcomes_and_blocked_moves():
     assert ahead["outcomes"] == {"success": 0, "stopped": 0, "timeout": 2}
     assert ahead["blocked_move_fraction"] == sum(e["blocked_moves"] for e in ahead["per_episode"]) / 240
     assert "0 stopped away from the goal, 2 ran out of steps" in format_table(ahead)
+    # MoveAhead for ever: pinned where at least 3 in 4 of the moves were blocked
+    assert ahead["pinned_timeouts"] == sum(e["blocked_moves"] >= 90 for e in ahead["per_episode"])
+    assert f"({ahead['pinned_timeouts']} pinned: 75% or more of their moves blocked)" in format_table(ahead)
 
     stop = evaluate(_Fixed(6), "pointnav", "val", episodes=2, seed=3, progress=False)
     assert stop["outcomes"] == {"success": 0, "stopped": 2, "timeout": 0} and stop["blocked_move_fraction"] == 0
+    assert stop["pinned_timeouts"] == 0 and "pinned" not in format_table(stop)
     expert = evaluate(ExpertAgent(), "pointnav", "val", episodes=2, seed=3, progress=False)
     assert expert["outcomes"]["success"] == 2
 

@@ -89,6 +89,7 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
         "no_path_at_stop": len(rows) - len(reached),
         "mean_steps": float(np.mean([r["steps"] for r in rows])),
         "outcomes": {k: sum(r["outcome"] == k for r in rows) for k in OUTCOMES},
+        "pinned_timeouts": sum(pinned(r) for r in rows),
         "blocked_move_fraction": sum(r["blocked_moves"] for r in rows) / max(1, sum(r["moves"] for r in rows)),
         "seconds": round(time.time() - started, 2),
         "per_episode": rows,
@@ -96,6 +97,13 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
 
 
 OUTCOMES = ("success", "stopped", "timeout")
+PINNED = 0.75  # a timeout with at least this share of its moves blocked was pressing into a wall
+
+
+def pinned(row: dict) -> bool:
+    """Whether an episode ran out of steps pressing into a wall or an object: ``PINNED`` of its
+    moves or more were blocked (the rest of the timeouts turn in place or search)."""
+    return row["outcome"] == "timeout" and row["blocked_moves"] >= PINNED * max(1, row["moves"])
 
 
 def _draw_map(env, trace: dict, path: Path, title: str) -> None:
@@ -128,6 +136,8 @@ def format_table(result: dict) -> str:
     lines = [head, row]
     if "outcomes" in result:  # results written before the outcomes were recorded have none
         o = result["outcomes"]
-        lines.append(f"failures: {o['stopped']} stopped away from the goal, {o['timeout']} ran out of steps; "
+        stuck = f" ({result['pinned_timeouts']} pinned: {PINNED:.0%} or more of their moves blocked)" \
+            if "pinned_timeouts" in result and o["timeout"] else ""
+        lines.append(f"failures: {o['stopped']} stopped away from the goal, {o['timeout']} ran out of steps{stuck}; "
                      f"{100 * result['blocked_move_fraction']:.0f}% of all moves were blocked")
     return "\n".join(lines)
