@@ -199,3 +199,12 @@ def test_failure_shares_per_row_from_each_episode_and_older_results():
     md = render_markdown(build_study(cells, rows=["entl"], seeds=2))
     table = md.split("## How the episodes fail")[1].split("## Table 3")[0]
     assert re.search(r"\| ENTL .*\| 0\.25 / 0\.38 \| — \| — \| — \|", table)
+    assert m["pointnav_val_pinned"] is None  # no blocked moves recorded: not counted
+    # with blocked moves: a timeout with 3 of 4 moves blocked is pinned, one with 1 of 4 is not
+    for k, c in enumerate(cells):
+        for ep, blocked in zip(c["results"]["pointnav-val"]["per_episode"], (0, 3, 1 - k, 0)):
+            ep.update(moves=4, blocked_moves=blocked)
+    m = aggregate_rows(cells, ["entl"])["entl"]["metrics"]
+    assert m["pointnav_val_pinned"]["values"] == [0.25, 0.0]
+    table = render_markdown(build_study(cells, rows=["entl"], seeds=2)).split("## How the episodes fail")[1]
+    assert re.search(r"\| ENTL .*\| 0\.25 / 0\.38 \(0\.12\) \| — \|", table)

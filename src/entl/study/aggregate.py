@@ -71,8 +71,9 @@ def summarize(values) -> dict | None:
 
 
 # metric -> (evaluation result, outcome): the share of its episodes that ended so (failures only)
+# ("pinned": the timeouts pressing into a wall, ``entl.eval.harness.pinned``)
 OUTCOME_METRICS = {f"{t}_{s}_{o}": (f"{t}-{s}", o) for t in ("pointnav", "objectnav") for s in ("val", "shift")
-                   for o in ("stopped", "timeout")}
+                   for o in ("stopped", "timeout", "pinned")}
 
 
 def _outcome(episode: dict) -> str:
@@ -90,9 +91,15 @@ def cell_metrics(results: dict) -> dict:
     out = {m: _number(results.get(key, {}).get(field)) for m, (key, field) in METRICS.items()}
     for m, (num, den) in RATIOS.items():
         out[m] = out[num] / out[den] if out[num] is not None and out[den] else None
+    from entl.eval.harness import pinned
+
     for m, (key, outcome) in OUTCOME_METRICS.items():
         eps = results.get(key, {}).get("per_episode") or []
-        out[m] = sum(_outcome(e) == outcome for e in eps) / len(eps) if eps else None
+        if outcome == "pinned":  # results written before blocked moves were counted have none
+            eps = eps if all("blocked_moves" in e for e in eps) else []
+            out[m] = sum(pinned(e | {"outcome": _outcome(e)}) for e in eps) / len(eps) if eps else None
+        else:
+            out[m] = sum(_outcome(e) == outcome for e in eps) / len(eps) if eps else None
     return out
 
 
@@ -228,13 +235,16 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
         lines.append("")
     lines += ["## How the episodes fail", "",
               "Share of the episodes that ended with Stop away from the goal / that ran out of steps "
-              "(500); the rest succeeded. An agent that runs out of steps is mostly stuck: pressing into a "
-              "wall or turning in place (`entl eval` counts the blocked moves).", ""]
+              "(500), and in brackets the share that ran out of steps pinned against a wall or an object "
+              "(75% or more of their moves blocked); the rest succeeded. An agent that runs out of steps "
+              "is mostly stuck: pressing into a wall or turning in place (`entl eval --maps` draws them).", ""]
 
     def failures(row, task, split):
         r = res.get(row)
-        ms = [r["metrics"].get(f"{task}_{split}_{o}") if r else None for o in ("stopped", "timeout")]
-        return MISSING if None in ms else f"{ms[0]['mean']:.2f} / {ms[1]['mean']:.2f}"
+        ms = [r["metrics"].get(f"{task}_{split}_{o}") if r else None for o in ("stopped", "timeout", "pinned")]
+        if None in ms[:2]:
+            return MISSING
+        return f"{ms[0]['mean']:.2f} / {ms[1]['mean']:.2f}" + (f" ({ms[2]['mean']:.2f})" if ms[2] else "")
 
     lines += _table(["method", "PointNav val", "PointNav shift", "ObjectNav val", "ObjectNav shift"],
                     [[label(r), *[failures(r, t, s) for t in ("pointnav", "objectnav") for s in ("val", "shift")]]
