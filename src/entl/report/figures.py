@@ -67,7 +67,7 @@ def rollout_figure(top: np.ndarray, scale: dict, path_xz: np.ndarray, goal_xz, f
     if blocked_xz is not None and len(blocked_xz):
         ax.plot(*px(blocked_xz), "x", color="red", ms=6, ls="none", label=f"blocked move ({len(blocked_xz)})")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=4, fontsize=8)
-    ax.set_title(title, fontsize=10)
+    fig.suptitle(title, x=0.01, ha="left", fontsize=10)  # may be wider than the map
     ax.axis("off")
     k = min(8, len(frames))
     idx = np.linspace(0, len(frames) - 1, k).astype(int)
