@@ -161,8 +161,8 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
             on_episode(len(ep["action"]))
         elif _PROGRESS is not None:
             _PROGRESS.put(len(ep["action"]))
-    attrs = {k: settings[k] for k in KEYS + POLICY_KEYS + OPTIONAL_KEYS if k in settings} | {"categories": settings["categories"],
-                                                                             "shard": shard}
+    attrs = ({k: settings[k] for k in KEYS + POLICY_KEYS + OPTIONAL_KEYS if k in settings}
+             | {"categories": settings["categories"], "shard": shard})
     entry = publish_shard(root, shard, buf, attrs, extra={"started": started, "seconds": time.time() - started})
     return entry
 
@@ -206,8 +206,8 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     if policy and explore and explore["task"] != "pointnav":
         raise ValueError("a policy drives PointNav episodes only; use --explore pointnav with --policy")
     root = Path(out)
-    settings = collection_settings(split, resolution, noise, seed, episodes_per_shard, perturb=perturb, keep_clear=keep_clear,
-                                   **({"min_episode_len": 1} if policy or explore else {})
+    settings = collection_settings(split, resolution, noise, seed, episodes_per_shard, perturb=perturb,
+                                   keep_clear=keep_clear, **({"min_episode_len": 1} if policy or explore else {})
                                    ) | (explore or {}) | (policy or {})
     root.mkdir(parents=True, exist_ok=True)
     check_settings(root, settings)
