@@ -36,9 +36,10 @@ def test_demo_options_cover_its_config(monkeypatch):
 
     seen = {}
     monkeypatch.setattr(demo, "run_demo", lambda cfg: seen.setdefault("cfg", cfg))
-    assert main(["demo", "--out", "/tmp/x", "--perturb", "0.1", "--noise", "stochastic", "--train-frames", "5"]) == 0
+    assert main(["demo", "--out", "/tmp/x", "--perturb", "0.1", "--noise", "stochastic", "--train-frames", "5",
+                 "--keep-clear", "0"]) == 0
     cfg = seen["cfg"]
-    assert (cfg.out, cfg.perturb, cfg.noise, cfg.train_frames) == ("/tmp/x", 0.1, "stochastic", 5)
+    assert (cfg.out, cfg.perturb, cfg.noise, cfg.train_frames, cfg.keep_clear) == ("/tmp/x", 0.1, "stochastic", 5, 0.0)
     assert cfg.workers == demo.DemoConfig().workers
 
 

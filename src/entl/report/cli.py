@@ -28,6 +28,8 @@ def add_parser(sub) -> None:
     d.add_argument("--noise", default=defaults.noise, help="motion noise of the collected tours: none or stochastic")
     d.add_argument("--perturb", type=float, default=defaults.perturb,
                    help="probability per step of a random motion in the collected tours (DART)")
+    d.add_argument("--keep-clear", type=float, default=defaults.keep_clear, metavar="M",
+                   help="the expert of the collected tours keeps M metres clear of walls and objects (0 = off)")
     d.set_defaults(func=_demo)
 
 

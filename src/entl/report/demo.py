@@ -26,6 +26,9 @@ class DemoConfig:
     """motion noise of the collected tours (navigation is evaluated without; localization with)"""
     perturb: float = 0.2
     """DART perturbation of the expert: the data then shows how to recover from off-path states"""
+    keep_clear: float = 0.3
+    """the expert keeps this many metres clear of walls and objects (``entl collect --keep-clear``): a
+    policy that copies corner-cutting paths ends pinned beside doorways (README, "Where PointNav fails")"""
     tokenizer_steps: int = 1000
     train_steps: int = 1600
     batch_size: int = 16
@@ -62,7 +65,7 @@ def run_demo(cfg: DemoConfig) -> Path:
             raise RuntimeError(f"demo stage failed (exit {code}); see the message above, fix it and re-run `entl demo`")
 
     w = str(cfg.workers)
-    how = ["--noise", cfg.noise, "--perturb", str(cfg.perturb)]
+    how = ["--noise", cfg.noise, "--perturb", str(cfg.perturb), "--keep-clear", str(cfg.keep_clear)]
     _stage("collect train", log, lambda: ok(entl(["collect", "--split", "train", "--frames", str(cfg.train_frames),
                                                  "--workers", w, "--out", str(train_dir), "--seed", str(cfg.seed), *how])))
     _stage("collect val", log, lambda: ok(entl(["collect", "--split", "val", "--frames", str(cfg.val_frames),
