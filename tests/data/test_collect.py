@@ -141,7 +141,7 @@ def test_keep_clear_tours_stay_off_the_walls_and_are_a_setting(reference, tmp_pa
 
     plain, kept = clearance(reference), clearance(tmp_path)
     assert (kept < 0.05).mean() < 0.5 * (plain < 0.05).mean()  # far fewer steps beside a wall
-    with pytest.raises(EntlError, match="keep_clear"):
+    with pytest.raises(EntlError, match="collected with keep_clear=0.3, and this run asks for no keep_clear"):
         collect(tmp_path, frames=10, **KW)  # resuming needs the same setting
     with pytest.raises(ValueError, match="keep-clear"):
         collect(tmp_path / "bad", frames=10, keep_clear=-0.1, **KW)

@@ -180,10 +180,14 @@ def check_settings(root: Path, settings: dict) -> None:
             raise EntlError(f"{root} holds shards but no {SETTINGS}; use an empty directory")
         return
     old = json.loads(path.read_text())
+
+    def shown(k, v):  # a setting absent from one collection (the other kind's, or an optional one)
+        return f"no {k}" if v is None else f"{k}={v!r}"
+
     for k in KEYS + POLICY_KEYS + OPTIONAL_KEYS:
         if old.get(k) != settings.get(k):
-            raise EntlError(f"{root} was collected with {k}={old.get(k)!r}, not {settings.get(k)!r}; "
-                            f"use the same settings to resume, or another --out directory")
+            raise EntlError(f"{root} was collected with {shown(k, old.get(k))}, and this run asks for "
+                            f"{shown(k, settings.get(k))}; use the same settings to resume, or another --out directory")
 
 
 def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = "train", resolution: int = 64,
