@@ -44,6 +44,21 @@ def test_dataset_contents(reference):
     assert out["min_episode_len"] >= 100
 
 
+def test_tours_record_the_object_each_leg_heads_for(reference):
+    ds = Dataset(reference)
+    orders = [o for s in ds.shards for o in s["attrs"]["target_orders"]]
+    for i in range(ds.num_episodes):
+        ep = ds.episode(i, with_rgb=False)
+        inst, cat = ep["target_instance"].astype(int), ep["target"].astype(int)
+        runs = inst[np.r_[True, inst[1:] != inst[:-1]]].tolist()  # the legs' objects, in order
+        assert len(set(runs)) >= 2 and (inst >= 0).all()
+        assert all(cat[inst == k].min() == cat[inst == k].max() for k in runs)  # one category per object
+        assert ((inst[1:] != inst[:-1]) | (cat[1:] == cat[:-1])).all()  # a category change is a leg's end
+        reached = iter(runs)
+        assert all(k in reached for k in orders[i])  # the objects reached are legs' objects, in order
+        assert inst[-1] == orders[i][-1]  # the final Stop: in view of the last object reached
+
+
 def test_rerun_adds_nothing_and_other_settings_refused(reference):
     before = (Path(reference) / "manifest.json").read_text()
     m = collect(reference, frames=10**6, max_shards=3, **KW)

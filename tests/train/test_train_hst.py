@@ -124,6 +124,24 @@ def test_leg_starts_come_from_the_recorded_target_and_skip_episode_starts():
     assert np.flatnonzero(ds.leg_start).tolist() == [2, 5, 9]
 
 
+def test_two_targets_of_one_category_in_a_row_are_two_legs_when_the_instance_is_recorded():
+    from entl.train.data import UNKNOWN_INSTANCE, WindowDataset
+
+    n = 12
+    target = np.array([0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0, 0])  # episode 2 starts at frame 6
+    instance = np.array([4, 4, 7, 7, 2, 2, 3, 3, 3, 5, 5, 5])  # objects 4 and 7 are both category 0
+    arrays = {"action": np.zeros(n, np.int8), "pose": np.zeros((n, 4)), "visible": np.zeros((n, 2), bool),
+              "target": target}
+    spans = ([0, 6], [6, 12])
+    assert np.flatnonzero(WindowDataset(np.zeros((n, 4)), arrays, *spans, window=3).leg_start).tolist() == [4]
+    ds = WindowDataset(np.zeros((n, 4)), arrays | {"target_instance": instance}, *spans, window=3)
+    assert np.flatnonzero(ds.leg_start).tolist() == [2, 4, 9]
+    # a second dataset that did not record instances keeps its category boundaries only
+    instance[6:] = UNKNOWN_INSTANCE
+    ds = WindowDataset(np.zeros((n, 4)), arrays | {"target_instance": instance}, *spans, window=3)
+    assert np.flatnonzero(ds.leg_start).tolist() == [2, 4]
+
+
 def test_objectnav_with_targets_keeps_the_legs_goal_past_other_objects():
     # leg 1 heads for category 2 (reached at t=3), leg 2 for category 0 (reached at t=7);
     # category 1 is in view at t=1 and t=5, on the way

@@ -9,6 +9,8 @@ A shard holds whole episodes. Per frame ``t`` (arrays of length N = frames in th
 * ``pose``     (N, 4) float32      x, y (m), heading θ (deg), camera pitch (deg), world frame
 * ``visible``  (N, C) bool         per category: in view, unoccluded, within 1.5 m
 * ``target``   (N,) int16          category the expert is heading for at t (-1: none)
+* ``target_instance`` (N,) int16   only in tours: the object (instance index) the expert is
+  heading for at t; it tells apart two legs in a row whose targets share a category
 * ``point_goal`` (N, 2) float32    only in PointNav collections (``entl collect --policy`` or
   ``--explore``): the PointNav goal (x, y m, world frame) the expert labels head for
 * ``object_goal`` (N,) int16       only in ObjectNav collections (``entl collect --explore
@@ -36,7 +38,7 @@ import numpy as np
 from entl.errors import EntlError
 
 FRAME_ARRAYS = ("rgb", "action", "expert_action", "pose", "visible", "target")
-OPTIONAL_FRAME_ARRAYS = ("point_goal", "object_goal")  # in a shard only when every one of its episodes has them
+OPTIONAL_FRAME_ARRAYS = ("point_goal", "object_goal", "target_instance")  # in a shard only when every one of its episodes has them
 SMALL_ARRAYS = ("action", "expert_action", "pose", "visible", "target") + OPTIONAL_FRAME_ARRAYS
 EPISODE_ARRAYS = ("episode_ends", "scene_seed", "episode_seed")
 MANIFEST = "manifest.json"

@@ -66,8 +66,8 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
              max_steps: int = MAX_STEPS, perturb: float = 0.0) -> dict | None:
     """Drive the expert through the loaded house; ``None`` when the house has nothing to tour.
 
-    Returns per-frame arrays ``rgb, action, expert_action, pose, visible, target`` and the
-    ``target_order`` (instance indices, in visiting order).
+    Returns per-frame arrays ``rgb, action, expert_action, pose, visible, target,
+    target_instance`` and the ``target_order`` (instance indices, in visiting order).
     """
     occ = world.occupancy
     free = occ.free_points()
@@ -78,7 +78,7 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
     perturbation = Perturbation(np.random.default_rng(int(rng.integers(2**63))) if perturb > 0 else None, perturb)
     n = len(world.object_xz)
     goals: dict[int, ViewGoal] = {}
-    frames = {k: [] for k in ("rgb", "action", "expert_action", "pose", "visible", "target")}
+    frames = {k: [] for k in ("rgb", "action", "expert_action", "pose", "visible", "target", "target_instance")}
     order: list[int] = []
     queue = [int(i) for i in rng.permutation(n)]
     target_steps = 0
@@ -117,6 +117,7 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
         frames["pose"].append(world.pose())
         frames["visible"].append(visible_categories(seen, world.object_category, len(CATEGORIES)))
         frames["target"].append(int(world.object_category[target]))
+        frames["target_instance"].append(target)
         if not world.apply(action, noise, noise_rng):
             perturbation.blocked()
         target_steps += 1
@@ -129,12 +130,15 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
     frames["pose"].append(world.pose())
     frames["visible"].append(world.visible())
     frames["target"].append(int(world.object_category[order[-1]]))
+    frames["target_instance"].append(order[-1])
     return episode_arrays(frames) | {"target_order": order}
 
 
 def episode_arrays(frames: dict) -> dict:
-    """Per-frame lists ``rgb, action, expert_action, pose, visible, target`` → the store's arrays."""
-    return {
+    """Per-frame lists ``rgb, action, expert_action, pose, visible, target`` (and optionally
+    ``target_instance``) → the store's arrays."""
+    instance = {"target_instance": np.asarray(frames["target_instance"], np.int16)} if "target_instance" in frames else {}
+    return instance | {
         "rgb": np.stack(frames["rgb"]).astype(np.uint8),
         "action": np.asarray(frames["action"], np.int8),
         "expert_action": np.asarray(frames["expert_action"], np.int8),

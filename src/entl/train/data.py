@@ -31,13 +31,18 @@ from entl.model.model import NO_TOKEN
 from entl.train.hst import hindsight_relabel
 
 
+UNKNOWN_INSTANCE = -2  # ``target_instance`` of a dataset that did not record it (-1: no target)
+
+
 class WindowDataset:
     """All length-``window`` windows inside episodes of a dataset, with tokens given directly.
 
     :param tokens: (N, S) or (N, h, w) image tokens aligned to global frame indices.
     :param arrays: per-frame ``action`` (N,), ``pose`` (N, ≥3), ``visible`` (N, C), optional
         ``target`` (N,) (the category the expert heads for: where it changes, a leg of the tour
-        ends, and HST does not let a PointNav goal reach across it; it is the ObjectNav goal).
+        ends, and HST does not let a PointNav goal reach across it; it is the ObjectNav goal),
+        optional ``target_instance`` (N,) (the object the expert heads for: where it changes, a
+        leg ends too, also between two targets of one category).
     :param episode_starts/episode_ends: global frame ranges of the episodes.
     :param hst: relabel goals/labels (else: goal = none, labels = recorded actions).
     :param features: optional (N, S, F) or (N, h, w, F) frame-encoder features aligned with
@@ -80,6 +85,13 @@ class WindowDataset:
         self.leg_start = np.zeros(n, bool)
         if target is not None:
             self.leg_start[1:] = self.target[1:] != self.target[:-1]
+            instance = arrays.get("target_instance")
+            if instance is not None:
+                # two targets in a row may share a category: the instance tells their legs apart
+                # (UNKNOWN_INSTANCE: frames of a dataset collected before tours recorded it)
+                instance = np.asarray(instance, np.int64)
+                known = (instance[1:] != UNKNOWN_INSTANCE) & (instance[:-1] != UNKNOWN_INSTANCE)
+                self.leg_start[1:] |= known & (instance[1:] != instance[:-1])
         if len(self.tokens) != n:
             raise EntlError(f"tokens cover {len(self.tokens)} frames but the dataset has {n}; "
                             "re-run `entl tokenizer encode` for this dataset")
@@ -127,7 +139,8 @@ class WindowDataset:
                 raise EntlError(f"{r} has other object categories than {roots[0]}; collect both with this entl")
         arrays = {k: np.concatenate([ds.array(k) for ds in sets])
                   for k in ("action", "expert_action", "pose", "visible", "target")}
-        for name, none in (("point_goal", np.full(2, np.nan)), ("object_goal", -1)):  # none: no such goal
+        for name, none in (("point_goal", np.full(2, np.nan)), ("object_goal", -1),  # none: no such goal
+                           ("target_instance", UNKNOWN_INSTANCE)):
             if any(ds.optional_array(name) is not None for ds in sets):
                 arrays[name] = np.concatenate([
                     g if (g := ds.optional_array(name)) is not None else np.broadcast_to(none, (ds.frames, *np.shape(none)))
