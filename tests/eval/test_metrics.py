@@ -16,6 +16,7 @@ def test_spl_hand_computed():
 
 def test_spl_zero_length_success():
     assert spl([1], [0.0], [0.0]) == 1.0
+    assert spl([1], [0.0], [0.5]) == 0.0  # on the goal at the start, but it walked: l / p = 0
 
 
 def test_mean_ci_matches_t_interval():

@@ -15,7 +15,8 @@ from scipy import stats
 
 
 def spl_terms(success, shortest, path) -> np.ndarray:
-    """Per-episode ``S · l / max(p, l)``; an episode with ``l == 0`` counts its success."""
+    """Per-episode ``S · l / max(p, l)``; an episode with ``l == p == 0`` (started on its goal and
+    stayed) counts its success, one with ``l == 0 < p`` scores 0."""
     s = np.asarray(success, float)
     l = np.asarray(shortest, float)
     p = np.asarray(path, float)
