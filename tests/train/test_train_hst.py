@@ -142,7 +142,7 @@ def test_two_targets_of_one_category_in_a_row_are_two_legs_when_the_instance_is_
     assert np.flatnonzero(ds.leg_start).tolist() == [2, 4]
 
 
-def test_objectnav_with_targets_an_incidental_stop_takes_the_states_since_the_last_stop():
+def test_objectnav_with_targets_keeps_the_legs_goal_past_other_objects():
     # leg 1 heads for category 2 (reached at t=3), leg 2 for category 0 (reached at t=7);
     # category 1 is in view at t=1 and t=5, on the way
     T = 8
@@ -156,32 +156,13 @@ def test_objectnav_with_targets_an_incidental_stop_takes_the_states_since_the_la
         goal, label = hindsight_relabel(vis, poses(T), act, np.random.default_rng(seed), task=OBJ,
                                         target=target, incidental=0.5)
         assert (goal[:, 0] == OBJ).all()
-        for t in (2, 6):  # nothing in view, the target next: the leg's goal, the expert's action
+        for t in (0, 2, 4, 6):  # nothing in view: the leg's goal, the expert's action
             assert goal[t, 1] == target[t] and label[t] == act[t]
         for t in (3, 7):  # the target in view: stop
             assert goal[t, 1] == target[t] and label[t] == STOP
-        for t in (1, 5):  # another category in view: stop for it, or pass it by for the leg's target
+        for t in (1, 5):  # another category in view: stop for it, or go on to the leg's target
             assert (goal[t, 1], label[t]) in {(1, STOP), (target[t], act[t])}
-            assert goal[t - 1, 1] == goal[t, 1] and label[t - 1] == act[t - 1]  # since the last stop
             seen.add(int(label[t] == STOP))
-        changed = np.flatnonzero(goal[1:, 1] != goal[:-1, 1]) + 1
-        assert (label[changed - 1] == STOP).all()  # the goal changes only right after a stop
     assert seen == {0, 1}  # both happen
     never = hindsight_relabel(vis, poses(T), act, np.random.default_rng(0), task=OBJ, target=target, incidental=0.0)
     assert never[1].tolist() == [F, L, F, STOP, F, F, L, STOP]
-    assert never[0][:, 1].tolist() == target.tolist()
-
-
-def test_objectnav_goals_change_only_after_stops_and_a_goal_in_view_always_stops():
-    rng = np.random.default_rng(0)
-    for _ in range(200):
-        T, C = 24, 4
-        vis = rng.random((T, C)) < 0.15
-        target = np.repeat(rng.integers(C, size=3), T // 3)
-        vis[np.arange(T // 3 - 1, T, T // 3), target[::T // 3]] = True  # each leg ends with its target in view
-        act = rng.integers(0, 6, size=T)
-        goal, label = hindsight_relabel(vis, poses(T), act, rng, task=OBJ, target=target, incidental=0.5)
-        changed = np.flatnonzero(goal[1:, 1] != goal[:-1, 1]) + 1
-        assert (label[changed - 1] == STOP).all()
-        in_view = vis[np.arange(T), goal[:, 1]]
-        assert (label[in_view] == STOP).all() and (label[~in_view] == act[~in_view]).all()

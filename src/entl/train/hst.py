@@ -18,18 +18,14 @@ inputs I, p, a). Each sequence is relabelled for one task, as an evaluation epis
   that reach across a leg's end would label "head for the next object" where the goal lies
   elsewhere, and teach the policy to ignore the goal.
 
-* ObjectNav with ``target`` (the category the tour's expert heads for, per frame): the states
-  where the leg's target category is visible are stop states (the leg's end is one). A state
-  where only *other* categories are visible is, with probability ``incidental``, a stop state
-  for one of them (superposition); otherwise it passes the object by, with the goal of the
-  next stop state and the expert's action. The states since the previous stop state take an
-  incidental stop's category too, as the leg's states take its target: the expert's path to
-  the target is a search that found the other object first. The goal thus changes only
-  right after a stop state, as in evaluation, where it never changes: a goal that changed
-  for one frame and back would be a cue for Stop that needs no look at the frame. Without
-  ``target``, every visible state stops and the states before it take its category: the data
-  then never shows an object in view that is not the goal, and the policy learns to stop at
-  the first object it sees, whatever the goal.
+* ObjectNav with ``target`` (the category the tour's expert heads for, per frame): a leg's
+  states get its target as goal, and the states where the target category is visible are its
+  stop states (the leg's end is one). A state where only *other* categories are visible is,
+  with probability ``incidental``, a stop state for one of them (superposition); otherwise it
+  keeps the leg's goal and the expert's action. Without ``target``, every visible state stops
+  and the states before it take its category: the data then never shows an object in view
+  that is not the goal, and the policy learns to stop at the first object it sees, whatever
+  the goal. The leg's goal is also the one the expert's actions head for.
 
 Every other state gets the goal of the next stop state after it and keeps its action label;
 states after the last stop state get no goal ``(TASK_NONE, 0, 0)``. A PointNav state already
@@ -82,17 +78,16 @@ def hindsight_relabel(visible: np.ndarray, pose_tokens: np.ndarray, action: np.n
         # uniform choice among the visible categories: argmax of random scores over them
         scores = np.where(visible, rng.random(visible.shape), -1.0)
         if target is not None:
-            # every state starts with its leg's target: those after the window's last stop keep it
             target = np.asarray(target, np.int64)
             goal[:, 0], goal[:, 1] = tk.TASK_OBJECTNAV, target
             stop = visible[np.arange(T), target]
             other = ~stop & visible.any(axis=1) & (rng.random(T) < incidental)
             goal[other, 1] = scores.argmax(axis=1)[other]
-            stop |= other
-        else:
-            stop = visible.any(axis=1)
-            goal[stop, 0] = tk.TASK_OBJECTNAV
-            goal[stop, 1] = scores.argmax(axis=1)[stop]
+            label[stop | other] = tk.STOP
+            return goal, label
+        stop = visible.any(axis=1)
+        goal[stop, 0] = tk.TASK_OBJECTNAV
+        goal[stop, 1] = scores.argmax(axis=1)[stop]
     else:
         stop = action == tk.STOP
         if leg_start is not None:
@@ -112,7 +107,5 @@ def hindsight_relabel(visible: np.ndarray, pose_tokens: np.ndarray, action: np.n
     if task == tk.TASK_POINTNAV:
         near = np.hypot(*(pose_tokens[:, :2] - goal[:, 1:3]).T) <= stop_radius
         stop |= (goal[:, 0] == tk.TASK_POINTNAV) & near
-    else:  # a state that passed by an object, and now has that object's category as its goal
-        stop |= (goal[:, 0] == tk.TASK_OBJECTNAV) & visible[np.arange(T), goal[:, 1]]
     label[stop] = tk.STOP
     return goal, label
