@@ -27,6 +27,13 @@ inputs I, p, a). Each sequence is relabelled for one task, as an evaluation epis
   that is not the goal, and the policy learns to stop at the first object it sees, whatever
   the goal. The leg's goal is also the one the expert's actions head for.
 
+  An incidental stop's goal lasts one frame, so the goal changes there and back, which the
+  action head could read a Stop from without looking at the frame. Giving the states since
+  the previous stop the incidental category instead (the literal rule below) removed the
+  Stop's dependence on the goal (README, "Can the agent see which object is in view?"): a
+  state whose goal is in view must then stop, and 72% of the states seeing only other
+  categories became Stops, against 50%, so few states showed an object passed by.
+
 Every other state gets the goal of the next stop state after it and keeps its action label;
 states after the last stop state get no goal ``(TASK_NONE, 0, 0)``. A PointNav state already
 within ``stop_radius`` bins of its goal is a valid goal state too and is labelled ``Stop``
