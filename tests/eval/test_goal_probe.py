@@ -61,7 +61,7 @@ class _Stub(torch.nn.Module):
 def test_a_goal_reading_stop_and_a_goal_blind_one():
     p_hit, p_miss = math.exp(5) / (math.exp(5) + 6), math.exp(-5) / (math.exp(-5) + 6)  # 0.9612, 0.0011
     r = goal_probe(_Stub(True), _Windows(10), n_windows=10, batch_size=4)
-    assert r["states"] == 10 and r["windows"] == 10
+    assert r["states"] == 10 and r["windows"] == 10 and r["seed"] == 0
     assert r["p_stop_goal_in_view"] == pytest.approx(p_hit) and r["p_stop_goal_absent"] == pytest.approx(p_miss)
     assert r["stop_goal_dependence"] == pytest.approx(p_hit - p_miss) and r["share_more_likely_in_view"] == 1.0
     blind = goal_probe(_Stub(False), _Windows(10), n_windows=10, batch_size=4)
@@ -87,3 +87,9 @@ def test_the_command_on_a_tiny_run(tokenized, tmp_path, capsys):
     assert main(["eval", "--agent", str(run / "last.pt"), "--task", "goal-probe", "--episodes", "4", "--quiet"]) == 0
     assert main(["eval", "--agent", str(run), "--task", "goal-probe", "--split", "shift", "--quiet"]) == 2
     assert "validation tours" in capsys.readouterr().err
+    # the same run's future-frame evaluation, one trajectory
+    assert main(["eval", "--agent", str(run), "--task", "frames", "--episodes", "1", "--quiet", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["task"] == "frames" and r["noise"] == "none" and r["episodes"] == 1
+    for k in ("ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim", "tokenizer_ssim"):
+        assert -1 <= r[k] <= 1, k

@@ -84,8 +84,8 @@ def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0
         rows["copy_acc1"].append(float((true_tokens[c] == true_tokens[c + 1]).float().mean()))
         if len(examples) < keep_examples:
             examples.append({"context": rgb[c], "truth": target, "pred_reseed": dec_reseed, "pred_noreseed": dec_open})
-    out = {"task": "frames", "split": split, "episodes": len(rows["pred1"]), "context": context, "horizon": HORIZON,
-           "agent": getattr(agent, "name", "agent")}
+    out = {"task": "frames", "split": split, "noise": "none",  # the expert's trajectories, noise-free
+           "episodes": len(rows["pred1"]), "context": context, "horizon": HORIZON, "agent": getattr(agent, "name", "agent")}
     names = {"pred1": "ssim_1step", "reseed": "ssim_5step_reseed", "noreseed": "ssim_5step_noreseed",
              "rep1": "repeat_last_ssim", "rep1_tok": "repeat_last_tokenized_ssim", "ceil1": "tokenizer_ssim",
              "rep5": "repeat_last_ssim_5step", "rep5_tok": "repeat_last_tokenized_ssim_5step",

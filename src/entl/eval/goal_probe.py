@@ -75,7 +75,7 @@ def goal_probe(model, windows, *, n_windows: int = 200, seed: int = 0, batch_siz
     in_view, absent = np.asarray(in_view), np.asarray(absent)
     (p_in, ci_in), (p_out, ci_out) = mean_ci(in_view), mean_ci(absent)
     diff, diff_ci = mean_ci(in_view - absent)
-    return {"task": "goal-probe", "split": "val", "windows": int(len(pick)), "states": int(len(states)),
+    return {"task": "goal-probe", "split": "val", "seed": seed, "windows": int(len(pick)), "states": int(len(states)),
             "p_stop_goal_in_view": p_in, "p_stop_goal_in_view_ci95": ci_in,
             "p_stop_goal_absent": p_out, "p_stop_goal_absent_ci95": ci_out,
             "stop_goal_dependence": diff, "stop_goal_dependence_ci95": diff_ci,
