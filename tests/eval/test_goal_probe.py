@@ -1,5 +1,6 @@
 """The ObjectNav goal probe: the states it picks, hand-computed probabilities from a stub model
-whose Stop does or does not read the goal, and the real command on a tiny run."""
+whose Stop does or does not read the goal, and the real command on a tiny run (with the
+future-frame evaluation of the same run, which needs one too)."""
 
 import json
 import math
