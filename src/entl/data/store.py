@@ -38,7 +38,8 @@ import numpy as np
 from entl.errors import EntlError
 
 FRAME_ARRAYS = ("rgb", "action", "expert_action", "pose", "visible", "target")
-OPTIONAL_FRAME_ARRAYS = ("point_goal", "object_goal", "target_instance")  # in a shard only when every one of its episodes has them
+# in a shard only when every one of its episodes has them
+OPTIONAL_FRAME_ARRAYS = ("point_goal", "object_goal", "target_instance")
 SMALL_ARRAYS = ("action", "expert_action", "pose", "visible", "target") + OPTIONAL_FRAME_ARRAYS
 EPISODE_ARRAYS = ("episode_ends", "scene_seed", "episode_seed")
 MANIFEST = "manifest.json"

@@ -137,8 +137,8 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
 def episode_arrays(frames: dict) -> dict:
     """Per-frame lists ``rgb, action, expert_action, pose, visible, target`` (and optionally
     ``target_instance``) → the store's arrays."""
-    instance = {"target_instance": np.asarray(frames["target_instance"], np.int16)} if "target_instance" in frames else {}
-    return instance | {
+    optional = {k: np.asarray(frames[k], np.int16) for k in ("target_instance",) if k in frames}
+    return optional | {
         "rgb": np.stack(frames["rgb"]).astype(np.uint8),
         "action": np.asarray(frames["action"], np.int8),
         "expert_action": np.asarray(frames["expert_action"], np.int8),
