@@ -23,14 +23,18 @@ def test_bench_train_keys(capsys, precision):
     for k in ("frames_per_s", "tokens_per_s", peak, "mfu", "bf16_matmul_speedup"):
         assert isinstance(r[k], float) and r[k] > 0, k
     assert r["tokens_per_s"] == pytest.approx(r["frames_per_s"] * r["tokens_per_frame"])
-    # the peak is the best of the bursts before and after the steps, and the MFU is against it
+    # the peak is the best sustained window, one before the steps and one after each round of them;
+    # a window's fastest single matmul is at least as fast as its average
     assert len(r[f"{peak}_samples"]) == 2 and r[peak] == max(r[f"{peak}_samples"])
+    assert r[f"{peak}_burst"] >= r[peak]
     assert r["mfu"] == pytest.approx(r["achieved_tflops"] / r[peak])
+    assert r["mfu_burst"] == pytest.approx(r["achieved_tflops"] / r[f"{peak}_burst"]) and r["mfu_burst"] <= r["mfu"]
     # both precisions are timed unless that means bf16 steps where bf16 is emulated
     compared = r["bf16_native"] or precision == "bf16"
     assert ("bf16_speedup" in r) == compared and ("step_s_bf16" in r) == compared
     if compared:
         assert r["bf16_speedup"] == pytest.approx(r["step_s_fp32"] / r["step_s_bf16"])
+        assert r["bf16_matmul_speedup_sustained"] == pytest.approx(r["peak_bf16_tflops"] / r["peak_fp32_tflops"])
 
 
 def test_bench_auto_times_the_precision_training_uses(capsys):
@@ -43,3 +47,14 @@ def test_bench_auto_times_the_precision_training_uses(capsys):
 def test_divided_and_joint_steps_run(joint):
     r = attention_child("entl-tiny", 3, 1, joint, 1, 1)
     assert r["seconds"] > 0 and r["peak_bytes"] >= 0
+
+
+def test_interleaved_steps_take_turns():
+    from entl.train.bench import time_interleaved
+
+    order = []
+    steps = {name: (lambda name=name: order.append(name)) for name in ("bf16", "fp32")}
+    times = time_interleaved(steps, 2, lambda: order.append("peak"))
+    # one warm-up each, a peak window, then rounds of one step each, a window after every round
+    assert order == ["bf16", "fp32", "peak", "bf16", "fp32", "peak", "bf16", "fp32", "peak"]
+    assert set(times) == {"bf16", "fp32"} and all(t >= 0 for t in times.values())

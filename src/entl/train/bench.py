@@ -4,15 +4,21 @@
   (``auto``: bf16 where the CPU or GPU runs it natively, else fp32).
 * ``frames_per_s`` / ``tokens_per_s``: full training steps (forward, backward, clip, AdamW) on
   an ``example_batch`` in that precision (bf16: autocast); tokens are all N slots of a frame.
-* ``peak_bf16_tflops`` (``peak_fp32_tflops`` for fp32 steps): the best of a few large matmuls
-  of that dtype in this process, measured right before and right after the timed steps (both
-  use the same threads). On this kind of virtual machine one short burst can read 3× below
-  another a few seconds apart, and an MFU against such a low reading would be far too high;
-  ``peak_*_tflops_samples`` lists each burst's best.
-* ``mfu``: the model's matmul FLOPs per step (``ENTL.flops_per_frame``) / step time / peak.
-* ``bf16_speedup``: fp32 step time / bf16 step time (both eager). Where bf16 is emulated
+* ``peak_bf16_tflops`` (``peak_fp32_tflops`` for fp32 steps): the best sustained rate of large
+  matmuls of that dtype in this process: back-to-back 2048² matmuls for half a second, once
+  before the timed steps and once after each round of them (same threads), and the best of
+  those windows. On this kind of virtual machine the rate moves by 2× within seconds as the
+  host's load moves, so the windows are interleaved with the steps they are compared with;
+  ``peak_*_tflops_samples`` lists each window's rate. ``peak_*_tflops_burst`` is the fastest
+  single matmul seen (milliseconds; up to 3× the sustained rate here, a rate no step keeps).
+* ``mfu``: the model's matmul FLOPs per step (``ENTL.flops_per_frame``) / step time / peak;
+  ``mfu_burst`` the same against the burst rate.
+* ``bf16_speedup``: fp32 step time / bf16 step time (both eager), the two precisions' steps
+  taken in turn (bf16, fp32, bf16, ...) so that both see the same load. Where bf16 is emulated
   (``bf16_native`` false) bf16 steps run tens of times slower than fp32 and are not timed;
-  ``bf16_matmul_speedup``, from one small matmul per dtype, is always there.
+  ``bf16_matmul_speedup``, from one small matmul per dtype, is always there; where both are
+  timed, ``bf16_matmul_speedup_sustained`` is the ratio of the two dtypes' peaks (the other
+  dtype's windows are taken beside the first's), the most a matmul-bound step could gain.
 * ``--compile``: the steps also run under ``torch.compile`` (as ``entl train --compile``);
   ``mfu``, ``frames_per_s`` and ``tokens_per_s`` are then the compiled step's, beside
   ``mfu_eager``, ``compile_speedup`` (eager / compiled step time) and ``compile_s``.
@@ -63,6 +69,7 @@ DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
 
 
 def peak_tflops(precision: str = "bf16", n: int = 2048, reps: int = 8) -> float:
+    """The fastest of a few single n² matmuls (a burst rate)."""
     a = torch.randn(n, n, dtype=DTYPES[precision])
     b = torch.randn(n, n, dtype=DTYPES[precision])
     a @ b
@@ -72,6 +79,22 @@ def peak_tflops(precision: str = "bf16", n: int = 2048, reps: int = 8) -> float:
         a @ b
         best = min(best, time.perf_counter() - t)
     return 2 * n ** 3 / best / 1e12
+
+
+def matmul_window(precision: str = "bf16", n: int = 2048, seconds: float = 0.5) -> tuple[float, float]:
+    """Back-to-back n² matmuls for ``seconds``: (sustained TFLOP/s, fastest single one's TFLOP/s)."""
+    a = torch.randn(n, n, dtype=DTYPES[precision])
+    b = torch.randn(n, n, dtype=DTYPES[precision])
+    a @ b
+    count, best = 0, float("inf")
+    start = time.perf_counter()
+    while (elapsed := time.perf_counter() - start) < seconds or count == 0:
+        t = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t)
+        count += 1
+    flops = 2 * n ** 3
+    return flops * count / elapsed / 1e12, flops / best / 1e12
 
 
 def joint_encode(model: ENTL, x: torch.Tensor) -> torch.Tensor:
@@ -120,6 +143,22 @@ def time_steps(step, n: int) -> float:
         step()
         times.append(time.perf_counter() - t)
     return statistics.median(times)
+
+
+def time_interleaved(steps: dict, n: int, between) -> dict:
+    """Median step time of each named step, taken in turn n times (after one warm-up each);
+    ``between()`` runs before the first round and after each."""
+    for step in steps.values():
+        step()
+    times = {name: [] for name in steps}
+    between()
+    for _ in range(n):
+        for name, step in steps.items():
+            t = time.perf_counter()
+            step()
+            times[name].append(time.perf_counter() - t)
+        between()
+    return {name: statistics.median(ts) for name, ts in times.items()}
 
 
 def _rss_bytes() -> int:
@@ -175,10 +214,20 @@ def run(args) -> dict:
     batch = ENTL.example_batch(model.config, B, T)
     flops = model.flops_per_frame(T) * B * T
     n = 2048 if native or prec == "fp32" else 512  # an emulated bf16 matmul of 2048² takes ~20 s
-    peaks = [peak_tflops(prec, n)]
-    t_main = time_steps(_stepper(model, batch, prec), args.steps)
-    peaks.append(peak_tflops(prec, n))
-    peak = max(peaks)
+    steppers = {prec: _stepper(model, batch, prec)}
+    if not args.no_compare and (native or other == "fp32"):
+        torch.manual_seed(0)
+        steppers[other] = _stepper(ENTL(model.config), batch, other)
+    windows = {p: [] for p in steppers}
+
+    def measure_peaks():
+        for p in steppers:
+            windows[p].append(matmul_window(p, n))
+
+    times = time_interleaved(steppers, args.steps, measure_peaks)
+    t_main = times[prec]
+    peaks = [w[0] for w in windows[prec]]
+    peak, burst = max(peaks), max(w[1] for w in windows[prec])
     result = {
         "preset": args.preset, "params": model.param_counts()["params"], "batch_size": B, "window": T,
         "tokens_per_frame": model.layout.N, "threads": torch.get_num_threads(),
@@ -189,10 +238,17 @@ def run(args) -> dict:
         "achieved_tflops": flops / t_main / 1e12,
         f"peak_{prec}_tflops": peak,
         f"peak_{prec}_tflops_samples": peaks,
+        f"peak_{prec}_tflops_burst": burst,
         "mfu": flops / t_main / (peak * 1e12),
+        "mfu_burst": flops / t_main / (burst * 1e12),
         # small enough to take a second where bf16 is emulated
         "bf16_matmul_speedup": peak_tflops("bf16", 512, 3) / peak_tflops("fp32", 512, 3),
     }
+    if other in times:
+        sustained = {p: max(w[0] for w in windows[p]) for p in windows}
+        result.update({f"step_s_{other}": times[other], "bf16_speedup": times["fp32"] / times["bf16"],
+                       f"peak_{other}_tflops": sustained[other],
+                       "bf16_matmul_speedup_sustained": sustained["bf16"] / sustained["fp32"]})
     if args.compile:
         torch.manual_seed(0)
         step = _stepper(ENTL(model.config), batch, prec, compiled=True)
@@ -204,11 +260,6 @@ def run(args) -> dict:
                        "compile_s": compile_s, "compile_speedup": t_main / t_comp, "mfu_eager": result["mfu"],
                        "frames_per_s": B * T / t_comp, "tokens_per_s": B * T * model.layout.N / t_comp,
                        "achieved_tflops": flops / t_comp / 1e12, "mfu": flops / t_comp / (peak * 1e12)})
-    if not args.no_compare and (native or other == "fp32"):
-        torch.manual_seed(0)
-        t_other = time_steps(_stepper(ENTL(model.config), batch, other), max(1, args.steps - 1))
-        times = {prec: t_main, other: t_other}
-        result.update({f"step_s_{other}": t_other, "bf16_speedup": times["fp32"] / times["bf16"]})
     if not args.no_joint:
         Tj, Bj = args.joint_window, args.joint_batch_size
         div = _child(args.preset, Tj, Bj, False, 2, args.threads, prec)
