@@ -11,6 +11,7 @@ def test_expert_succeeds_and_episode_set_is_fixed():
     r1 = evaluate(ExpertAgent(), "pointnav", "val", episodes=3, seed=7, progress=False)
     r2 = evaluate(ExpertAgent(), "pointnav", "val", episodes=3, seed=7, progress=False)
     assert r1["success"] == 1.0 and r1["spl"] > 0.9
+    assert r1["success_ci95"] == 0.0 and 0 < r1["success_wilson95"][0] < 1 == r1["success_wilson95"][1]
     assert [e["house"] for e in r1["per_episode"]] == [e["house"] for e in r2["per_episode"]]
     assert r1["spl"] == r2["spl"]
 
@@ -78,6 +79,7 @@ def test_outcomes_and_blocked_moves():
     assert stop["pinned_timeouts"] == 0 and "pinned" not in format_table(stop)
     expert = evaluate(ExpertAgent(), "pointnav", "val", episodes=2, seed=3, progress=False)
     assert expert["outcomes"]["success"] == 2
+    assert "success 2 of 2: 95% Wilson interval [0.342, 1.000]" in format_table(expert)  # 2 / (2 + 1.96²)
 
 
 def test_maps_draw_each_episode_with_its_outcome(tmp_path):

@@ -12,7 +12,7 @@ def _fake_eval(calls, weights=None):
         calls.append((agent, task, kw.get("temperature", 0.0)))
         weights.append((task, kw.get("head_weight")))
         nav = {"task": task, "episodes": kw["episodes"], "success": 0.5 if kw.get("temperature") else 0.25,
-               "success_ci95": 0.1, "spl": 0.4, "spl_ci95": 0.1, "distance_to_goal": 1.0, "distance_to_goal_ci95": 0.2}
+               "success_ci95": 0.1, "success_wilson95": [0.3, 0.7], "spl": 0.4, "spl_ci95": 0.1, "distance_to_goal": 1.0, "distance_to_goal_ci95": 0.2}
         if task == "localization":
             return {"task": task, "steps": 50, "noise": kw["noise"], "error_mean": 0.2 + 0.1 * (kw.get("head_weight") or 0),
                     "error_ci95": 0.1,
@@ -55,7 +55,7 @@ def test_sampled_agent_is_reported_beside_the_greedy_one_and_results_are_reused(
     assert {c for c in calls[n:]} == {(str(run), "pointnav", 0.7), (str(run), "objectnav", 0.7)}
 
     md = rep.write_report(run, tmp_path / "rep", results, temperature=0.5).read_text()
-    assert "| ENTL (ours), actions sampled at temperature 0.5 | pointnav | 4 | 0.500 ± 0.100" in md
+    assert "| ENTL (ours), actions sampled at temperature 0.5 | pointnav | 4 | 0.500 ± 0.100 [0.30, 0.70] |" in md
     assert "| ENTL, greedy actions | pointnav | 4 | 0.250 ± 0.100" in md
     saved = json.loads((tmp_path / "rep" / "results.json").read_text())
     assert saved["pointnav"]["success"] == 0.5 and "_settings" not in saved["pointnav"]

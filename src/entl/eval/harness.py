@@ -20,7 +20,7 @@ import numpy as np
 
 from entl.envs.tasks import TASKS, episode_seed, make_env
 from entl.errors import check_choice
-from entl.eval.metrics import mean_ci, spl_terms
+from entl.eval.metrics import mean_ci, spl_terms, wilson_interval
 
 
 def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int = 0, noise: str = "none",
@@ -84,7 +84,8 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
     return {
         "task": task, "split": split, "agent": getattr(agent, "name", str(agent)), "noise": noise,
         "seed": seed, "episodes": len(rows),
-        "success": sr, "success_ci95": sr_ci, "spl": sp, "spl_ci95": sp_ci,
+        "success": sr, "success_ci95": sr_ci, "success_wilson95": list(wilson_interval(int(s.sum()), len(s))),
+        "spl": sp, "spl_ci95": sp_ci,
         "distance_to_goal": dist, "distance_to_goal_ci95": dist_ci,
         "no_path_at_stop": len(rows) - len(reached),
         "mean_steps": float(np.mean([r["steps"] for r in rows])),
@@ -134,6 +135,10 @@ def format_table(result: dict) -> str:
     row = (f"{result['agent']:<{w}} {result['task']:<10} {result['split']:<6} {result['noise']:<10} "
            f"{result['episodes']:>4}  {cell('success'):<15} {cell('spl'):<15} {cell('distance_to_goal')}")
     lines = [head, row]
+    if "success_wilson95" in result and result["episodes"]:
+        lo, hi = result["success_wilson95"]
+        lines.append(f"success {round(result['success'] * result['episodes'])} of {result['episodes']}: "
+                     f"95% Wilson interval [{lo:.3f}, {hi:.3f}]")
     if "outcomes" in result:  # results written before the outcomes were recorded have none
         o = result["outcomes"]
         stuck = f" ({result['pinned_timeouts']} pinned: {PINNED:.0%} or more of their moves blocked)" \

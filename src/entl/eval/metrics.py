@@ -3,7 +3,9 @@
 SPL (Anderson et al. 2018): the mean over episodes of ``S_i · l_i / max(p_i, l_i)``, where
 ``S_i`` is success, ``l_i`` the geodesic shortest-path length from start to goal and ``p_i``
 the length of the path the agent actually travelled. Intervals are 95% Student-t intervals of
-the mean over episodes (or over seeds, when a study aggregates runs).
+the mean over episodes (or over seeds, when a study aggregates runs). A success rate over
+episodes also gets its Wilson interval: the t-interval of 0/1 outcomes is ± 0 at 0 or n
+successes out of n, which claims a certainty that 20 episodes do not give.
 """
 
 from __future__ import annotations
@@ -48,3 +50,11 @@ def mean_ci(values, confidence: float = 0.95) -> tuple[float, float]:
         return m, float("nan")
     half = float(stats.t.ppf(0.5 + confidence / 2, n - 1) * v.std(ddof=1) / math.sqrt(n))
     return m, half
+
+
+def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """(low, high) of the Wilson score interval of a success rate; (nan, nan) for n = 0."""
+    if n == 0:
+        return float("nan"), float("nan")
+    ci = stats.binomtest(int(successes), int(n)).proportion_ci(confidence, method="wilson")
+    return float(ci.low), float(ci.high)

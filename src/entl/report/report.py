@@ -88,6 +88,13 @@ def evaluate_run(run: Path, out: Path, episodes: int = 30, seed: int = 0, progre
     return results
 
 
+def _success(x: dict) -> str:
+    """Success ± its t-interval, then its Wilson interval (honest at 0 or n of n) where recorded."""
+    s = _f(x["success"], x.get("success_ci95"))
+    lo_hi = x.get("success_wilson95")
+    return s + (f" [{lo_hi[0]:.2f}, {lo_hi[1]:.2f}]" if lo_hi and lo_hi[0] == lo_hi[0] else "")
+
+
 def _f(x, ci=None, digits=3):
     if x is None or (isinstance(x, float) and np.isnan(x)):
         return "–"
@@ -115,7 +122,8 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
              f"Model preset `{train.get('preset', '?')}` ({cfg.get('params', 0) / 1e6:.2f}M parameters), "
              f"{train.get('steps', '?')} steps of batch {train.get('batch_size', '?')}; "
              f"training data {data_frames or '?'} frames of expert tours (`train` houses), {seen} window frames seen. "
-             "Evaluation on unseen `val` houses; every figure is a mean ± 95% interval over episodes. "
+             "Evaluation on unseen `val` houses; every figure is a mean ± 95% interval over episodes "
+             "(success also with its 95% Wilson interval [low, high]). "
              f"Written {time.strftime('%Y-%m-%d %H:%M')}.", ""]
     lines += ["## Navigation (paper Tables 1–2)", "",
               "| agent | task | episodes | success | SPL | distance to goal at stop (m) |", "|---|---|---|---|---|---|"]
@@ -125,7 +133,7 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
                        ("objectnav_greedy", "ENTL, greedy actions"), ("expert_objectnav", "expert (privileged map, upper bound)")):
         if key in r:
             x = r[key]
-            lines.append(f"| {label} | {x['task']} | {x['episodes']} | {_f(x['success'], x.get('success_ci95'))} | "
+            lines.append(f"| {label} | {x['task']} | {x['episodes']} | {_success(x)} | "
                          f"{_f(x['spl'], x.get('spl_ci95'))} | {_f(x['distance_to_goal'], x.get('distance_to_goal_ci95'), 2)} |")
     if "localization" in r:
         x = r["localization"]
