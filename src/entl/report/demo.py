@@ -3,7 +3,8 @@
 collect (train + val houses) → tokenizer (quick) → tokenized views → ENTL (entl-tiny) →
 evaluation on ``val`` → ``report.md``. Each stage leaves its output in ``--out`` and is skipped
 (or resumed) when the demo runs again, so an interrupted demo loses at most one stage's
-unfinished part. Sized to finish within 20 minutes on a 2-core CPU machine.
+unfinished part. It takes about 35 minutes on 2 CPU cores with AMX (bf16) and about an hour on
+2 AVX2-only cores (fp32).
 """
 
 from __future__ import annotations
