@@ -68,19 +68,6 @@ def add_arguments(p) -> None:
 DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
 
 
-def peak_tflops(precision: str = "bf16", n: int = 2048, reps: int = 8) -> float:
-    """The fastest of a few single n² matmuls (a burst rate)."""
-    a = torch.randn(n, n, dtype=DTYPES[precision])
-    b = torch.randn(n, n, dtype=DTYPES[precision])
-    a @ b
-    best = float("inf")
-    for _ in range(reps):
-        t = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - t)
-    return 2 * n ** 3 / best / 1e12
-
-
 def matmul_window(precision: str = "bf16", n: int = 2048, seconds: float = 0.5) -> tuple[float, float]:
     """Back-to-back n² matmuls for ``seconds``: (sustained TFLOP/s, fastest single one's TFLOP/s)."""
     a = torch.randn(n, n, dtype=DTYPES[precision])
@@ -242,7 +229,7 @@ def run(args) -> dict:
         "mfu": flops / t_main / (peak * 1e12),
         "mfu_burst": flops / t_main / (burst * 1e12),
         # small enough to take a second where bf16 is emulated
-        "bf16_matmul_speedup": peak_tflops("bf16", 512, 3) / peak_tflops("fp32", 512, 3),
+        "bf16_matmul_speedup": matmul_window("bf16", 512, 0.05)[1] / matmul_window("fp32", 512, 0.05)[1],
     }
     if other in times:
         sustained = {p: max(w[0] for w in windows[p]) for p in windows}
