@@ -23,6 +23,7 @@ COMMANDS = {
     "train": "entl.train.cli",
     "baseline": "entl.baselines.cli",
     "eval": "entl.eval.cli",
+    "compare": "entl.eval.cli",
     "bench": "entl.bench.cli",
     "report": "entl.report.cli",
     "demo": "entl.report.cli",

@@ -1,4 +1,5 @@
-"""``entl eval``: score an agent on a fixed, seeded episode set and write JSON."""
+"""``entl eval``: score an agent on a fixed, seeded episode set and write JSON; ``entl compare``:
+the paired difference of two such results."""
 
 from __future__ import annotations
 
@@ -37,6 +38,23 @@ def add_parser(sub) -> None:
                    help="pointnav/objectnav: draw each episode's top-down map (path, blocked moves, goal) in this directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_eval)
+
+    c = sub.add_parser("compare", help="paired difference of two navigation results on the same episode set")
+    c.add_argument("a", metavar="A.json", help="result of entl eval --json (the reference)")
+    c.add_argument("b", metavar="B.json", help="result of another agent on the same episode set")
+    c.add_argument("--json", dest="json_out", default=None, help="write the comparison here")
+    c.set_defaults(func=_compare)
+
+
+def _compare(args) -> int:
+    from entl.eval.compare import compare, format_comparison, load_result
+
+    result = {**compare(load_result(args.a), load_result(args.b)), "file_a": args.a, "file_b": args.b}
+    print(format_comparison(result))
+    if args.json_out:
+        Path(args.json_out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json_out).write_text(json.dumps(result, indent=2))
+    return 0
 
 
 def _eval(args) -> int:
