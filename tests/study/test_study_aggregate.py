@@ -208,3 +208,29 @@ def test_failure_shares_per_row_from_each_episode_and_older_results():
     assert m["pointnav_val_pinned"]["values"] == [0.25, 0.0]
     table = render_markdown(build_study(cells, rows=["entl"], seeds=2)).split("## How the episodes fail")[1]
     assert re.search(r"\| ENTL .*\| 0\.25 / 0\.38 \(0\.12\) \| — \|", table)
+
+
+def test_paired_differences_are_seed_by_seed():
+    # entl 0.5 / 0.7 / 0.6; the ablation loses 0.10, 0.12, 0.08 on the same seeds: mean -0.1, sd 0.02
+    cells = [cell("entl", k, k, v) for k, v in enumerate((0.5, 0.7, 0.6))]
+    cells += [cell("no-hst", k, k, v) for k, v in enumerate((0.4, 0.58, 0.52))]
+    cells += [cell("no-frame-loss", 0, 0, 0.9), cell("no-frame-loss", 2, 2, 0.2)]  # seed 1 missing
+    study = build_study(cells, rows=["entl", "no-hst", "no-frame-loss"], seeds=3)
+    d = study["paired"]["no-hst"]["pointnav_val_success"]
+    assert d["mean"] == pytest.approx(-0.1) and d["ci95"] == pytest.approx(T975_2 * 0.02 / math.sqrt(3))
+    assert d["seeds"] == [0, 1, 2]
+    # unpaired, the two rows' intervals overlap (entl ± 0.248); paired, the difference excludes 0
+    assert study["results"]["entl"]["metrics"]["pointnav_val_success"]["ci95"] > abs(d["mean"])
+    assert d["mean"] + d["ci95"] < 0
+    partial = study["paired"]["no-frame-loss"]["pointnav_val_success"]
+    assert partial["seeds"] == [0, 2] and partial["values"] == pytest.approx([0.4, -0.4])
+    assert study["paired"]["no-hst"]["localization_error"] is None  # no localization results: missing
+    md = render_markdown(study)
+    section = md.split("## Paired differences from the `entl` row")[1].split("##")[0]
+    assert "-0.100 ± 0.050" in section and "+0.000 ± 5.082 (n = 2)" in section
+
+
+def test_paired_differences_need_the_entl_row():
+    study = build_study([cell("no-hst", 0, 0, 0.4)], rows=["no-hst"], seeds=1)
+    assert study["paired"] is None
+    assert "the `entl` row and another row are needed" in render_markdown(study)

@@ -11,6 +11,10 @@ k = 0..K-1) with a 95% Student-t interval over those seeds (``entl.eval.metrics.
 so it holds the spread of initialisations and data orders together; the sensitivity table
 splits them: data orders alone (model seed 0, data seeds 0..K-1) and model seeds alone (data
 seed 0). A cell that was not run or not finished is "—", never a number.
+
+Every other row is also set against the ``entl`` row seed by seed (:func:`paired_differences`):
+seed k of both rows trained on data order k and was scored on the same episodes, so the
+difference of the two, averaged over the seeds both have, varies less than either row does.
 """
 
 from __future__ import annotations
@@ -145,6 +149,24 @@ def aggregate_rows(cells: list[dict], rows) -> dict:
     return out
 
 
+def paired_differences(results: dict, reference: str = "entl", metrics=SENSITIVITY_METRICS) -> dict:
+    """Per row other than ``reference``: each metric's difference row − reference, seed by seed,
+    summarised over the seeds where both have the metric (``seeds`` lists them)."""
+    ref = {s["seed"]: s["metrics"] for s in results.get(reference, {}).get("per_seed", [])}
+    out = {}
+    for row, r in results.items():
+        if row == reference or not ref:
+            continue
+        mine = {s["seed"]: s["metrics"] for s in r["per_seed"]}
+        out[row] = {}
+        for m in metrics:
+            seeds = [k for k in sorted(mine) if k in ref and mine[k].get(m) is not None and ref[k].get(m) is not None]
+            out[row][m] = summarize([mine[k][m] - ref[k][m] for k in seeds])
+            if out[row][m]:
+                out[row][m]["seeds"] = seeds
+    return out
+
+
 def sensitivity(cells: list[dict], row: str = "entl", metrics=SENSITIVITY_METRICS) -> dict:
     """The spread of ``row`` across data orders alone (model seed 0), model seeds alone (data
     seed 0) and both together (the grid), per metric."""
@@ -183,7 +205,9 @@ def _table(head: list[str], lines: list[list[str]]) -> list[str]:
 def build_study(cells: list[dict], *, rows, seeds: int, preset: dict | None = None, wall_seconds: float | None = None,
                 notes: dict | None = None) -> dict:
     """Everything ``study.json`` holds."""
-    return {"preset": preset or {}, "seeds": seeds, "rows": list(rows), "results": aggregate_rows(cells, rows),
+    results = aggregate_rows(cells, rows)
+    return {"preset": preset or {}, "seeds": seeds, "rows": list(rows), "results": results,
+            "paired": paired_differences(results) if "entl" in rows else None,
             "sensitivity": sensitivity(cells) if "entl" in rows else None,
             "wall_seconds": wall_seconds, "notes": notes or {}, "written": time.strftime("%Y-%m-%d %H:%M")}
 
@@ -290,6 +314,21 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
     lines += _table(["variant", "seeds", "ENTL 1 step", "ENTL 5 steps reseeded", "ENTL 5 steps open loop",
                      "repeat last (raw)", "repeat last (tokenized)", "tokenizer ceiling"],
                     [[label(r), head(r)[2], *cells(r, fm)] for r in entl_rows])
+    lines += ["", "## Paired differences from the `entl` row", ""]
+    paired = {r: d for r, d in (study.get("paired") or {}).items() if r in study["rows"]}
+    if not paired:
+        lines += [f"{MISSING} (the `entl` row and another row are needed)"]
+    else:
+        def diff(row, m):
+            d = paired[row].get(m)
+            text = fmt(d) if not d else (f"{d['mean']:+.3f}" + (f" ± {d['ci95']:.3f}" if d["ci95"] is not None else ""))
+            return text + (f" (n = {d['n']})" if d and d["n"] < res["entl"]["n_seeds"] else "")
+
+        lines += ["Each row minus the `entl` row, seed by seed (seed k of both trained on data order k and was "
+                  "scored on the same episodes), mean ± 95% interval over the seeds both have: an interval that "
+                  "excludes 0 is a difference these seeds resolve. For localization error, negative is better.", ""]
+        lines += _table(["row", *(METRIC_LABELS.get(m, m) for m in SENSITIVITY_METRICS)],
+                        [[label(r), *(diff(r, m) for m in SENSITIVITY_METRICS)] for r in paired])
     lines += ["", "## Sensitivity: data orders alone vs model seeds alone (`entl` row)", ""]
     sens = study.get("sensitivity")
     if not sens:
