@@ -13,8 +13,9 @@ splits them: data orders alone (model seed 0, data seeds 0..K-1) and model seeds
 seed 0). A cell that was not run or not finished is "—", never a number.
 
 Every other row is also set against the ``entl`` row seed by seed (:func:`paired_differences`):
-seed k of both rows trained on data order k and was scored on the same episodes, so the
-difference of the two, averaged over the seeds both have, varies less than either row does.
+seed k of both rows was scored on the same episodes (and, for rows trained on data, trained on
+data order k), so the difference of the two, averaged over the seeds both have, varies less
+than either row does.
 """
 
 from __future__ import annotations
@@ -324,9 +325,10 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
             text = fmt(d) if not d else (f"{d['mean']:+.3f}" + (f" ± {d['ci95']:.3f}" if d["ci95"] is not None else ""))
             return text + (f" (n = {d['n']})" if d and d["n"] < res["entl"]["n_seeds"] else "")
 
-        lines += ["Each row minus the `entl` row, seed by seed (seed k of both trained on data order k and was "
-                  "scored on the same episodes), mean ± 95% interval over the seeds both have: an interval that "
-                  "excludes 0 is a difference these seeds resolve. For localization error, negative is better.", ""]
+        lines += ["Each row minus the `entl` row, seed by seed (seed k of both rows scored on the same episodes; "
+                  "of the rows trained on data, each on data order k), mean ± 95% interval over the seeds both "
+                  "have: an interval that excludes 0 is a difference these seeds resolve. For localization error, "
+                  "negative is better.", ""]
         lines += _table(["row", *(METRIC_LABELS.get(m, m) for m in SENSITIVITY_METRICS)],
                         [[label(r), *(diff(r, m) for m in SENSITIVITY_METRICS)] for r in paired])
     lines += ["", "## Sensitivity: data orders alone vs model seeds alone (`entl` row)", ""]
