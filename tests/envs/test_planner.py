@@ -16,7 +16,8 @@ class GridWorld:
     """The parts of ``HouseWorld`` the planner reads, moving exactly (no GL needed)."""
 
     def __init__(self, walls, rooms, start, heading=0.0):
-        self.occupancy = Occupancy.build(np.asarray(walls, float), rooms, np.zeros((0, 3)), 0.2, margin=0.08)
+        self.walls = np.asarray(walls, float)
+        self.occupancy = Occupancy.build(self.walls, rooms, np.zeros((0, 3)), 0.2, margin=0.08)
         self.xz = np.asarray(start, float)
         self.agent = type("A", (), {"dir": heading})()
         self.path = 0.0
@@ -24,10 +25,16 @@ class GridWorld:
     def agent_xz(self):
         return self.xz
 
+    def fits(self, xz):
+        """The exact test: a disc of the agent's radius (0.2 m) clear of every wall segment."""
+        a, b = self.walls[:, 0], self.walls[:, 1]
+        t = np.clip(np.einsum("ij,ij->i", xz - a, b - a) / np.einsum("ij,ij->i", b - a, b - a), 0, 1)
+        return bool(np.hypot(*(a + t[:, None] * (b - a) - xz).T).min() >= 0.2)
+
     def apply(self, action):
         if action == MOVE_AHEAD:
             nxt = self.xz + STEP * np.array([math.cos(self.agent.dir), -math.sin(self.agent.dir)])
-            assert self.occupancy.is_free(nxt), "the planner walked into a wall"
+            assert self.fits(nxt), "the planner walked into a wall"
             self.path += STEP
             self.xz = nxt
         elif action in (ROTATE_LEFT, ROTATE_RIGHT):

@@ -205,6 +205,10 @@ class HouseWorld(MiniWorldEnv):
     def agent_xz(self) -> np.ndarray:
         return np.array([self.agent.pos[0], self.agent.pos[2]])
 
+    def fits(self, xz: np.ndarray) -> bool:
+        """Whether the agent can stand at ``xz`` by the exact collision test that moves it."""
+        return not self.intersect(self.agent, np.array([xz[0], 0.0, xz[1]]), self.agent.radius)
+
     def visible_instances(self) -> np.ndarray:
         """Bool per object instance (see ``entl.envs.visibility``)."""
         return visible_instances(self.agent_xz(), self.agent.dir, self.agent.cam_pitch, CAM_HEIGHT, FOV,
@@ -215,23 +219,30 @@ class HouseWorld(MiniWorldEnv):
         return visible_categories(self.visible_instances(), self.object_category, len(CATEGORIES))
 
     def view_region(self, instances: np.ndarray, max_dist: float = GOAL_RADIUS) -> np.ndarray:
-        """Free cells (nz, nx) from which one of ``instances`` can be seen at pitch 0 once the
-        agent faces it: within ``max_dist``, far enough that its top is inside the vertical
-        field of view, and with no wall in between."""
+        """Free cells (nz, nx) from whose centres one of ``instances`` can be seen at pitch 0 once
+        the agent faces it (see :meth:`viewable`)."""
         occ = self.occupancy
         cells = np.argwhere(occ.free)
-        pts = occ.cell_center(cells)
         out = np.zeros(occ.shape, bool)
-        for i in np.atleast_1d(instances):
+        keep = cells[self.viewable(occ.cell_center(cells), instances, max_dist).any(1)]
+        out[keep[:, 0], keep[:, 1]] = True
+        return out
+
+    def viewable(self, pts: np.ndarray, instances: np.ndarray, max_dist: float = GOAL_RADIUS) -> np.ndarray:
+        """Bool (n points, n instances): from point ``pts[j]`` (x, z), facing instance ``instances[i]``
+        at pitch 0 would see it: within ``max_dist``, far enough that its top is inside the vertical
+        field of view, and with no wall in between."""
+        instances = np.atleast_1d(instances)
+        pts = np.asarray(pts, float).reshape(-1, 2)
+        out = np.zeros((len(pts), len(instances)), bool)
+        for k, i in enumerate(instances):
             d = np.hypot(pts[:, 0] - self.object_xz[i, 0], pts[:, 1] - self.object_xz[i, 1])
             # top of the object at the bottom edge of the view (with 5 degrees to spare)
             min_dist = (CAM_HEIGHT - self.object_height[i]) / np.tan(np.radians(FOV / 2 - 5))
-            ring = (d <= max_dist) & (d >= max(min_dist, 0.0))
-            idx = np.flatnonzero(ring)
+            idx = np.flatnonzero((d <= max_dist) & (d >= max(min_dist, 0.0)))
             if len(idx):
-                los = ~segments_cross(pts[idx], np.repeat(self.object_xz[i][None], len(idx), 0), occ.walls)
-                keep = cells[idx[los]]
-                out[keep[:, 0], keep[:, 1]] = True
+                walls = self.occupancy.walls
+                out[idx, k] = ~segments_cross(pts[idx], np.repeat(self.object_xz[i][None], len(idx), 0), walls)
         return out
 
     def render_rgb(self) -> np.ndarray:

@@ -51,8 +51,10 @@ class ViewGoal:
     """See one of the object instances ``instances`` (in view, unoccluded, within 1.5 m)."""
 
     def __init__(self, world, instances, max_dist: float = 1.45, occupancy=None):
-        """:param occupancy: the map to plan on (default: the house's true map)."""
+        """:param max_dist: the view region's radius, tested at cell centres.
+        :param occupancy: the map to plan on (default: the house's true map)."""
         self.instances = np.atleast_1d(np.asarray(instances, int))
+        self.max_dist = max_dist
         self.region = world.view_region(self.instances, max_dist)
         self.occupancy = world.occupancy if occupancy is None else occupancy
         self.field = self.occupancy.region_field(self.region)
@@ -68,13 +70,19 @@ class ViewGoal:
         return bool(world.visible_instances()[self.instances].any())
 
     def in_region(self, world) -> bool:
-        r, c = world.occupancy.to_cell(world.agent_xz())
-        nz, nx = self.region.shape
-        return bool(0 <= r < nz and 0 <= c < nx and self.region[r, c])
+        """Whether the agent would see an instance from where it stands once it faced it.
+
+        Tested at the agent's own point, not its cell's centre: up to half a cell diagonal
+        (0.07 m) away, the centre could see what the agent cannot (an object 1.501 m away, a
+        wall's corner in the line of sight), and the agent, facing it and never seeing it,
+        turned back and forth for the rest of the episode."""
+        return bool(world.viewable(world.agent_xz(), self.instances, self.max_dist).any())
 
     def bearing(self, world) -> float:
-        """Signed angle (rad, left positive) from the heading to the nearest instance."""
-        d = world.object_xz[self.instances] - world.agent_xz()[None]
+        """Signed angle (rad, left positive) from the heading to the nearest instance it would see."""
+        xz = world.agent_xz()
+        seen = self.instances[world.viewable(xz, self.instances, self.max_dist)[0]]
+        d = world.object_xz[seen if len(seen) else self.instances] - xz[None]
         i = int(np.argmin(np.hypot(d[:, 0], d[:, 1])))
         b = np.arctan2(-d[i, 1], d[i, 0]) - world.agent.dir
         return float((b + np.pi) % (2 * np.pi) - np.pi)
@@ -100,8 +108,16 @@ def expert_action(world, goal, reached: bool | None = None, occupancy=None) -> i
     dirs = world.agent.dir + np.radians(TURN) * _K
     nxt = xz[None] + STEP * np.stack([np.cos(dirs), -np.sin(dirs)], -1)   # (12, 2) in (x, z)
     occ = world.occupancy if occupancy is None else occupancy
-    cost = occ.lookup(goal.plan_field, nxt) + TURN_COST * _TURNS
-    cost[~occ.is_free(nxt)] = np.inf
+    reach = occ.lookup(goal.plan_field, nxt) + TURN_COST * _TURNS
+    cost = np.where(occ.is_free(nxt), reach, np.inf)
+    here = occ.lookup(goal.plan_field, xz[None])[0]
+    if here > 0 and not cost.min() < here:
+        # No step the grid calls free gets closer. In a passage one cell wide, a heading a few
+        # degrees off its axis steps out of the cell row, into cells that the grid's margin (for
+        # its rounding) marks blocked but the agent fits: without this, the planner turned about
+        # and stepped back and forth between two cells until the episode ran out.
+        fits = np.array([np.isfinite(r) and world.fits(p) for r, p in zip(reach, nxt)])
+        cost = np.where(fits, reach, cost)
     if not np.isfinite(cost).any():
         return ROTATE_LEFT  # boxed in: turning opens new headings
     k = int(_K[int(np.argmin(cost))])
