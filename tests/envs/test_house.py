@@ -9,8 +9,19 @@ def test_same_seed_same_house_and_splits_differ():
     a, b = generate_house("train", 3), generate_house("train", 3)
     assert a == b
     assert generate_house("val", 3).seed != a.seed
-    seeds = {s: {split_seed(s, i) for i in range(500)} for s in ("train", "val", "shift")}
-    assert not (seeds["train"] & seeds["val"]) and not (seeds["train"] & seeds["shift"])
+    seeds = {s: {split_seed(s, i) for i in range(1000)} for s in ("train", "val", "shift", "dev")}
+    for a, b in (("train", "val"), ("train", "shift"), ("train", "dev"), ("val", "dev"), ("shift", "dev")):
+        assert not (seeds[a] & seeds[b]), (a, b)
+
+
+def test_dev_houses_are_val_houses_of_their_own():
+    """``dev`` draws from ``val``'s family (its sizes and textures), never ``val``'s houses."""
+    dev, val = generate_house("dev", 7), generate_house("val", 7)
+    assert dev != val
+    tex = set().union(*TEXTURES["train"].values())
+    rooms = [r for i in range(50) for r in generate_house("dev", i).rooms]
+    assert {r.wall_tex for r in rooms} <= tex and {r.floor_tex for r in rooms} <= tex
+    assert all(3.0 <= r.max_x - r.min_x <= 5.0 for r in rooms)  # val's room widths, not shift's
 
 
 def test_room_counts_and_doors_connect_every_room():

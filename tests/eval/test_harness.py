@@ -16,6 +16,20 @@ def test_expert_succeeds_and_episode_set_is_fixed():
     assert r1["spl"] == r2["spl"]
 
 
+def test_dev_split_is_evaluated_and_train_refused(tmp_path, capsys):
+    import json
+
+    from entl.cli import main
+
+    out = tmp_path / "dev.json"
+    assert main(["eval", "--agent", "expert", "--task", "pointnav", "--split", "dev", "--episodes", "2",
+                 "--quiet", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["split"] == "dev" and r["success"] == 1.0
+    assert main(["eval", "--agent", "expert", "--task", "pointnav", "--split", "train", "--quiet"]) == 2
+    assert "dev" in capsys.readouterr().err  # the refusal lists the valid splits
+
+
 def test_expert_objectnav_and_random_pointnav():
     assert evaluate(ExpertAgent(), "objectnav", "shift", episodes=2, progress=False)["success"] == 1.0
     assert evaluate(RandomAgent(0), "pointnav", "val", episodes=5, progress=False)["success"] <= 0.2

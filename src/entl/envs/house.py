@@ -7,6 +7,8 @@ occupancy grid and the expert. Families (DESIGN §1):
 * ``train``: 2–8 rectangular rooms on a grid, doorways between neighbours, textures from the
   train pool, objects of every category with several instances.
 * ``val``: the same generator on a disjoint seed range (unseen houses).
+* ``dev``: ``val``'s generator on another disjoint seed range, for choosing settings (a
+  temperature, a loss weight) without touching the houses of the reported ``val`` sets.
 * ``shift``: evaluation only — textures that ``train`` never uses, rooms of other sizes and
   aspect ratios joined by corridors (gaps between grid cells), and other lighting.
 """
@@ -20,7 +22,7 @@ import numpy as np
 
 from entl.errors import check_choice
 
-SPLITS = ("train", "val", "shift")
+SPLITS = ("train", "val", "shift", "dev")
 
 # Object categories: (name, kind, height m). Kinds map onto MiniWorld entities in world.py.
 CATEGORIES = (
@@ -48,7 +50,7 @@ TEXTURES = {
         "ceil": ("airduct_grate", "cardboard"),
     },
 }
-TEXTURES["val"] = TEXTURES["train"]
+TEXTURES["val"] = TEXTURES["dev"] = TEXTURES["train"]
 
 DOOR_WIDTH = 1.0
 WALL_HEIGHT = 2.4

@@ -36,7 +36,7 @@ TASKS = ("pointnav", "objectnav")
 MAX_STEPS = 500
 POINT_SUCCESS_RADIUS = 0.2
 # Houses each split draws from; train's pool is effectively unbounded.
-HOUSE_POOL = {"train": 1_000_000, "val": 1000, "shift": 1000}
+HOUSE_POOL = {"train": 1_000_000, "val": 1000, "shift": 1000, "dev": 1000}
 POINTNAV_RANGE = (1.5, 12.0)   # geodesic start→goal distance (m) of PointNav episodes
 
 

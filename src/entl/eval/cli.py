@@ -16,7 +16,8 @@ def add_parser(sub) -> None:
     p.add_argument("--task", required=True,
                    help="pointnav, objectnav, localization, frames, or goal-probe (ENTL runs: does the Stop "
                         "depend on the ObjectNav goal? read on the run's validation tours)")
-    p.add_argument("--split", default="val", help="val or shift (train houses are for training)")
+    p.add_argument("--split", default="val",
+                   help="val or shift (reported), dev (val's family in other houses: for choosing settings)")
     p.add_argument("--episodes", type=int, default=None,
                    help="number of episodes of the fixed set (default 30; goal-probe: windows, default 200)")
     p.add_argument("--seed", type=int, default=0, help="which fixed episode set")
@@ -61,7 +62,7 @@ def _eval(args) -> int:
     from entl.errors import check_choice
 
     check_choice("task", args.task, TASKS)
-    check_choice("split", args.split, ("val", "shift"))
+    check_choice("split", args.split, ("val", "shift", "dev"))
     if args.episodes is not None and args.episodes <= 0:
         raise ValueError(f"--episodes must be positive, got {args.episodes}")
     episodes = args.episodes or (200 if args.task == "goal-probe" else 30)
