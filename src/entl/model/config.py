@@ -1,7 +1,7 @@
 """``ENTLConfig``: one small dataclass for every size of the model, with named presets.
 
 The paper's model (``entl-100m``): 8 spatial + 7 temporal encoder layers, three 4-layer heads,
-d = 512, 8 heads, MLP ×4, 256 image tokens from a 16384-code tokenizer: 96M parameters.
+d = 512, 8 heads, MLP ×4, 256 image tokens from a 16384-code tokenizer: 98M parameters (the paper's 96M).
 Image-token count and vocabulary normally come from the tokenizer the model is trained with
 (``entl train --tokenizer``); a preset's values are what it assumes without one.
 """

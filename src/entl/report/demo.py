@@ -34,7 +34,7 @@ class DemoConfig:
     train_steps: int = 1600
     batch_size: int = 16
     lr: float = 1e-3
-    """entl-tiny trains well at 10x the paper's 1e-4 (which is for the 96M model)"""
+    """entl-tiny trains well at 10x the paper's 1e-4 (which is for the 98M ``entl-100m``)"""
     temperature: float = 0.5
     """navigation actions are sampled at this temperature, chosen on the dev episode sets 1 and 2
     (PointNav success, 40 val episodes: greedy 0.325, T = 0.5 0.475; set 1 alone: T = 0.3 0.40,

@@ -64,7 +64,8 @@ def add_parser(sub) -> None:
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=int, help="torch CPU threads (on a shared machine 1 avoids spin-waiting)")
     p.add_argument("--compile", action="store_true",
-                   help="torch.compile the training step (1.1-1.3x faster steps on CPU after minutes of compiling)")
+                   help="torch.compile the training step (after minutes of compiling: 1.1-1.3x faster steps on one "
+                        "2-core CPU, 0.93x for entl-50m on another; measure with `entl bench train --compile`)")
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --steps")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

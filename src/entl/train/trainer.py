@@ -104,10 +104,10 @@ class TrainConfig(WindowTrainingConfig):
     keep_every: int = 1000
     """steps between kept periodic checkpoints ckpt-STEP.pt"""
     compile: bool = False
-    """``torch.compile`` the training forward: fused elementwise kernels made bf16 steps on
-    this 2-core CPU 1.31× faster for ``entl-tiny`` and about 1.1× for ``entl-50m`` (`entl
-    bench train --compile`), after one to three minutes of compilation (a C++ compiler is
-    needed); worth it for long runs"""
+    """``torch.compile`` the training forward: fused elementwise kernels made bf16 steps on one
+    2-core CPU 1.31× faster for ``entl-tiny`` and about 1.1× for ``entl-50m`` (`entl bench train
+    --compile`), after one to three minutes of compilation (a C++ compiler is needed); on
+    another, with AMX, the bf16 ``entl-50m`` step ran at 0.93×. Measure before a long run."""
 
     def __post_init__(self):
         super().__post_init__()
