@@ -165,9 +165,17 @@ def _reset_peak_rss() -> None:
 
 def attention_child(preset: str, T: int, B: int, joint: bool, steps: int, threads: int | None,
                     precision: str = "bf16") -> dict:
-    """Run in a fresh process: median step time and peak RSS growth of divided/joint steps."""
+    """Run in a fresh process: the peak memory of one divided/joint step (activations, gradients,
+    temporaries: its peak resident memory above the model and optimizer state it starts from),
+    then its median step time."""
+    from entl.runtime import keep_freed_memory, return_freed_memory
+
     if threads:
         torch.set_num_threads(threads)
+    # Memory first, with freed blocks returned to the kernel: where malloc keeps them (as for
+    # training), the first step's activations stay resident and a later step's peak shows only
+    # what it needed beyond them, which is allocator noise, not the step's memory.
+    return_freed_memory()
     torch.manual_seed(0)
     model = ENTL(ENTLConfig.preset(preset, window=T))
     batch = ENTL.example_batch(model.config, B, T)
@@ -175,13 +183,14 @@ def attention_child(preset: str, T: int, B: int, joint: bool, steps: int, thread
     step()  # first step: optimizer state, kernel JIT buffers — not per-step memory
     before = _rss_bytes()
     _reset_peak_rss()
-    seconds = time_steps(step, steps)
-    return {"seconds": seconds, "peak_bytes": max(0, _peak_rss_bytes() - before)}
+    step()
+    peak = max(0, _peak_rss_bytes() - before)
+    keep_freed_memory()  # then time the steps as training runs them
+    return {"seconds": time_steps(step, steps), "peak_bytes": peak}
 
 
 def _child(preset, T, B, joint, steps, threads, precision) -> dict:
-    code = ("import json, sys; from entl.runtime import keep_freed_memory; keep_freed_memory(); "
-            "from entl.train.bench import attention_child; "
+    code = ("import json, sys; from entl.train.bench import attention_child; "
             f"print(json.dumps(attention_child({preset!r}, {T}, {B}, {joint}, {steps}, {threads!r}, {precision!r})))")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
