@@ -7,8 +7,8 @@ import re
 import pytest
 
 from entl.study.aggregate import (MISSING, aggregate_rows, build_study, cell_name, fmt, parse_cell_name,
-                                  plot_success_vs_frames, render_markdown, sensitivity, step_seconds, summarize,
-                                  training_frames)
+                                  plot_success_by_seed, plot_success_vs_frames, render_markdown, sensitivity,
+                                  step_seconds, summarize, training_frames)
 
 T975_2 = 4.302652729911275  # Student t, 0.975 quantile, 2 degrees of freedom
 
@@ -120,9 +120,12 @@ def test_markdown_shows_missing_cells_as_dashes(tmp_path):
     assert "| entl-tiny |" not in md  # the scaling table lists the preset's own model once, as the entl row
     png = plot_success_vs_frames(study, tmp_path / "plot.png")
     assert png.read_bytes()[:4] == b"\x89PNG"
+    assert plot_success_by_seed(study, tmp_path / "seeds.png").read_bytes()[:4] == b"\x89PNG"
+    assert "(success_by_seed.png)" in md and "(success_vs_frames.png)" in md
     empty = build_study([], rows=["entl"], seeds=1, preset={"name": "smoke"})
     assert not re.search(r"\d\.\d{3}", render_markdown(empty).split("## Wall time")[0])  # no figure at all
     plot_success_vs_frames(empty, tmp_path / "empty.png")
+    plot_success_by_seed(empty, tmp_path / "empty-seeds.png")
 
 
 def test_markdown_says_when_a_figure_covers_fewer_seeds_than_its_row():

@@ -99,7 +99,7 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
     assert "Table 1: PointNav" in text and "0.055 ±" in text and (out / "success_vs_frames.png").exists()
     published = docs.read_text()
     assert "footer" in published and "no study yet" not in published and "### Table 1: PointNav" in published
-    assert (tmp_path / "success_vs_frames.png").exists()
+    assert (tmp_path / "success_vs_frames.png").exists() and (tmp_path / "success_by_seed.png").exists()
     assert json.loads((out / "timings.json").read_text())["sessions"][0]["trained"] == 6
 
     # a second invocation: everything is on disk, nothing is trained or evaluated

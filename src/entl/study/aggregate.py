@@ -1,5 +1,5 @@
-"""Turn a study's per-cell evaluation results into its tables: ``study.json``, ``study.md`` and
-``success_vs_frames.png``.
+"""Turn a study's per-cell evaluation results into its tables: ``study.json``, ``study.md``,
+``success_vs_frames.png`` and ``success_by_seed.png``.
 
 A *cell* is one trained run of a row at (model seed, data seed) with the JSON results of its
 evaluations. The pure functions here take cells as plain dicts (``row``, ``model_seed``,
@@ -213,7 +213,7 @@ def build_study(cells: list[dict], *, rows, seeds: int, preset: dict | None = No
             "wall_seconds": wall_seconds, "notes": notes or {}, "written": time.strftime("%Y-%m-%d %H:%M")}
 
 
-def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png") -> str:
+def render_markdown(study: dict, plots: bool = True) -> str:
     res, preset = study["results"], study.get("preset", {})
     model = preset.get("model", "?")
 
@@ -362,8 +362,9 @@ def render_markdown(study: dict, plot_name: str | None = "success_vs_frames.png"
               "record its time is missing from it).", ""]
     lines += _table(["row", "seeds", "training steps (s per seed)", "study clock (s per seed)"],
                     [[label(r), str(res[r]["n_seeds"]), timed(r, "step_seconds"), timed(r)] for r in study["rows"]])
-    if plot_name:
-        lines += ["", f"![PointNav val success vs training frames]({plot_name})", ""]
+    if plots:
+        lines += ["", "![PointNav val success vs training frames](success_vs_frames.png)", "",
+                  "![Navigation success per row: each seed and the mean with its 95% interval](success_by_seed.png)", ""]
     return "\n".join(lines) + "\n"
 
 
@@ -398,6 +399,52 @@ def plot_success_vs_frames(study: dict, path) -> Path:
     plt.close(fig)
     tmp.replace(path)
     return path
+
+
+NAV_PANELS = (("pointnav_val_success", "PointNav val"), ("pointnav_shift_success", "PointNav shift"),
+              ("objectnav_val_success", "ObjectNav val"), ("objectnav_shift_success", "ObjectNav shift"))
+
+
+def plot_success_by_seed(study: dict, path) -> Path:
+    """Navigation success per row and seed: each seed a hollow dot, the mean a filled one with
+    its 95% interval, one panel per task and split. The seeds' spread is the point: one seed's
+    figure could sit anywhere among them."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r, v in study["results"].items() if any(v["metrics"].get(m) for m, _ in NAV_PANELS)]
+    fig, axes = plt.subplots(1, len(NAV_PANELS), figsize=(3.0 * len(NAV_PANELS), 1.8 + 0.35 * max(1, len(rows))),
+                             sharey=True, squeeze=False)
+    for ax, (metric, title) in zip(axes[0], NAV_PANELS):
+        for y, row in enumerate(rows):
+            s = study["results"][row]["metrics"].get(metric)
+            if not s:
+                continue
+            ax.plot(s["values"], [y] * len(s["values"]), "o", mfc="none", color="0.45", ms=5)
+            ax.errorbar([s["mean"]], [y], xerr=[[s["ci95"] or 0.0]], fmt="o", color="C0", capsize=3, ms=6)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlim(-0.05, 1.05)
+        ax.set_xlabel("success")
+        ax.grid(axis="x", alpha=0.3)
+    axes[0][0].set_yticks(range(len(rows)), rows, fontsize=8)
+    axes[0][0].set_ylim(max(1, len(rows)) - 0.5, -0.5)  # the tables' order, top to bottom
+    if not rows:
+        axes[0][0].text(0.5, 0.5, "no finished cells yet", ha="center", va="center", transform=axes[0][0].transAxes)
+    fig.suptitle(f"ENTL study `{study.get('preset', {}).get('name', '?')}`: each seed (hollow), mean ± 95% "
+                 "interval (filled)", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+# the study's pictures: file name -> what draws it (``study.md`` shows them, ``--publish`` copies them)
+PLOTS = {"success_vs_frames.png": plot_success_vs_frames, "success_by_seed.png": plot_success_by_seed}
 
 
 # -- reading a study directory -------------------------------------------------------------------

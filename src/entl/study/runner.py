@@ -8,7 +8,7 @@ Layout of ``--out DIR``::
     tokenizer.pt          the image tokenizer (``entl tokenizer train``), unless --tokenizer names one
     runs/<row>/seed-<k>/  a training run (model seed k, data seed k) with eval/<task>-<split>.json
     runs/entl/model-<m>-data-<d>/   the sensitivity cells (one of the two seeds fixed at 0)
-    study.json, study.md, success_vs_frames.png
+    study.json, study.md, success_vs_frames.png, success_by_seed.png
 
 Every stage re-uses what is on disk: collection and tokenizer training resume, a run whose
 ``metrics.jsonl`` reached the requested step is not trained again (a shorter one continues with
@@ -35,7 +35,7 @@ from pathlib import Path
 
 from entl.errors import EntlError
 from entl.fileio import atomic_write_json
-from entl.study.aggregate import build_study, cell_name, load_cells, plot_success_vs_frames, render_markdown
+from entl.study.aggregate import PLOTS, build_study, cell_name, load_cells, render_markdown
 from entl.study.presets import ROWS, StudyPreset, row_model
 
 EVAL_SEED = 0  # one fixed episode set for every row, seed and study
@@ -422,7 +422,7 @@ def _cell_job(cfg: StudyConfig, paths: tuple[Path, Path, Path], cell: tuple[str,
 
 
 def write_study(out) -> Path:
-    """(Re)write study.json, study.md and success_vs_frames.png from what is on disk."""
+    """(Re)write study.json, study.md and its plots from what is on disk."""
     out = Path(out)
     path = out / "study_config.json"
     if not path.exists():
@@ -442,7 +442,8 @@ def write_study(out) -> Path:
     study = build_study(cells, rows=[r for r in config["rows"] if r in planned], seeds=config["seeds"],
                         preset=preset, wall_seconds=wall, notes=notes)
     study["data"] = {k: config.get(k) for k in ("data", "val_data", "tokenizer")}
-    plot_success_vs_frames(study, out / "success_vs_frames.png")
+    for name, plot in PLOTS.items():
+        plot(study, out / name)
     atomic_write_json(out / "study.json", study)
     md = out / "study.md"
     tmp = md.with_name(md.name + ".tmp")
@@ -453,7 +454,7 @@ def write_study(out) -> Path:
 
 def publish(study_md, target) -> Path:
     """Put ``study.md`` (headings demoted two levels) between the study markers of ``target``
-    and its plot beside it."""
+    and its plots beside it."""
     study_md, target = Path(study_md), Path(target)
     if not target.exists():
         raise EntlError(f"--publish {target} does not exist; give the docs page to fill (docs/results.md)")
@@ -462,9 +463,9 @@ def publish(study_md, target) -> Path:
         raise EntlError(f"--publish {target} has no {PUBLISH_BEGIN} ... {PUBLISH_END} markers; add them where "
                         "the latest study goes")
     body = "\n".join("##" + ln if ln.startswith("#") else ln for ln in study_md.read_text().splitlines())
-    plot = study_md.with_name("success_vs_frames.png")
-    if plot.exists():
-        shutil.copyfile(plot, target.with_name("success_vs_frames.png"))
+    for name in PLOTS:
+        if study_md.with_name(name).exists():
+            shutil.copyfile(study_md.with_name(name), target.with_name(name))
     head, rest = text.split(PUBLISH_BEGIN, 1)
     _, tail = rest.split(PUBLISH_END, 1)
     tmp = target.with_name(target.name + ".tmp")
