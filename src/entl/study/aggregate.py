@@ -368,6 +368,19 @@ def render_markdown(study: dict, plots: bool = True) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _save(fig, path) -> Path:
+    """Write ``fig`` to ``path`` whole or not at all (a reader never sees half a PNG)."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
 def plot_success_vs_frames(study: dict, path) -> Path:
     """PointNav (val) success against training frames, one point per row, 95% error bars."""
     import matplotlib
@@ -392,13 +405,7 @@ def plot_success_vs_frames(study: dict, path) -> Path:
     ax.set_ylabel("PointNav success (val)")
     ax.set_ylim(-0.05, 1.05)
     ax.set_title(f"ENTL study `{study.get('preset', {}).get('name', '?')}`: mean ± 95% interval over seeds")
-    fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return _save(fig, path)
 
 
 NAV_PANELS = (("pointnav_val_success", "PointNav val"), ("pointnav_shift_success", "PointNav shift"),
@@ -434,13 +441,7 @@ def plot_success_by_seed(study: dict, path) -> Path:
         axes[0][0].text(0.5, 0.5, "no finished cells yet", ha="center", va="center", transform=axes[0][0].transAxes)
     fig.suptitle(f"ENTL study `{study.get('preset', {}).get('name', '?')}`: each seed (hollow), mean ± 95% "
                  "interval (filled)", fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return _save(fig, path)
 
 
 # the study's pictures: file name -> what draws it (``study.md`` shows them, ``--publish`` copies them)
