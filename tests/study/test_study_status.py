@@ -69,6 +69,20 @@ def test_status_states_and_time_left(study, monkeypatch):
     assert "plus the rows not yet measured: il-lstm" in text and "at --jobs 2" in text
 
 
+def test_status_names_bf16_cells_that_would_resume_emulated(study, monkeypatch):
+    monkeypatch.setattr(status_mod, "_flops_per_frame", lambda model, tok: None)
+    for cell in ("seed-0", "seed-1"):  # both trained in bf16; seed-1 stopped half-way
+        (study / "runs" / "entl" / cell / "config.json").write_text(json.dumps({"train": {"precision": "bf16"}}))
+    import entl.precision
+
+    monkeypatch.setattr(entl.precision, "cpu_has_native_bf16", lambda: True)
+    assert study_status(study)["resumes_emulated"] == [] and "warning" not in render_status(study_status(study))
+    monkeypatch.setattr(entl.precision, "cpu_has_native_bf16", lambda: False)
+    s = study_status(study)
+    assert s["resumes_emulated"] == ["entl/seed-1"]  # the finished cell needs no more training
+    assert "entl/seed-1" in render_status(s) and "delete those cells' directories" in render_status(s)
+
+
 def test_status_through_the_cli_and_without_a_study(study, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(status_mod, "_flops_per_frame", lambda model, tok: None)  # no FLOPs: micro not estimated
     assert main(["study", "--out", str(study), "--status"]) == 0

@@ -8,6 +8,10 @@ The estimate divides each cell's remaining frames by the training speed measured
 the cell's own, else its row's, else another ENTL row's scaled by the models' training FLOPs
 per frame — and adds the evaluation seconds other cells took; a row with nothing to measure
 yet is named, not guessed.
+
+A study may continue on another machine than it began on. A resumed training keeps its
+precision, so a cell stopped part-way in bf16 would resume emulated, many times slower, on a
+machine without native bf16: the status names such cells and what to do.
 """
 
 from __future__ import annotations
@@ -95,15 +99,21 @@ def study_status(out) -> dict:
                       "frames_target": target, "trained": finished, "evals_missing": missing,
                       "evals_planned": len(plan), "active": active and not finished,
                       "rate": statistics.median(rates[-20:]) if rates else None,  # frames/s of its latest steps
-                      "eval_seconds": _read(run / "cell.json").get("eval_seconds", {})})
+                      "eval_seconds": _read(run / "cell.json").get("eval_seconds", {}),
+                      "precision": _read(run / "config.json").get("train", {}).get("precision")})
     _estimate(cells, p, config.get("tokenizer", ""))
+    from entl.precision import native_bf16
+
+    native = native_bf16(p.device)
+    emulated = [f"{c['row']}/{c['cell']}" for c in cells
+                if not native and c["precision"] == "bf16" and c["frames_done"] and not c["trained"]]
     left = [c["seconds_left"] for c in cells if c["seconds_left"] is not None]
     unknown = sorted({c["row"] for c in cells if c["seconds_left"] is None})
     return {"out": str(out), "preset": p.name, "jobs": jobs, "cells": cells,
             "done": sum(c["trained"] and not c["evals_missing"] for c in cells),
             "running": sum(c["active"] for c in cells), "cell_seconds_left": sum(left),
             "wall_seconds_left": sum(left) / max(jobs, 1), "not_estimated": unknown,
-            "wall_seconds_so_far": sum(s.get("seconds", 0) for s in sessions)}
+            "wall_seconds_so_far": sum(s.get("seconds", 0) for s in sessions), "resumes_emulated": emulated}
 
 
 def _estimate(cells: list[dict], p: StudyPreset, tokenizer: str) -> None:
@@ -168,6 +178,11 @@ def render_status(s: dict) -> str:
     if s["not_estimated"]:
         est += f" plus the rows not yet measured: {', '.join(s['not_estimated'])}"
     lines.append(est + " (training speed and evaluation times measured by this study so far)")
+    if s.get("resumes_emulated"):
+        lines += ["", f"warning: {len(s['resumes_emulated'])} cell(s) stopped part-way in bf16, which this machine "
+                  f"runs emulated, many times slower than fp32: {', '.join(s['resumes_emulated'])}. Continue the "
+                  "study on a machine with native bf16 (AMX, AVX512-BF16, a bf16 GPU), or delete those cells' "
+                  "directories to train them afresh in fp32."]
     return "\n".join(lines)
 
 
