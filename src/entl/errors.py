@@ -1,5 +1,7 @@
 """Errors that users see: each says what was wrong and what to do about it."""
 
+import argparse
+
 
 class EntlError(RuntimeError):
     """A user-facing error; the CLI prints its message on one line, without a traceback."""
@@ -10,3 +12,15 @@ def check_choice(name: str, value, valid) -> None:
     valid = list(valid)
     if value not in valid:
         raise ValueError(f"unknown {name} {value!r}; valid: {', '.join(map(str, valid))}")
+
+
+def positive_int(text: str) -> int:
+    """argparse type of a count or interval (threads, steps between logs, repeats): a whole number
+    ≥ 1. argparse names the flag in the error: ``argument --threads: must be at least 1, got 0``."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value

@@ -1,11 +1,26 @@
 """Atomic writes shared by every stage: a crash never leaves a half-written file under the
-real name (write ``NAME.tmp``, flush and fsync, then ``os.replace``)."""
+real name (write ``NAME.tmp``, flush and fsync, then ``os.replace``); and the check that an
+output file can be written, made before the work whose result it holds."""
 
 from __future__ import annotations
 
 import json
 import os
 from pathlib import Path
+
+
+def check_output_file(path: str | os.PathLike, flag: str) -> None:
+    """Refuse, before any work, an output ``path`` that cannot become a file: an existing
+    directory, or a path under an existing file."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{flag} {path} is a directory; give a file name (e.g. {path / 'out'}"
+                         f"{'.json' if flag.endswith('json') else ''})")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"{flag} {path}: {parent} is a file, not a directory")
+            break
 
 
 def atomic_torch_save(obj, path: str | os.PathLike) -> None:

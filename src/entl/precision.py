@@ -34,12 +34,21 @@ def cpu_has_native_bf16() -> bool:
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
-    """``auto`` -> ``cuda`` when available, else ``cpu``."""
+    """``auto`` -> ``cuda`` when available, else ``cpu``; a device this machine lacks is refused."""
     import torch
 
     if str(device) == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    try:
+        out = torch.device(device)
+    except RuntimeError:
+        raise ValueError(f"unknown --device {device!r}; valid: auto, cpu, cuda, cuda:N") from None
+    if out.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {device}: this machine has no CUDA GPU that torch can use; "
+                         "use --device cpu (or auto)")
+    if out.type not in ("cpu", "cuda"):
+        raise ValueError(f"--device {device}: ENTL runs on cpu or cuda; use --device auto")
+    return out
 
 
 def native_bf16(device: str | torch.device) -> bool:

@@ -88,5 +88,5 @@ def test_status_through_the_cli_and_without_a_study(study, tmp_path, capsys, mon
     assert main(["study", "--out", str(study), "--status"]) == 0
     out = capsys.readouterr().out
     assert "seed-0" in out and "done" in out and "entl-micro, il-lstm" in out
-    with pytest.raises(EntlError, match="no readable study_config.json"):
+    with pytest.raises(EntlError, match="no study_config.json"):
         study_status(tmp_path / "nothing")

@@ -346,7 +346,7 @@ class Agent:
         path = run / "last.pt" if run.is_dir() else run
         if not path.exists():
             raise EntlError(f"no trained ENTL run at {run} (expected {path}); train one with `entl train --out {run}`")
-        state = load_checkpoint(path)
+        state = load_checkpoint(path, resume=False)
         try:
             config = ENTLConfig.from_dict(state["config"])
             model = ENTL(config)

@@ -157,7 +157,7 @@ def load_baseline(run: str | Path, task: str, *, seed: int = 0, pose_sensor: str
     if not path.exists():
         raise EntlError(f"no trained baseline at {run} (expected {path}); train one with "
                         f"`entl baseline train --kind il-lstm --out {run} ...`")
-    state = load_checkpoint(path)
+    state = load_checkpoint(path, resume=False)
     kind = state.get("kind")
     if kind not in KINDS:
         raise EntlError(f"{path} is not a baseline checkpoint (kind {kind!r}; valid: {', '.join(KINDS)}); "

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from entl.errors import positive_int
 from entl.precision import PRECISION_HELP, PRECISIONS
 
 KIND_NAMES = ("il-lstm", "decision-transformer")  # checked against models.KINDS in a test
@@ -50,14 +51,14 @@ def add_parser(sub) -> None:
     t.add_argument("--no-hst", dest="hst", action="store_false", help="no hindsight relabelling")
     t.add_argument("--no-random-origin", dest="random_origin", action="store_false",
                    help="PointNav goals relative to each window's first frame (default: a random earlier frame)")
-    t.add_argument("--val-every", type=int, default=200)
-    t.add_argument("--val-windows", type=int, default=64)
-    t.add_argument("--log-every", type=int, default=10)
-    t.add_argument("--save-every", type=int,
+    t.add_argument("--val-every", type=positive_int, default=200)
+    t.add_argument("--val-windows", type=positive_int, default=64)
+    t.add_argument("--log-every", type=positive_int, default=10)
+    t.add_argument("--save-every", type=positive_int,
                    help="steps between writes of RUN/last.pt (default 100); ppo: frames between writes of "
                         "RUN/last.zip (default 50000)")
     t.add_argument("--device", default="auto", help="auto | cpu | cuda")
-    t.add_argument("--threads", type=int, help="torch CPU threads (on a shared machine 1 avoids spin-waiting)")
+    t.add_argument("--threads", type=positive_int, help="torch CPU threads (on a shared machine 1 avoids spin-waiting)")
     t.add_argument("--resume", action="store_true",
                    help="continue RUN/last.pt up to --steps (ppo: RUN/last.zip up to --frames)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")

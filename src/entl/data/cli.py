@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import sys
 
+from entl.errors import positive_int
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("collect", help="collect expert tours into a zarr dataset (resumable)")
@@ -21,7 +23,7 @@ def add_parser(sub) -> None:
                    help="the expert keeps M metres clear of walls and objects where it can (through the middle of "
                         "doorways), at a cost up to 3× per metre beside them; 0: plain shortest paths")
     p.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds derive from it)")
-    p.add_argument("--episodes-per-shard", type=int, default=None, help="episodes per shard store (default 2)")
+    p.add_argument("--episodes-per-shard", type=positive_int, default=None, help="episodes per shard store (default 2)")
     p.add_argument("--policy", help="an ENTL run that drives PointNav episodes instead of expert tours; the "
                                     "expert's action at each state it reaches is the label (DAgger)")
     p.add_argument("--explore", nargs="?", const="pointnav", metavar="TASK",

@@ -158,6 +158,22 @@ def read_shard(path: str | os.PathLike) -> dict:
     return out
 
 
+def read_manifest(root: Path) -> dict:
+    """``root``'s manifest, checked: a missing or damaged one is a clear ``EntlError``."""
+    path = root / MANIFEST
+    if not path.exists():
+        raise EntlError(f"{root} is not an ENTL dataset (no {MANIFEST}); create one with `entl collect --out {root}`")
+    try:
+        m = json.loads(path.read_text())
+        ok = isinstance(m, dict) and all(isinstance(e, dict) and "name" in e and "frames" in e for e in m["shards"])
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        ok, m = False, str(exc)
+    if not ok:
+        raise EntlError(f"{path} is damaged (not a manifest of shards); re-run the `entl collect` command that made "
+                        "it: it resumes from the shards on disk")
+    return m
+
+
 class Dataset:
     """Read access to a collected dataset directory.
 
@@ -169,11 +185,10 @@ class Dataset:
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root)
-        manifest_path = self.root / MANIFEST
-        if not manifest_path.exists():
-            raise FileNotFoundError(f"{self.root} is not an ENTL dataset (no {MANIFEST}); "
-                                    f"create one with `entl collect --out {self.root}`")
-        self.manifest = json.loads(manifest_path.read_text())
+        self.manifest = read_manifest(self.root)
+        if not (self.root / SETTINGS).exists():
+            raise EntlError(f"{self.root} is incomplete (no {SETTINGS}); re-run the `entl collect` command that "
+                            "made it")
         self.settings = json.loads((self.root / SETTINGS).read_text())
         from entl.data.collect import READABLE_FORMATS
 

@@ -7,24 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from entl.data.store import FRAME_ARRAYS, MANIFEST, OPTIONAL_FRAME_ARRAYS, SETTINGS, _tree_checksum, read_shard
-from entl.errors import EntlError
-
-
-def _manifest(root: Path) -> dict:
-    path = root / MANIFEST
-    if not path.exists():
-        raise EntlError(f"{root} is not an ENTL dataset (no {MANIFEST}); create one with `entl collect --out {root}`")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise EntlError(f"{path} is damaged ({exc}); re-run the `entl collect` command that made it") from exc
+from entl.data.store import FRAME_ARRAYS, OPTIONAL_FRAME_ARRAYS, SETTINGS, _tree_checksum, read_manifest, read_shard
 
 
 def info(root: str | Path) -> dict:
     """Summary of a dataset: frames, episodes, shards, episode lengths, settings, bytes on disk."""
     root = Path(root)
-    m = _manifest(root)
+    m = read_manifest(root)
     settings = json.loads((root / SETTINGS).read_text()) if (root / SETTINGS).exists() else {}
     lengths = []
     for s in m["shards"]:
@@ -45,7 +34,7 @@ def verify(root: str | Path) -> list[str]:
     """Check every shard of the manifest: present, checksum as recorded, arrays consistent and
     readable. Returns one line per problem (empty when the dataset is intact)."""
     root = Path(root)
-    m = _manifest(root)
+    m = read_manifest(root)
     problems = []
     for s in m["shards"]:
         path = root / s["name"]

@@ -6,6 +6,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from entl.errors import positive_int
+from entl.fileio import check_output_file
+
 NAV_TASKS = ("pointnav", "objectnav")
 TASKS = NAV_TASKS + ("localization", "frames", "goal-probe")
 
@@ -31,7 +34,7 @@ def add_parser(sub) -> None:
     p.add_argument("--heading-weight", type=float, default=None,
                    help="ENTL runs: the same weight for the heading alone (default: --pose-head-weight's)")
     p.add_argument("--tokenizer", default=None, help="learned agents: tokenizer file, if not where training left it")
-    p.add_argument("--threads", type=int, default=1,
+    p.add_argument("--threads", type=positive_int, default=1,
                    help="torch threads for learned agents (one frame per step: 1 is fastest for small models)")
     p.add_argument("--resolution", type=int, default=64, help="frame size: 64, 128 or 256")
     p.add_argument("--json", dest="json_out", default=None, help="write the result here")
@@ -50,6 +53,8 @@ def add_parser(sub) -> None:
 def _compare(args) -> int:
     from entl.eval.compare import compare, format_comparison, load_result
 
+    if args.json_out:
+        check_output_file(args.json_out, "--json")
     result = {**compare(load_result(args.a), load_result(args.b)), "file_a": args.a, "file_b": args.b}
     print(format_comparison(result))
     if args.json_out:
@@ -65,6 +70,8 @@ def _eval(args) -> int:
     check_choice("split", args.split, ("val", "shift", "dev"))
     if args.episodes is not None and args.episodes <= 0:
         raise ValueError(f"--episodes must be positive, got {args.episodes}")
+    if args.json_out:
+        check_output_file(args.json_out, "--json")  # before the episodes, not after them
     episodes = args.episodes or (200 if args.task == "goal-probe" else 30)
     result = run_eval(args.agent, args.task, split=args.split, episodes=episodes, seed=args.seed,
                       noise=args.noise, resolution=args.resolution, progress=not args.quiet,

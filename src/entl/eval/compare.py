@@ -40,6 +40,11 @@ def load_result(path) -> dict:
                          f"({', '.join(NAV_TASKS)}) of entl eval --json")
     if not result.get("per_episode"):
         raise ValueError(f"{path}: the result lists no episodes (per_episode); evaluate again with entl eval --json")
+    episodes = result["per_episode"]
+    if (not isinstance(episodes, list) or len(episodes) != result.get("episodes")
+            or not all(isinstance(e, dict) and {"success", "spl"} <= e.keys() for e in episodes)):
+        raise ValueError(f"{path}: its per_episode list is not {result.get('episodes')} episode records with success "
+                         "and spl; it is damaged or hand-edited: evaluate again with entl eval --json")
     return result
 
 

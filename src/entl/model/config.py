@@ -9,6 +9,7 @@ Image-token count and vocabulary normally come from the tokenizer the model is t
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass
 
 from entl.errors import check_choice
@@ -86,6 +87,15 @@ class ENTLConfig:
         bad = set(overrides) - fields
         if bad:
             raise ValueError(f"unknown ENTLConfig field(s) {sorted(bad)}; valid: {sorted(fields)}")
+        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+        for key, value in overrides.items():  # `--set d_model=abc` is refused here, not deep in the model
+            kind = type(defaults[key])
+            ok = isinstance(value, bool) if kind is bool else (
+                isinstance(value, (int, float)) and not isinstance(value, bool) if kind is float else
+                isinstance(value, kind) and not isinstance(value, bool))
+            if not ok:
+                what = {bool: "true or false", int: "a whole number", float: "a number"}.get(kind, "a string")
+                raise ValueError(f"{key} takes {what} (e.g. --set {key}={json.dumps(defaults[key])}), got {value!r}")
         return cls(**{**PRESETS[name], **overrides})
 
     def to_dict(self) -> dict:

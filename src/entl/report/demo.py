@@ -14,6 +14,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from entl.errors import EntlError
+
 
 @dataclass
 class DemoConfig:
@@ -63,7 +65,7 @@ def run_demo(cfg: DemoConfig) -> Path:
 
     def ok(code):
         if code:
-            raise RuntimeError(f"demo stage failed (exit {code}); see the message above, fix it and re-run `entl demo`")
+            raise EntlError(f"demo stage failed (exit {code}); see the message above, fix it and re-run `entl demo`")
 
     w = str(cfg.workers)
     how = ["--noise", cfg.noise, "--perturb", str(cfg.perturb), "--keep-clear", str(cfg.keep_clear)]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 def add_parser(sub) -> None:
     from entl.study.presets import PRESETS, ROWS
@@ -29,7 +31,10 @@ def add_parser(sub) -> None:
 
 
 def _study(args) -> int:
-    from entl.study.runner import StudyConfig, publish, run_study, write_study
+    from entl.study.runner import StudyConfig, publish, publish_target, run_study, write_study
+
+    if args.publish:
+        publish_target(args.publish)
 
     if args.status:
         from entl.study.status import render_status, study_status
@@ -47,6 +52,9 @@ def _study(args) -> int:
     from entl.study.presets import get_preset, parse_rows
 
     preset = get_preset(args.preset)
+    for flag, path in (("--data", args.data), ("--val-data", args.val_data), ("--tokenizer", args.tokenizer)):
+        if path and not Path(path).exists():  # said now, not after collecting the rest
+            raise FileNotFoundError(f"{flag} {path} does not exist")
     cfg = StudyConfig(preset=preset, out=args.out, seeds=args.seeds, rows=parse_rows(args.rows, preset),
                       data=args.data, val_data=args.val_data, tokenizer=args.tokenizer, quiet=args.quiet,
                       publish=args.publish, jobs=args.jobs)

@@ -166,8 +166,11 @@ class Study:
     def _record_config(self) -> None:
         path = self.out / "study_config.json"
         rows, seeds = list(self.cfg.rows), self.cfg.seeds
-        if path.exists():
-            old = json.loads(path.read_text())
+        try:
+            old = read_study_config(self.out) if path.exists() else None
+        except EntlError:  # damaged: written afresh from this invocation (the cells on disk stay)
+            old = None
+        if old is not None:
             if old.get("preset", {}).get("name") != self.p.name:
                 raise EntlError(f"{self.out} holds a study of preset {old.get('preset', {}).get('name')!r}; re-run it "
                                 f"with --preset {old.get('preset', {}).get('name')} or choose another --out")
@@ -421,13 +424,27 @@ def _cell_job(cfg: StudyConfig, paths: tuple[Path, Path, Path], cell: tuple[str,
     conn.close()
 
 
+def read_study_config(out: Path) -> dict:
+    """``out/study_config.json``, checked: a missing or damaged one is a clear ``EntlError``."""
+    path = out / "study_config.json"
+    if not path.exists():
+        raise EntlError(f"{out} holds no study (no study_config.json); start one with `entl study --preset P --out {out}`")
+    try:
+        config = json.loads(path.read_text())
+        ok = isinstance(config, dict) and isinstance(config["preset"], dict) and "name" in config["preset"] and \
+            isinstance(config["rows"], list) and isinstance(config["seeds"], int)
+    except (ValueError, KeyError, TypeError):
+        ok = False
+    if not ok:
+        raise EntlError(f"{path} is damaged (not a study's settings); the same `entl study --preset P --seeds K "
+                        f"--out {out}` command writes it again and keeps the finished cells")
+    return config
+
+
 def write_study(out) -> Path:
     """(Re)write study.json, study.md and its plots from what is on disk."""
     out = Path(out)
-    path = out / "study_config.json"
-    if not path.exists():
-        raise EntlError(f"{out} holds no study (no study_config.json); run `entl study --preset P --out {out}` first")
-    config = json.loads(path.read_text())
+    config = read_study_config(out)
     preset = dict(config["preset"])
     timings = out / "timings.json"
     sessions = json.loads(timings.read_text())["sessions"] if timings.exists() else []
@@ -452,16 +469,24 @@ def write_study(out) -> Path:
     return md
 
 
-def publish(study_md, target) -> Path:
-    """Put ``study.md`` (headings demoted two levels) between the study markers of ``target``
-    and its plots beside it."""
-    study_md, target = Path(study_md), Path(target)
-    if not target.exists():
-        raise EntlError(f"--publish {target} does not exist; give the docs page to fill (docs/results.md)")
+def publish_target(target) -> str:
+    """The text of the page ``--publish`` fills; refused unless it has the study markers (checked
+    before a study starts, so that a day's study does not end on a typo)."""
+    target = Path(target)
+    if not target.is_file():
+        raise EntlError(f"--publish {target} is not a file; give the docs page to fill (docs/results.md)")
     text = target.read_text()
     if PUBLISH_BEGIN not in text or PUBLISH_END not in text:
         raise EntlError(f"--publish {target} has no {PUBLISH_BEGIN} ... {PUBLISH_END} markers; add them where "
                         "the latest study goes")
+    return text
+
+
+def publish(study_md, target) -> Path:
+    """Put ``study.md`` (headings demoted two levels) between the study markers of ``target``
+    and its plots beside it."""
+    study_md, target = Path(study_md), Path(target)
+    text = publish_target(target)
     body = "\n".join("##" + ln if ln.startswith("#") else ln for ln in study_md.read_text().splitlines())
     for name in PLOTS:
         if study_md.with_name(name).exists():

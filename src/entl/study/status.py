@@ -25,7 +25,7 @@ from pathlib import Path
 from entl.errors import EntlError
 from entl.study.aggregate import cell_name
 from entl.study.presets import ROWS, StudyPreset, row_model
-from entl.study.runner import eval_plan, eval_settings, evaluated, plan_cells
+from entl.study.runner import eval_plan, eval_settings, evaluated, plan_cells, read_study_config
 
 ACTIVE_SECONDS = 600  # a run whose log changed this recently is taken to be training now
 
@@ -65,10 +65,7 @@ def _hours(seconds: float) -> str:
 def study_status(out) -> dict:
     """Per planned cell its state and estimated seconds left, and the study's totals."""
     out = Path(out)
-    config = _read(out / "study_config.json")
-    if not config:
-        raise EntlError(f"{out} holds no study (no readable study_config.json); start one with "
-                        f"`entl study --preset P --out {out}`")
+    config = read_study_config(out)
     p = _preset(config["preset"])
     rows = [r for r in config.get("invocation_rows") or config["rows"] if r in ROWS]  # a retired row: skipped
     sessions = _read(out / "timings.json").get("sessions", [])

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from entl.bench import best_time
+from entl.errors import positive_int
 
 DEFAULT_FRAMES = {"quick": 256, "base": 64, "paper": 4}
 
@@ -18,8 +19,8 @@ DEFAULT_FRAMES = {"quick": 256, "base": 64, "paper": 4}
 def add_arguments(p) -> None:
     p.add_argument("--presets", default="quick,base,paper", help="comma-separated presets to time")
     p.add_argument("--frames", type=int, help="frames per timed batch (default: per preset)")
-    p.add_argument("--repeats", type=int, default=3, help="timed repeats (the best is reported)")
-    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
+    p.add_argument("--repeats", type=positive_int, default=3, help="timed repeats (the best is reported)")
+    p.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--tokenizer", help="also compare fp32 and bf16 quality with this trained tokenizer")
     p.add_argument("--data", help="dataset whose held-out frames the quality comparison uses")

@@ -9,6 +9,8 @@ import json
 import sys
 from pathlib import Path
 
+from entl.errors import positive_int
+from entl.fileio import check_output_file
 from entl.precision import PRECISION_HELP, PRECISIONS
 from entl.tokenizer.frames import EVAL_SPLITS
 
@@ -30,7 +32,7 @@ def add_parser(sub) -> None:
     t.add_argument("--lr", type=float, help="peak learning rate (default: the preset's)")
     t.add_argument("--quantizer", choices=("vq", "fsq"), help="override the preset's quantizer")
     _device_args(t)
-    t.add_argument("--ckpt-every", type=int, default=250, help="steps between checkpoints")
+    t.add_argument("--ckpt-every", type=positive_int, default=250, help="steps between checkpoints")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
 
@@ -53,7 +55,7 @@ def add_parser(sub) -> None:
     r = tsub.add_parser("recon", help="PNG grid: originals above their reconstructions")
     _tok_data_args(r)
     r.add_argument("--out", required=True, help="PNG file to write")
-    r.add_argument("--n", type=int, default=8, help="frames in the grid")
+    r.add_argument("--n", type=positive_int, default=8, help="frames in the grid")
     r.add_argument("--split", default="auto", choices=EVAL_SPLITS)
     r.add_argument("--objects", action="store_true",
                    help="one frame per object category, that category alone in view (does the tokenizer keep them?)")
@@ -74,7 +76,7 @@ def add_parser(sub) -> None:
 
 def _device_args(p) -> None:
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
-    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 on a busy machine)")
+    p.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's; 1 on a busy machine)")
     p.add_argument("--precision", default="auto", choices=PRECISIONS,
                    help=PRECISION_HELP + ", for training and decoding; encoding stays fp32 so tokens do not "
                         "depend on the machine")
@@ -87,9 +89,7 @@ def _tok_data_args(p) -> None:
 
 
 def _threads(args) -> None:
-    if args.threads is not None:
-        if args.threads < 1:
-            raise ValueError("--threads must be at least 1")
+    if args.threads is not None:  # at least 1: argparse checked it
         import torch
 
         torch.set_num_threads(args.threads)
@@ -109,6 +109,7 @@ def cmd_train(args) -> int:
     for name in ("steps", "batch_size"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
+    check_output_file(args.out, "--out")  # the tokenizer is written after its training
     _threads(args)
     cfg = preset(args.preset).with_overrides(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                                              quantizer=args.quantizer)

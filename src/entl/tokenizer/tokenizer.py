@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from entl.errors import EntlError
-from entl.precision import autocast, resolve_precision
+from entl.precision import autocast, resolve_device, resolve_precision
 from entl.tokenizer.checkpoint import TOKENIZER_FORMAT, VERSION, atomic_save, load_checked
 from entl.tokenizer.config import TokenizerConfig
 from entl.tokenizer.model import VQModel, to_model_input, to_uint8
@@ -48,7 +48,7 @@ class Tokenizer:
 
     def __init__(self, model: VQModel, *, device: str | torch.device = "cpu", precision: str = "auto"):
         self.cfg: TokenizerConfig = model.cfg
-        self.device = torch.device(device)
+        self.device = resolve_device(device)
         self.model = model.to(self.device).eval().requires_grad_(False)
         self.precision = resolve_precision(precision, self.device)  # decoder
         self.encode_precision = "fp32" if precision == "auto" else self.precision

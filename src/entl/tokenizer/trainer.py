@@ -22,7 +22,7 @@ import torch.nn.functional as F
 
 from entl.data import Dataset
 from entl.errors import EntlError
-from entl.precision import autocast, resolve_precision
+from entl.precision import autocast, resolve_device, resolve_precision
 from entl.tokenizer.checkpoint import TRAIN_FORMAT, VERSION, atomic_save, load_checked
 from entl.tokenizer.config import TokenizerConfig
 from entl.tokenizer.discriminator import PatchDiscriminator, generator_loss, hinge_d_loss
@@ -90,7 +90,7 @@ class Trainer:
                  device: str = "cpu", precision: str = "auto", ckpt_every: int = 250, log_every: int = 10,
                  progress: bool = True):
         self.data, self.out, self.cfg, self.seed = Path(data), Path(out), cfg, seed
-        self.device = torch.device(device)
+        self.device = resolve_device(device)
         self.precision = resolve_precision(precision, self.device)
         self.ckpt_every, self.log_every, self.progress = ckpt_every, log_every, progress
         self.ds = Dataset(self.data)

@@ -55,6 +55,9 @@ def view_problem(dataset_dir: str | os.PathLike, tokenizer_hash: str, kind: str 
     """Why the view for ``tokenizer_hash`` cannot be used, or None if it is valid."""
     d = view_dir(dataset_dir, tokenizer_hash, kind)
     meta_path = d / VIEW_JSON
+    if not (Path(dataset_dir) / "manifest.json").is_file():
+        raise EntlError(f"{dataset_dir} is not an ENTL dataset (no manifest.json); give a directory written by "
+                        "`entl collect`")
     if not meta_path.is_file():
         return f"no tokenized view at {d}"
     try:

@@ -43,6 +43,7 @@ import time
 
 import torch
 
+from entl.errors import positive_int
 from entl.model import ENTL, ENTLConfig
 from entl.precision import PRECISION_HELP, PRECISIONS, autocast, native_bf16, resolve_precision
 
@@ -61,7 +62,7 @@ def add_arguments(p) -> None:
     p.add_argument("--no-compare", "--no-fp32", dest="no_compare", action="store_true",
                    help="skip the steps in the other precision (no bf16_speedup)")
     p.add_argument("--no-joint", action="store_true", help="skip the divided vs joint comparison")
-    p.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    p.add_argument("--threads", type=positive_int, help="torch threads (default: torch's choice)")
     p.add_argument("--compile", action="store_true", help="also time the step under torch.compile (minutes to compile)")
 
 

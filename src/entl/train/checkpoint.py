@@ -22,14 +22,18 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> None:
     atomic_torch_save(state, path)
 
 
-def load_checkpoint(path: str | os.PathLike) -> dict:
-    """Read a checkpoint written by :func:`save_checkpoint`, or raise a clear ``EntlError``."""
+def load_checkpoint(path: str | os.PathLike, resume: bool = True) -> dict:
+    """Read a checkpoint written by :func:`save_checkpoint`, or raise a clear ``EntlError``.
+
+    :param resume: the checkpoint is read to continue its training (the advice on damage then says
+        how to resume); False: to use the trained model (evaluation, a policy driving collection)."""
     path = Path(path)
     if not path.exists():
         raise EntlError(f"no checkpoint at {path}; start a run without --resume")
     others = sorted(p.name for p in path.parent.glob("ckpt-*.pt"))
-    hint = (f"copy one of the periodic checkpoints ({', '.join(others[-3:])}) over it to resume from there"
-            if others else "start a new run with another --out")
+    use = "resume from there" if resume else "use the model of that step"
+    hint = (f"copy one of the periodic checkpoints ({', '.join(others[-3:])}) over it to {use}" if others else
+            "start a new run with another --out" if resume else "the run has no other checkpoint: train it again")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for truncated/garbled files

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 
+from entl.errors import positive_int
 from entl.model.config import PRESETS as MODEL_PRESETS
 from entl.precision import PRECISION_HELP, PRECISIONS
 
@@ -14,7 +16,7 @@ from entl.precision import PRECISION_HELP, PRECISIONS
 def _kv(text: str):
     key, sep, value = text.partition("=")
     if not sep:
-        raise ValueError(f"--set expects KEY=VALUE, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
     try:
         return key, json.loads(value)
     except json.JSONDecodeError:
@@ -56,13 +58,13 @@ def add_parser(sub) -> None:
     p.add_argument("--frame-loss-weight", type=float, default=1.0)
     p.add_argument("--pose-loss-weight", type=float, default=1.0)
     p.add_argument("--action-loss-weight", type=float, default=1.0)
-    p.add_argument("--val-every", type=int, default=200)
-    p.add_argument("--val-windows", type=int, default=64)
-    p.add_argument("--log-every", type=int, default=10)
-    p.add_argument("--save-every", type=int, default=100, help="steps between writes of RUN/last.pt")
-    p.add_argument("--keep-every", type=int, default=1000, help="steps between kept RUN/ckpt-STEP.pt")
+    p.add_argument("--val-every", type=positive_int, default=200)
+    p.add_argument("--val-windows", type=positive_int, default=64)
+    p.add_argument("--log-every", type=positive_int, default=10)
+    p.add_argument("--save-every", type=positive_int, default=100, help="steps between writes of RUN/last.pt")
+    p.add_argument("--keep-every", type=positive_int, default=1000, help="steps between kept RUN/ckpt-STEP.pt")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
-    p.add_argument("--threads", type=int, help="torch CPU threads (on a shared machine 1 avoids spin-waiting)")
+    p.add_argument("--threads", type=positive_int, help="torch CPU threads (on a shared machine 1 avoids spin-waiting)")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the training step (after minutes of compiling: 1.1-1.3x faster steps on one "
                         "2-core CPU, 0.93x for entl-50m on another; measure with `entl bench train --compile`)")

@@ -1,0 +1,101 @@
+"""Bad input reads as one clear line (exit 2), said before any work: counts below 1, a device
+the machine lacks, an output path that cannot become a file, damaged manifests, study settings,
+results and checkpoints. In process (``entl.cli.main``), so each case costs milliseconds."""
+
+import json
+
+import pytest
+import torch
+
+from entl.cli import main
+from entl.model.config import ENTLConfig
+
+
+def fails(capsys, *argv) -> str:
+    """Run ``entl argv``; it must exit 2 (argparse's exit for a bad flag, ``"-parse"`` first, or
+    the CLI's for bad input) with its error on the last line of stderr, which is returned."""
+    if argv[0] == "-parse":
+        with pytest.raises(SystemExit) as exc:
+            main(list(argv[1:]))
+        code = exc.value.code
+    else:
+        code = main(list(argv))
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and "Traceback" not in "".join(err)
+    return err[-1]
+
+
+@pytest.mark.parametrize("flag", ["--threads", "--log-every", "--save-every", "--val-every", "--keep-every"])
+def test_counts_below_one_are_refused_by_name(capsys, flag):
+    msg = fails(capsys, "-parse", "train", "--data", "d", "--out", "o", flag, "0")
+    assert f"argument {flag}: must be at least 1, got 0" in msg
+    assert "expected a whole number, got 'x'" in fails(capsys, "-parse", "eval", "--agent", "random",
+                                                        "--task", "pointnav", "--threads", "x")
+
+
+def test_devices_the_machine_lacks(capsys, tmp_path):
+    msg = fails(capsys, "tokenizer", "train", "--data", str(tmp_path), "--out", str(tmp_path / "t.pt"),
+                "--device", "nosuch")
+    assert "unknown --device 'nosuch'" in msg
+    if not torch.cuda.is_available():
+        msg = fails(capsys, "tokenizer", "train", "--data", str(tmp_path), "--out", str(tmp_path / "t.pt"),
+                    "--device", "cuda")
+        assert "no CUDA GPU" in msg and "--device cpu" in msg
+
+
+def test_outputs_that_cannot_become_files_are_refused_before_the_work(capsys, tmp_path):
+    # the tokenizer's --out is a directory: refused before training, not after it
+    assert "is a directory" in fails(capsys, "tokenizer", "train", "--data", str(tmp_path), "--out", str(tmp_path))
+    note = tmp_path / "note.txt"
+    note.write_text("x")
+    msg = fails(capsys, "eval", "--agent", "random", "--task", "pointnav", "--episodes", "1", "--json",
+                str(note / "r.json"))
+    assert f"{note} is a file, not a directory" in msg
+    assert "is a directory" in fails(capsys, "eval", "--agent", "random", "--task", "pointnav", "--episodes", "1",
+                                     "--json", str(tmp_path))
+
+
+def test_damaged_manifest_results_and_study_settings(capsys, tmp_path):
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    for manifest in ("{}", "[1]", '{"shards": [1]}'):
+        (ds / "manifest.json").write_text(manifest)
+        assert "is damaged" in fails(capsys, "data", "info", str(ds))
+        assert "is damaged" in fails(capsys, "data", "verify", str(ds))
+    ok = {"task": "pointnav", "split": "val", "noise": "none", "seed": 0, "episodes": 2,
+          "per_episode": [{"success": True, "spl": 0.9, "house": 1}, {"success": False, "spl": 0.0, "house": 2}]}
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(ok))
+    for bad in ("x", [None, None], ok["per_episode"][:1]):
+        b.write_text(json.dumps({**ok, "per_episode": bad}))
+        assert "per_episode list is not 2 episode records" in fails(capsys, "compare", str(a), str(b))
+    study = tmp_path / "study"
+    study.mkdir()
+    (study / "study_config.json").write_text("{}")
+    assert "is damaged" in fails(capsys, "study", "--out", str(study), "--aggregate-only")
+    assert "is damaged" in fails(capsys, "study", "--out", str(study), "--status")
+    msg = fails(capsys, "study", "--preset", "smoke", "--out", str(tmp_path / "new"), "--publish",
+                str(tmp_path / "missing.md"))
+    assert "--publish" in msg and not (tmp_path / "new").exists()  # refused before the study began
+
+
+def test_damaged_checkpoint_advice_fits_what_reads_it(capsys, tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "last.pt").write_bytes(b"not a checkpoint")
+    msg = fails(capsys, "eval", "--agent", str(run), "--task", "pointnav", "--episodes", "1")
+    assert "is damaged" in msg and "train it again" in msg and "--out" not in msg
+
+
+def test_train_names_what_is_wrong_with_its_data_and_settings(capsys, tmp_path, tokenized):
+    msg = fails(capsys, "train", "--data", str(tmp_path / "nothing"), "--tokenizer", str(tokenized["tokenizer"]),
+                "--out", str(tmp_path / "r"))
+    assert f"{tmp_path / 'nothing'} is not an ENTL dataset" in msg
+    assert "expected KEY=VALUE, got 'd_model'" in fails(capsys, "-parse", "train", "--data", "d", "--out", "o",
+                                                        "--set", "d_model")
+    with pytest.raises(ValueError, match=r"d_model takes a whole number \(e.g. --set d_model=512\), got 'abc'"):
+        ENTLConfig.preset("entl-tiny", d_model="abc")
+    with pytest.raises(ValueError, match="takes true or false"):
+        ENTLConfig.preset("entl-tiny", tie_frame_embedding=1)
+    assert ENTLConfig.preset("entl-tiny", dropout=0).dropout == 0  # an int where a float goes is fine
