@@ -54,6 +54,10 @@ def test_outputs_that_cannot_become_files_are_refused_before_the_work(capsys, tm
     assert f"{note} is a file, not a directory" in msg
     assert "is a directory" in fails(capsys, "eval", "--agent", "random", "--task", "pointnav", "--episodes", "1",
                                      "--json", str(tmp_path))
+    for argv in (["collect", "--frames", "10"], ["study", "--preset", "smoke"], ["report", str(tmp_path)]):
+        assert f"{note} is a file, not a directory" in fails(capsys, *argv, "--out", str(note))
+    assert "is a file, not a directory" in fails(capsys, "eval", "--agent", "random", "--task", "pointnav",
+                                                 "--maps", str(note))
 
 
 def test_damaged_manifest_results_and_study_settings(capsys, tmp_path):

@@ -38,6 +38,10 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+# commands whose --out is a directory (a tokenizer's --out is a file)
+OUTPUT_DIRS = ("collect", "train", "baseline", "report", "demo", "study")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(prog="entl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
@@ -64,6 +68,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        from entl.fileio import check_output_dir
+
+        if args.command in OUTPUT_DIRS and getattr(args, "out", None):
+            check_output_dir(args.out, "--out")
+        if getattr(args, "maps", None):
+            check_output_dir(args.maps, "--maps")
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

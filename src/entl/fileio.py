@@ -23,6 +23,16 @@ def check_output_file(path: str | os.PathLike, flag: str) -> None:
             break
 
 
+def check_output_dir(path: str | os.PathLike, flag: str) -> None:
+    """Refuse, before any work, an output directory ``path`` that is an existing file."""
+    path = Path(path)
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise ValueError(f"{flag} {path}: {p} is a file, not a directory; give a directory")
+            return
+
+
 def atomic_torch_save(obj, path: str | os.PathLike) -> None:
     import torch
 
