@@ -32,6 +32,9 @@ def test_counts_below_one_are_refused_by_name(capsys, flag):
     assert f"argument {flag}: must be at least 1, got 0" in msg
     assert "expected a whole number, got 'x'" in fails(capsys, "-parse", "eval", "--agent", "random",
                                                         "--task", "pointnav", "--threads", "x")
+    assert "must be 0 or more, got -1" in fails(capsys, "-parse", "eval", "--agent", "random", "--task", "pointnav",
+                                                "--temperature", "-1")
+    assert "no training run at" in fails(capsys, "report", "/nonexistent/run", "--out", "/tmp/r")
 
 
 def test_devices_the_machine_lacks(capsys, tmp_path):

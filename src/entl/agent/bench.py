@@ -27,7 +27,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--preset", default="entl-tiny")
     parser.add_argument("--ts", default="10,50,200,500", help="steps at which to time")
     parser.add_argument("--repeats", type=positive_int, default=20, help="timed repeats per measurement (best is kept)")
-    parser.add_argument("--threads", type=positive_int, default=1, help="torch threads (one frame per step: 1 is fastest)")
+    parser.add_argument("--threads", type=positive_int, default=1,
+                        help="torch threads (one frame per step: 1 is fastest)")
 
 
 def run(args) -> dict:

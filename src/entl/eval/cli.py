@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from entl.errors import positive_int
+from entl.errors import non_negative_float, positive_int
 from entl.fileio import check_output_file
 
 NAV_TASKS = ("pointnav", "objectnav")
@@ -27,7 +27,7 @@ def add_parser(sub) -> None:
     p.add_argument("--noise", default=None,
                    help="motion noise profile: none or stochastic (default: none; stochastic for localization)")
     p.add_argument("--pose-sensor", default="none", help="learned agents: none (own predicted pose) or gt")
-    p.add_argument("--temperature", type=float, default=0.0, help="learned agents: 0 = greedy actions")
+    p.add_argument("--temperature", type=non_negative_float, default=0.0, help="learned agents: 0 = greedy actions")
     p.add_argument("--pose-head-weight", type=float, default=None,
                    help="ENTL runs: weight of the pose head's motion against the commanded one in the own "
                         "pose estimate (1 = the head alone, 0 = commanded motion, the head telling blocked moves)")

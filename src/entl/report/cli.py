@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from entl.errors import non_negative_float, positive_int
+
 
 def add_parser(sub) -> None:
     r = sub.add_parser("report", help="evaluate a trained run and write report.md with tables and pictures")
     r.add_argument("run", help="training run directory (entl train --out)")
     r.add_argument("--out", required=True, help="report directory")
-    r.add_argument("--episodes", type=int, default=30, help="navigation episodes per task (half for localization/frames)")
+    r.add_argument("--episodes", type=positive_int, default=30,
+                   help="navigation episodes per task (half for localization/frames)")
     r.add_argument("--seed", type=int, default=0, help="which fixed evaluation episode set")
-    r.add_argument("--temperature", type=float, default=0.0,
+    r.add_argument("--temperature", type=non_negative_float, default=0.0,
                    help="sample the agent's navigation actions at this temperature (0 = greedy); "
                         "the greedy agent is then reported beside it")
     r.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -23,7 +28,7 @@ def add_parser(sub) -> None:
     for name in ("train_frames", "val_frames", "workers", "tokenizer_steps", "train_steps", "batch_size", "episodes", "seed"):
         d.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(defaults, name))
     d.add_argument("--lr", type=float, default=defaults.lr, help="ENTL learning rate")
-    d.add_argument("--temperature", type=float, default=defaults.temperature,
+    d.add_argument("--temperature", type=non_negative_float, default=defaults.temperature,
                    help="temperature of the agent's navigation actions in the report (0 = greedy)")
     d.add_argument("--noise", default=defaults.noise, help="motion noise of the collected tours: none or stochastic")
     d.add_argument("--perturb", type=float, default=defaults.perturb,
@@ -36,6 +41,9 @@ def add_parser(sub) -> None:
 def _report(args) -> int:
     from entl.report.report import report
 
+    if not Path(args.run).exists():
+        raise FileNotFoundError(f"no training run at {args.run}; give the --out directory of `entl train` "
+                                "or `entl baseline train`")
     path = report(args.run, args.out, episodes=args.episodes, seed=args.seed, progress=not args.quiet,
                   temperature=args.temperature)
     print(f"report: {path}")

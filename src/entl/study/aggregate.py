@@ -364,7 +364,8 @@ def render_markdown(study: dict, plots: bool = True) -> str:
                     [[label(r), str(res[r]["n_seeds"]), timed(r, "step_seconds"), timed(r)] for r in study["rows"]])
     if plots:
         lines += ["", "![PointNav val success vs training frames](success_vs_frames.png)", "",
-                  "![Navigation success per row: each seed and the mean with its 95% interval](success_by_seed.png)", ""]
+                  "![Navigation success per row: each seed and the mean with its 95% interval]"
+                  "(success_by_seed.png)", ""]
     return "\n".join(lines) + "\n"
 
 

@@ -428,7 +428,8 @@ def read_study_config(out: Path) -> dict:
     """``out/study_config.json``, checked: a missing or damaged one is a clear ``EntlError``."""
     path = out / "study_config.json"
     if not path.exists():
-        raise EntlError(f"{out} holds no study (no study_config.json); start one with `entl study --preset P --out {out}`")
+        raise EntlError(f"{out} holds no study (no study_config.json); start one with "
+                        f"`entl study --preset P --out {out}`")
     try:
         config = json.loads(path.read_text())
         ok = isinstance(config, dict) and isinstance(config["preset"], dict) and "name" in config["preset"] and \

@@ -28,7 +28,7 @@ def add_parser(sub) -> None:
     t.add_argument("--preset", default="quick", choices=PRESET_NAMES, help="model size (default: quick)")
     t.add_argument("--steps", type=int, help="total training steps (default: the preset's)")
     t.add_argument("--seed", type=int, default=0, help="weights, batch order and augmentation seed")
-    t.add_argument("--batch-size", type=int, help="frames per step (default: the preset's)")
+    t.add_argument("--batch-size", type=positive_int, help="frames per step (default: the preset's)")
     t.add_argument("--lr", type=float, help="peak learning rate (default: the preset's)")
     t.add_argument("--quantizer", choices=("vq", "fsq"), help="override the preset's quantizer")
     _device_args(t)
@@ -46,7 +46,7 @@ def add_parser(sub) -> None:
 
     c = tsub.add_parser("encode", help="write the dataset's tokenized view (a no-op if it is current)")
     _tok_data_args(c)
-    c.add_argument("--batch-size", type=int, help="frames per forward pass")
+    c.add_argument("--batch-size", type=positive_int, help="frames per forward pass")
     c.add_argument("--latents", action="store_true",
                    help="also write the encoder's latents before quantization (float16; for "
                         "`entl train --frame-input latents`)")
