@@ -87,6 +87,20 @@ def test_damaged_manifest_results_and_study_settings(capsys, tmp_path):
     assert "--publish" in msg and not (tmp_path / "new").exists()  # refused before the study began
 
 
+def test_a_training_checkpoint_given_as_tokenizer_and_a_damaged_collection(capsys, tmp_path, tokenized):
+    import torch
+
+    ckpt = tmp_path / "last.pt"
+    torch.save({"model": {}, "optimizer": {}, "step": 1, "config": {}}, ckpt)
+    msg = fails(capsys, "tokenizer", "eval", "--tokenizer", str(ckpt), "--data", str(tokenized["data"]))
+    assert "it is a training checkpoint" in msg
+    out = tmp_path / "ds"
+    out.mkdir()
+    (out / "collection.json").write_text("{not json")
+    msg = fails(capsys, "collect", "--frames", "10", "--out", str(out))
+    assert "collection.json is damaged" in msg and "another --out" in msg
+
+
 def test_damaged_checkpoint_advice_fits_what_reads_it(capsys, tmp_path):
     run = tmp_path / "run"
     run.mkdir()

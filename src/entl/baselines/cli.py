@@ -41,8 +41,8 @@ def add_parser(sub) -> None:
     t.add_argument("--warmup", type=int, default=100, help="linear warmup steps before the cosine decay")
     t.add_argument("--weight-decay", type=float, default=0.1)
     t.add_argument("--grad-clip", type=float, default=1.0)
-    t.add_argument("--d-model", type=int, help="model width (default 128)")
-    t.add_argument("--layers", type=int, help="LSTM / transformer layers (default 2 / 4)")
+    t.add_argument("--d-model", type=positive_int, help="model width (default 128)")
+    t.add_argument("--layers", type=positive_int, help="LSTM / transformer layers (default 2 / 4)")
     t.add_argument("--next-frame-loss-weight", type=float,
                    help="decision-transformer: weight of the next-frame L2 loss (default 1; 0 = off)")
     t.add_argument("--seed", type=int, default=0, help="model initialisation seed")

@@ -179,7 +179,11 @@ def check_settings(root: Path, settings: dict) -> None:
         if any(root.glob("shard-*.zarr")):
             raise EntlError(f"{root} holds shards but no {SETTINGS}; use an empty directory")
         return
-    old = json.loads(path.read_text())
+    try:
+        old = json.loads(path.read_text())
+    except ValueError:
+        raise EntlError(f"{path} is damaged (not JSON): the collection's settings are lost, so it cannot be "
+                        f"resumed; collect into another --out directory (or delete {root})") from None
 
     def shown(k, v):  # a setting absent from one collection (the other kind's, or an optional one)
         return f"no {k}" if v is None else f"{k}={v!r}"

@@ -39,7 +39,10 @@ def load_checked(path: str | os.PathLike, fmt: str, hint: str) -> dict:
                         f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]}); {hint}") from None
     if not isinstance(obj, dict) or obj.get("format") != fmt:
         found = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
-        raise EntlError(f"{path} is not an ENTL {fmt} file (found {found!r}); {hint}")
+        # a training checkpoint (entl train / entl baseline train) is the likeliest wrong file
+        what = ("a training checkpoint" if isinstance(obj, dict) and {"model", "optimizer", "step"} <= obj.keys()
+                else f"format {found!r}")
+        raise EntlError(f"{path} is not an ENTL {fmt} file (it is {what}); {hint}")
     if obj.get("version") != VERSION:
         raise EntlError(f"{path} has {fmt} version {obj.get('version')}, this entl reads {VERSION}; {hint}")
     return obj
