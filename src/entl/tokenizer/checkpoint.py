@@ -40,9 +40,9 @@ def load_checked(path: str | os.PathLike, fmt: str, hint: str) -> dict:
     if not isinstance(obj, dict) or obj.get("format") != fmt:
         found = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
         # a training checkpoint (entl train / entl baseline train) is the likeliest wrong file
-        what = ("a training checkpoint" if isinstance(obj, dict) and {"model", "optimizer", "step"} <= obj.keys()
-                else f"format {found!r}")
-        raise EntlError(f"{path} is not an ENTL {fmt} file (it is {what}); {hint}")
+        what = ("it is a training checkpoint" if isinstance(obj, dict) and {"model", "optimizer", "step"} <= obj.keys()
+                else f"found {found!r}")
+        raise EntlError(f"{path} is not an ENTL {fmt} file ({what}); {hint}")
     if obj.get("version") != VERSION:
         raise EntlError(f"{path} has {fmt} version {obj.get('version')}, this entl reads {VERSION}; {hint}")
     return obj
