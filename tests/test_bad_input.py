@@ -99,6 +99,10 @@ def test_a_training_checkpoint_given_as_tokenizer_and_a_damaged_collection(capsy
     (out / "collection.json").write_text("{not json")
     msg = fails(capsys, "collect", "--frames", "10", "--out", str(out))
     assert "collection.json is damaged" in msg and "another --out" in msg
+    (out / "collection.json").unlink()
+    (out / "notes.txt").write_text("mine")
+    msg = fails(capsys, "collect", "--frames", "10", "--out", str(out))
+    assert "is not empty (notes.txt) and holds no collection" in msg
 
 
 def test_damaged_checkpoint_advice_fits_what_reads_it(capsys, tmp_path):

@@ -178,6 +178,12 @@ def check_settings(root: Path, settings: dict) -> None:
     if not path.exists():
         if any(root.glob("shard-*.zarr")):
             raise EntlError(f"{root} holds shards but no {SETTINGS}; use an empty directory")
+        # a collection goes into an empty or new directory: shards beside unrelated files would be
+        # hard to tell from them, and `entl data verify` would not know them
+        others = sorted(p.name for p in root.iterdir())
+        if others:
+            raise EntlError(f"{root} is not empty ({', '.join(others[:3])}{', ...' if len(others) > 3 else ''}) and "
+                            "holds no collection; give an empty or new --out directory")
         return
     try:
         old = json.loads(path.read_text())
