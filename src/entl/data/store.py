@@ -166,8 +166,8 @@ def read_manifest(root: Path) -> dict:
     try:
         m = json.loads(path.read_text())
         ok = isinstance(m, dict) and all(isinstance(e, dict) and "name" in e and "frames" in e for e in m["shards"])
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
-        ok, m = False, str(exc)
+    except (json.JSONDecodeError, KeyError, TypeError):
+        ok = False
     if not ok:
         raise EntlError(f"{path} is damaged (not a manifest of shards); re-run the `entl collect` command that made "
                         "it: it resumes from the shards on disk")
