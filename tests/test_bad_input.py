@@ -124,3 +124,21 @@ def test_train_names_what_is_wrong_with_its_data_and_settings(capsys, tmp_path, 
     with pytest.raises(ValueError, match="takes true or false"):
         ENTLConfig.preset("entl-tiny", tie_frame_embedding=1)
     assert ENTLConfig.preset("entl-tiny", dropout=0).dropout == 0  # an int where a float goes is fine
+
+
+def test_settings_that_would_be_ignored_or_misread(capsys, tmp_path):
+    # learned-agent flags with the expert were silently ignored
+    msg = fails(capsys, "eval", "--agent", "expert", "--task", "pointnav", "--pose-sensor", "gt", "--temperature", "1")
+    assert "--pose-sensor, --temperature set a learned agent" in msg and "drop them" in msg
+    assert "unknown --pose-sensor 'xx'; valid: none, gt" in fails(capsys, "eval", "--agent", "random", "--task",
+                                                                 "pointnav", "--pose-sensor", "xx")
+    # --status ran alone whatever else was asked for
+    assert "--status only reports" in fails(capsys, "study", "--out", str(tmp_path), "--status", "--aggregate-only")
+    # step lists: 0 gave a KeyError after the timing
+    assert "argument --ts: must be at least 1, got 0 (in '10,0')" in fails(capsys, "-parse", "bench", "agent",
+                                                                          "--ts", "10,0")
+    # a collection's root given where one of its splits is meant
+    (tmp_path / "coll" / "train").mkdir(parents=True)
+    (tmp_path / "coll" / "train" / "manifest.json").write_text(json.dumps({"shards": []}))
+    msg = fails(capsys, "data", "verify", str(tmp_path / "coll"))
+    assert "holds datasets, not one" in msg and str(tmp_path / "coll" / "train") in msg

@@ -35,3 +35,17 @@ def non_negative_float(text: str) -> float:
     if not value >= 0:
         raise argparse.ArgumentTypeError(f"must be 0 or more, got {text}")
     return value
+
+
+def positive_int_list(text: str) -> list[int]:
+    """argparse type of comma-separated steps (``10,50,200``): whole numbers ≥ 1, sorted, no repeats."""
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    if not parts:
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}")
+    values = set()
+    for p in parts:
+        try:
+            values.add(positive_int(p))
+        except argparse.ArgumentTypeError as exc:
+            raise argparse.ArgumentTypeError(f"{exc} (in {text!r})") from None
+    return sorted(values)

@@ -20,12 +20,13 @@ import numpy as np
 import torch
 
 from entl.bench import best_time
-from entl.errors import positive_int
+from entl.errors import positive_int, positive_int_list
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("--preset", default="entl-tiny")
-    parser.add_argument("--ts", default="10,50,200,500", help="steps at which to time")
+    parser.add_argument("--ts", type=positive_int_list, default="10,50,200,500",
+                        help="steps at which to time (comma-separated, each ≥ 1)")
     parser.add_argument("--repeats", type=positive_int, default=20, help="timed repeats per measurement (best is kept)")
     parser.add_argument("--threads", type=positive_int, default=1,
                         help="torch threads (one frame per step: 1 is fastest)")
@@ -45,7 +46,7 @@ def run(args) -> dict:
             p.add_(torch.randn_like(p) * 0.02)
     policy = StreamingPolicy(model)
     policy.reset(tk.pointnav_goal(np.array([3.0, 1.0])))
-    ts = sorted(int(t) for t in args.ts.split(","))
+    ts = args.ts
     rng = np.random.default_rng(0)
     out, worst = {"preset": args.preset, "window": cfg.window, "threads": torch.get_num_threads()}, 0.0
     for t in range(1, ts[-1] + 1):

@@ -158,11 +158,21 @@ def read_shard(path: str | os.PathLike) -> dict:
     return out
 
 
+def not_a_dataset(root: str | os.PathLike) -> EntlError:
+    """The error for a directory without a manifest; a collection's root names its splits."""
+    root = Path(root)
+    splits = sorted(d.name for d in root.iterdir() if (d / MANIFEST).is_file()) if root.is_dir() else []
+    if splits:
+        return EntlError(f"{root} holds datasets, not one: give one of its splits, e.g. {root / splits[0]} "
+                         f"(found: {', '.join(splits)})")
+    return EntlError(f"{root} is not an ENTL dataset (no {MANIFEST}); give a directory written by `entl collect`")
+
+
 def read_manifest(root: Path) -> dict:
     """``root``'s manifest, checked: a missing or damaged one is a clear ``EntlError``."""
     path = root / MANIFEST
     if not path.exists():
-        raise EntlError(f"{root} is not an ENTL dataset (no {MANIFEST}); create one with `entl collect --out {root}`")
+        raise not_a_dataset(root)
     try:
         m = json.loads(path.read_text())
         ok = isinstance(m, dict) and all(isinstance(e, dict) and "name" in e and "frames" in e for e in m["shards"])

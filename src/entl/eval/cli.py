@@ -89,6 +89,7 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
              tokenizer: str | None = None, head_weight: float | None = None,
              heading_weight: float | None = None, maps: str | None = None) -> dict:
     """The Python API behind ``entl eval``: one task's result dict."""
+    from entl.errors import check_choice
     from entl.eval.agents import make_agent
 
     if threads and agent_spec not in ("expert", "random"):
@@ -96,6 +97,14 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
 
         torch.set_num_threads(threads)
 
+    check_choice("--pose-sensor", pose_sensor, ("none", "gt"))
+    if agent_spec in ("expert", "random"):
+        given = [flag for flag, value, default in (("--pose-sensor", pose_sensor, "none"), ("--temperature", temperature, 0.0),
+                                                   ("--tokenizer", tokenizer, None), ("--pose-head-weight", head_weight, None),
+                                                   ("--heading-weight", heading_weight, None)) if value != default]
+        if given:
+            raise ValueError(f"{', '.join(given)} set a learned agent; the {agent_spec} agent has no such setting: drop "
+                             f"{'it' if len(given) == 1 else 'them'}, or give a training run as --agent")
     if task in NAV_TASKS:
         from entl.eval.harness import evaluate
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from entl.errors import positive_int
+
 
 def add_parser(sub) -> None:
     from entl.study.presets import PRESETS, ROWS
@@ -11,7 +13,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("study", help="baselines, ablations, scaling and seed sensitivity: the paper's tables "
                                      "with 95%% intervals over seeds (resumable)")
     p.add_argument("--preset", choices=tuple(PRESETS), help="smoke (minutes), cpu (about a day on 2 cores with --jobs 2) or gpu")
-    p.add_argument("--seeds", type=int, default=3, help="K: model seed k with data seed k, k = 0..K-1")
+    p.add_argument("--seeds", type=positive_int, default=3, help="K: model seed k with data seed k, k = 0..K-1")
     p.add_argument("--out", required=True, help="study directory (re-run the same command to resume)")
     p.add_argument("--rows", help=f"comma-separated rows (default: the preset's); valid: {', '.join(ROWS)}")
     p.add_argument("--data", help="re-use this training dataset (entl collect) instead of collecting one")
@@ -24,7 +26,7 @@ def add_parser(sub) -> None:
     p.add_argument("--status", action="store_true",
                    help="train and evaluate nothing: say what DIR's cells have done and how long the rest will take")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument("--jobs", type=int, default=1,
+    p.add_argument("--jobs", type=positive_int, default=1,
                    help="cells trained and evaluated at once, each in its own process; with the cpu preset's "
                         "one thread per cell, one job per core (default 1)")
     p.set_defaults(func=_study)
@@ -33,6 +35,9 @@ def add_parser(sub) -> None:
 def _study(args) -> int:
     from entl.study.runner import StudyConfig, publish, publish_target, run_study, write_study
 
+    if args.status and (args.aggregate_only or args.publish):
+        raise ValueError("--status only reports on DIR; run it alone, and --aggregate-only [--publish FILE] "
+                         "as a separate command")
     if args.publish:
         publish_target(args.publish)
 

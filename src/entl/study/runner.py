@@ -33,6 +33,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from entl.data.store import not_a_dataset
 from entl.errors import EntlError
 from entl.fileio import atomic_write_json
 from entl.study.aggregate import PLOTS, build_study, cell_name, load_cells, render_markdown
@@ -198,8 +199,7 @@ class Study:
                                         ("val", self.val_dir, p.val_frames, self.cfg.val_data)):
             if given:
                 if not (d / "manifest.json").exists():
-                    raise EntlError(f"--{'data' if split == 'train' else 'val-data'} {d} is not a dataset "
-                                    "(no manifest.json); give a directory written by `entl collect`")
+                    raise EntlError(f"--{'data' if split == 'train' else 'val-data'}: {not_a_dataset(d)}")
                 continue
             self._say(f"== collect {split}: {frames} frames -> {d} ==")
             self._entl(["collect", "--split", split, "--frames", str(frames), "--workers", w, "--out", str(d),

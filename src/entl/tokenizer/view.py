@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from entl.data.store import not_a_dataset
 from entl.errors import EntlError
 
 VIEW_JSON = "view.json"
@@ -37,7 +38,7 @@ ENCODE_BLOCK = 4096  # frames read and encoded at a time: bounded memory on any 
 def dataset_checksum(dataset_dir: str | os.PathLike) -> str:
     path = Path(dataset_dir) / "manifest.json"
     if not path.is_file():
-        raise FileNotFoundError(f"{dataset_dir} is not an ENTL dataset (no manifest.json)")
+        raise not_a_dataset(dataset_dir)
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
@@ -56,8 +57,7 @@ def view_problem(dataset_dir: str | os.PathLike, tokenizer_hash: str, kind: str 
     d = view_dir(dataset_dir, tokenizer_hash, kind)
     meta_path = d / VIEW_JSON
     if not (Path(dataset_dir) / "manifest.json").is_file():
-        raise EntlError(f"{dataset_dir} is not an ENTL dataset (no manifest.json); give a directory written by "
-                        "`entl collect`")
+        raise not_a_dataset(dataset_dir)
     if not meta_path.is_file():
         return f"no tokenized view at {d}"
     try:
