@@ -312,6 +312,7 @@ def test_every_row_trains_with_a_valid_command(preset, tmp_path):
         assert args.seed == 1 and args.resume
         if spec.kind == "ppo":
             assert args.kind == "ppo" and args.frames == ppo_frames(p) and args.task == "pointnav"
+            assert args.obs == ("rgbd" if row == "ppo-rgbd" else None)  # None: the PPO default, rgb
             continue
         assert args.data_seed == 2 and args.steps == p.steps and args.batch_size == p.batch_size
         if spec.kind == "entl":
@@ -323,3 +324,12 @@ def test_every_row_trains_with_a_valid_command(preset, tmp_path):
     pixels = parser.parse_args(study.train_argv("entl-pixels", 0, 0, tmp_path / "x", False))
     assert dict(pixels.set) == {"pixel_encoder": 16, "object_loss_weight": 1} and pixels.frame_input == "tokens"
     assert parser.parse_args(study.train_argv("entl", 0, 0, tmp_path / "x", False)).frame_input == "tokens"
+
+
+def test_gpu_preset_gives_ppo_twenty_times_entls_frames():
+    """The design's comparison: ENTL against PPO (RGB and RGB-D) trained on at least 20x its frames."""
+    from entl.study.runner import entl_frames, ppo_frames
+
+    p = get_preset("gpu")
+    assert {"ppo", "ppo-rgbd"} <= set(p.rows)
+    assert ppo_frames(p) >= 20 * entl_frames(p)

@@ -26,7 +26,7 @@ import re
 import time
 from pathlib import Path
 
-from entl.study.presets import ABLATION_ROWS, BASELINE_ROWS, ENCODER_ROWS, ROWS, SCALING_ROWS
+from entl.study.presets import ABLATION_ROWS, BASELINE_ROWS, ENCODER_ROWS, ROWS, SCALING_ROWS, has_ppo
 
 MISSING = "—"
 
@@ -238,7 +238,7 @@ def render_markdown(study: dict, plots: bool = True) -> str:
         return [label(row) + ("" if row in study["rows"] else " (not run)"), _frames(r["frames"]) if r else MISSING, str(r["n_seeds"]) if r else "0"]
 
     ppo_note = ""
-    if "ppo" in study["rows"]:
+    if has_ppo(study["rows"]):
         ppo_note = (f" PPO trains in the simulator for {preset.get('ppo_frames_multiple', '?')}× the `entl` row's "
                     "training frames (env steps), PointNav only, so its ObjectNav cells are empty.")
     lines = [f"# ENTL study: preset `{preset.get('name', '?')}`, {study['seeds']} seed{'s' * (study['seeds'] != 1)}", "",

@@ -58,10 +58,17 @@ ROWS: dict[str, Row] = {r.name: r for r in (
     Row("il-lstm", "il-lstm", "IL RGB + LSTM (behaviour cloning)"),
     Row("decision-transformer", "decision-transformer", "Decision Transformer"),
     Row("ppo", "ppo", "PPO (simulator, reward; PointNav only)"),
+    # DD-PPO's depth agents: the same PPO with a depth channel beside the RGB
+    Row("ppo-rgbd", "ppo", "PPO RGB-D (simulator, reward, a depth channel; PointNav only)", ("--obs", "rgbd")),
 )}
 ABLATION_ROWS = ("entl-no-frame-loss", "entl-no-pose-loss", "entl-no-hst")
-BASELINE_ROWS = ("il-lstm", "decision-transformer", "ppo")
+BASELINE_ROWS = ("il-lstm", "decision-transformer", "ppo", "ppo-rgbd")
 ENCODER_ROWS = ("entl-latents", "entl-motion", "entl-pixels")
+
+
+def has_ppo(rows) -> bool:
+    """Whether any of ``rows`` is a PPO row (trained in the simulator on env steps, not on the dataset)."""
+    return any(r in ROWS and ROWS[r].kind == "ppo" for r in rows)
 
 
 @dataclass(frozen=True)
@@ -114,7 +121,7 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
     # the demo's recipe on every row: a day or more on a 2-core CPU machine with 3 seeds and --jobs 2
     # (40 cells). Scaling is micro / tiny / small: entl-10m (7.7x tiny's FLOPs per frame, twice its
     # window) would take about 11 h per seed here. PPO gets only 1x ENTL's frames (about 75 min per
-    # seed at ~90 frames/s); the gpu preset gives it 10x. The rows run in this order: the cheap
+    # seed at ~90 frames/s); the gpu preset gives it 20x, RGB and RGB-D. The rows run in this order: the cheap
     # baselines early, so that the tables' comparisons fill in first.
     StudyPreset("cpu", train_frames=120000, val_frames=3000, workers=2, tokenizer_steps=1000, steps=1600,
                 batch_size=16, lr=1e-3, episodes=20, temperature=0.5,  # the demo's (`entl demo --help`)
@@ -124,8 +131,8 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
     StudyPreset("gpu", train_frames=200000, val_frames=20000, workers=8, tokenizer_steps=4000, model="entl-10m",
                 steps=20000, batch_size=64, lr=3e-4, warmup=500, episodes=100,
                 rows=("entl", *ABLATION_ROWS, *ENCODER_ROWS, "entl-tiny", "entl-50m", "il-lstm", "decision-transformer",
-                      "ppo"),
-                ppo_frames_multiple=10.0, ppo_args=("--envs", "8"),
+                      "ppo", "ppo-rgbd"),
+                ppo_frames_multiple=20.0, ppo_args=("--envs", "8"),  # the design's bar: PPO on 20x ENTL's frames
                 row_args={"entl-tiny": ("--lr", "1e-3"), "entl-50m": ("--lr", "1e-4")}, threads=None),
 )}
 

@@ -37,7 +37,7 @@ from entl.data.store import not_a_dataset
 from entl.errors import EntlError
 from entl.fileio import atomic_write_json
 from entl.study.aggregate import PLOTS, build_study, cell_name, load_cells, render_markdown
-from entl.study.presets import ROWS, StudyPreset, row_model
+from entl.study.presets import ROWS, StudyPreset, has_ppo, row_model
 
 EVAL_SEED = 0  # one fixed episode set for every row, seed and study
 NAV = [("pointnav", "val"), ("pointnav", "shift"), ("objectnav", "val"), ("objectnav", "shift")]
@@ -181,7 +181,7 @@ class Study:
         # rows: every row the study has run; invocation_rows: the ones this invocation plans (--status)
         atomic_write_json(path, {"preset": dataclasses.asdict(self.p), "rows": rows,
                                  "invocation_rows": list(self.cfg.rows), "seeds": seeds,
-                                 "ppo_frames": ppo_frames(self.p) if "ppo" in rows else None,
+                                 "ppo_frames": ppo_frames(self.p) if has_ppo(rows) else None,
                                  "data": str(self.train_dir), "val_data": str(self.val_dir),
                                  "tokenizer": str(self.tok)})
 
