@@ -237,3 +237,13 @@ def test_paired_differences_need_the_entl_row():
     study = build_study([cell("no-hst", 0, 0, 0.4)], rows=["no-hst"], seeds=1)
     assert study["paired"] is None
     assert "the `entl` row and another row are needed" in render_markdown(study)
+
+
+def test_ppo_budget_is_stated_against_the_training_set_and_the_windows():
+    """The paper counts frames of experience: ENTL's training set against PPO's env steps."""
+    cells = [cell("entl", 0, 0, 0.5, frames=4000), cell("ppo", 0, 0, 0.25, frames=30_000)]
+    study = build_study(cells, rows=["entl", "ppo"], seeds=1, notes={"ppo_frames": 30_000},
+                        preset={"name": "smoke", "model": "entl-tiny", "episodes": 2, "train_frames": 1500})
+    md = render_markdown(study)
+    assert ("PPO trains in the simulator for 30,000 env steps, 20.0× the 1,500 frames of the training set "
+            "the other rows learn from (7.50× the window frames the `entl` row trained on)") in md

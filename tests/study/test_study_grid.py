@@ -327,9 +327,10 @@ def test_every_row_trains_with_a_valid_command(preset, tmp_path):
 
 
 def test_gpu_preset_gives_ppo_twenty_times_entls_frames():
-    """The design's comparison: ENTL against PPO (RGB and RGB-D) trained on at least 20x its frames."""
-    from entl.study.runner import entl_frames, ppo_frames
+    """The design's comparison: ENTL against PPO (RGB and RGB-D) on at least 20x its frames of experience
+    (the training set's frames, as the paper counts them)."""
+    from entl.study.runner import ppo_frames
 
     p = get_preset("gpu")
     assert {"ppo", "ppo-rgbd"} <= set(p.rows)
-    assert ppo_frames(p) >= 20 * entl_frames(p)
+    assert ppo_frames(p) >= 20 * p.train_frames

@@ -239,8 +239,14 @@ def render_markdown(study: dict, plots: bool = True) -> str:
 
     ppo_note = ""
     if has_ppo(study["rows"]):
-        ppo_note = (f" PPO trains in the simulator for {preset.get('ppo_frames_multiple', '?')}× the `entl` row's "
-                    "training frames (env steps), PointNav only, so its ObjectNav cells are empty.")
+        ppo, data = study.get("notes", {}).get("ppo_frames"), preset.get("train_frames")
+        window = (res.get("entl") or {}).get("frames")
+        budget = f"{ppo:,} env steps" if ppo else "its env steps"
+        if ppo and data:  # the paper's yardstick: frames of experience (ENTL's training set, PPO's env steps)
+            budget += f", {ppo / data:.1f}× the {data:,} frames of the training set the other rows learn from"
+            if window:
+                budget += f" ({ppo / window:.2f}× the window frames the `entl` row trained on)"
+        ppo_note = f" PPO trains in the simulator for {budget}, PointNav only, so its ObjectNav cells are empty."
     lines = [f"# ENTL study: preset `{preset.get('name', '?')}`, {study['seeds']} seed{'s' * (study['seeds'] != 1)}", "",
              f"Written {study.get('written', '?')}. Each figure is the mean over seeds k = 0..{study['seeds'] - 1} "
              "(model seed k trained on data order k) ± the half-width of a 95% Student-t interval over those seeds; "

@@ -99,8 +99,9 @@ class StudyPreset:
     sensitivity: tuple[str, ...] = ("data", "model")
     """extra ``entl`` cells: ``data`` = model seed 0 × data seeds 0..K-1, ``model`` = model seeds
     0..K-1 × data seed 0 (the diagonal cells k × k are the other rows' grid)"""
-    ppo_frames_multiple: float = 1.0
-    """PPO trains for this multiple of the ``entl`` row's training frames (steps × batch × window)"""
+    ppo_frames: int = 128
+    """env steps PPO trains for. The paper's yardstick is the frames of experience each method
+    gets: ENTL's are its training set (``train_frames``), PPO's its env steps"""
     ppo_args: tuple[str, ...] = ()
     row_args: dict = field(default_factory=dict)
     """per-row extra arguments appended after the preset's (argparse: the last value wins)"""
@@ -116,23 +117,24 @@ class StudyPreset:
 PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
     # tests and a first look: minutes on 2 cores, figures meaningless
     StudyPreset("smoke", train_frames=600, val_frames=300, workers=1, tokenizer_steps=20, steps=4, batch_size=2,
-                warmup=2, episodes=2, rows=("entl", "il-lstm"), ppo_frames_multiple=1.0,
+                warmup=2, episodes=2, rows=("entl", "il-lstm"), ppo_frames=128,
                 ppo_args=("--envs", "1", "--n-steps", "64", "--minibatches", "1", "--epochs", "1")),
     # the demo's recipe on every row: a day or more on a 2-core CPU machine with 3 seeds and --jobs 2
     # (40 cells). Scaling is micro / tiny / small: entl-10m (7.7x tiny's FLOPs per frame, twice its
-    # window) would take about 11 h per seed here. PPO gets only 1x ENTL's frames (about 75 min per
-    # seed at ~90 frames/s); the gpu preset gives it 20x, RGB and RGB-D. The rows run in this order: the cheap
+    # window) would take about 11 h per seed here. PPO gets only 3.4x ENTL's training frames, as many as
+    # the windows ENTL trains on (about 75 min per seed at ~90 frames/s); the gpu preset gives it 20x,
+    # RGB and RGB-D. The rows run in this order: the cheap
     # baselines early, so that the tables' comparisons fill in first.
     StudyPreset("cpu", train_frames=120000, val_frames=3000, workers=2, tokenizer_steps=1000, steps=1600,
                 batch_size=16, lr=1e-3, episodes=20, temperature=0.5,  # the demo's (`entl demo --help`)
                 rows=("entl", "il-lstm", "decision-transformer", *ABLATION_ROWS, *ENCODER_ROWS, "entl-micro",
                       "entl-small", "ppo"),
-                ppo_frames_multiple=1.0),
+                ppo_frames=409_600),
     StudyPreset("gpu", train_frames=200000, val_frames=20000, workers=8, tokenizer_steps=4000, model="entl-10m",
                 steps=20000, batch_size=64, lr=3e-4, warmup=500, episodes=100,
                 rows=("entl", *ABLATION_ROWS, *ENCODER_ROWS, "entl-tiny", "entl-50m", "il-lstm", "decision-transformer",
                       "ppo", "ppo-rgbd"),
-                ppo_frames_multiple=20.0, ppo_args=("--envs", "8"),  # the design's bar: PPO on 20x ENTL's frames
+                ppo_frames=4_000_000, ppo_args=("--envs", "8"),  # the design's bar: 20x ENTL's 200k frames
                 row_args={"entl-tiny": ("--lr", "1e-3"), "entl-50m": ("--lr", "1e-4")}, threads=None),
 )}
 

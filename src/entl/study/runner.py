@@ -115,15 +115,8 @@ def evaluated(path: Path, settings: dict) -> bool:
         return False
 
 
-def entl_frames(preset: StudyPreset) -> int:
-    """Window frames the ``entl`` row trains on (steps × batch × window): PPO's yardstick."""
-    from entl.model.config import PRESETS as MODEL_PRESETS
-
-    return preset.steps * preset.batch_size * MODEL_PRESETS[preset.model]["window"]
-
-
 def ppo_frames(preset: StudyPreset) -> int:
-    return max(1, int(round(preset.ppo_frames_multiple * entl_frames(preset))))
+    return preset.ppo_frames
 
 
 def _logged_max(run: Path, key: str) -> int:
