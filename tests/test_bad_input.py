@@ -132,6 +132,12 @@ def test_settings_that_would_be_ignored_or_misread(capsys, tmp_path):
     assert "--pose-sensor, --temperature set a learned agent" in msg and "drop them" in msg
     assert "unknown --pose-sensor 'xx'; valid: none, gt" in fails(capsys, "eval", "--agent", "random", "--task",
                                                                  "pointnav", "--pose-sensor", "xx")
+    assert "--stop-gate set a learned agent" in fails(capsys, "eval", "--agent", "random", "--task", "objectnav",
+                                                      "--stop-gate", "0.5")
+    assert "--task pointnav has none" in fails(capsys, "eval", "--agent", str(tmp_path), "--task", "pointnav",
+                                              "--stop-gate", "0.5")
+    assert "not --task frames" in fails(capsys, "eval", "--agent", str(tmp_path), "--task", "frames",
+                                        "--stop-gate", "0.5")
     # --status ran alone whatever else was asked for
     assert "--status only reports" in fails(capsys, "study", "--out", str(tmp_path), "--status", "--aggregate-only")
     # step lists: 0 gave a KeyError after the timing

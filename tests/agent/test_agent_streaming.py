@@ -226,3 +226,45 @@ def test_a_head_torn_between_forward_and_back_does_not_stop_a_move():
 def test_head_weight_must_be_a_weight():
     with pytest.raises(ValueError, match="head_weight"):
         StreamingPolicy(random_model(), head_weight=1.5)
+
+
+def _stopping_model(in_view: bool, category: int = 2):
+    """A model whose action head always prefers Stop (then MoveAhead) and whose object head says the
+    goal's category is in view (or that nothing is)."""
+    model = random_model(object_loss_weight=1.0)
+    with torch.no_grad():
+        model.action_out.weight.zero_()
+        model.action_out.bias.fill_(0.0)
+        model.action_out.bias[tk.STOP] = 5.0
+        model.action_out.bias[tk.ACTIONS.index("MoveAhead")] = 2.0
+        model.object_out.weight.zero_()
+        model.object_out.bias.fill_(0.0)
+        model.object_out.bias[category if in_view else -1] = 4.0  # the last class: nothing in view
+    return model
+
+
+def test_the_stop_gate_rules_out_stop_unless_the_object_head_sees_the_goal():
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 64, 16)
+    forward = tk.ACTIONS.index("MoveAhead")
+    for in_view, gate, category, expected in ((False, 0.5, 2, forward), (True, 0.5, 2, tk.STOP),
+                                              (False, None, 2, tk.STOP), (True, 0.5, 3, forward),
+                                              (False, 0.5, None, tk.STOP)):  # no category: PointNav, no gate
+        policy = StreamingPolicy(_stopping_model(in_view), stop_gate=gate)
+        goal = tk.objectnav_goal(category if category is not None else 2)
+        policy.reset(goal, category)
+        actions = [policy.step(frame) for _ in range(3)]
+        assert actions == [expected] * 3, (in_view, gate, category)
+    p = policy.last.get("object_probs")
+    assert p is None  # the gate was not consulted without a category
+    policy = StreamingPolicy(_stopping_model(True), stop_gate=0.5)
+    policy.reset(tk.objectnav_goal(2), 2)
+    policy.step(frame)
+    assert float(policy.last["object_probs"][2]) > 0.5  # e^4 / (e^4 + 16) = 0.77
+
+
+def test_the_stop_gate_needs_the_object_head_and_a_probability():
+    with pytest.raises(ValueError, match="object_loss_weight=1"):
+        StreamingPolicy(random_model(), stop_gate=0.5)
+    with pytest.raises(ValueError, match="probability"):
+        StreamingPolicy(random_model(object_loss_weight=1.0), stop_gate=1.5)

@@ -58,11 +58,14 @@ class StreamingPolicy:
     :param token_features: for a model whose frame input is features (``frame_features`` > 0):
         tokens (S,) → features (S, F) of a frame known only by its tokens (a predicted one);
         a real frame's features are passed to :meth:`step`.
+    :param stop_gate: ObjectNav, models with the object head (``object_loss_weight`` > 0): Stop
+        only where that head gives the goal's category at least this probability of being in
+        view as a valid goal; elsewhere the best other action is taken. None: no gate.
     """
 
     def __init__(self, model: ENTL, window: int | None = None, temperature: float = 0.0, seed: int = 0,
                  precision: str = "fp32", integrate_pose: bool = True, head_weight: float | None = None,
-                 token_features=None, heading_weight: float | None = None):
+                 token_features=None, heading_weight: float | None = None, stop_gate: float | None = None):
         self.model = model.eval().requires_grad_(False)
         self.token_features = token_features
         self.window = int(window or model.config.window)
@@ -77,11 +80,21 @@ class StreamingPolicy:
         for name, w in (("head_weight", self.head_weight), ("heading_weight", self.heading_weight)):
             if not 0.0 <= w <= 1.0:
                 raise ValueError(f"{name} is a weight in [0, 1], got {w}")
+        if stop_gate is not None:
+            if not model.config.object_loss_weight:
+                raise ValueError("stop_gate reads the object head, which this model lacks: train it with "
+                                 "--set object_loss_weight=1 (the entl-pixels recipe), or drop the gate")
+            if not 0.0 <= stop_gate <= 1.0:
+                raise ValueError(f"stop_gate is a probability in [0, 1], got {stop_gate}")
+        self.stop_gate = stop_gate
         self.reset(tk.no_goal())
 
     # -- episode ---------------------------------------------------------------------------
-    def reset(self, goal_tokens) -> None:
+    def reset(self, goal_tokens, category: int | None = None) -> None:
+        """Start an episode towards ``goal_tokens``; ``category``: the ObjectNav goal's, which
+        the Stop gate (``stop_gate``) checks."""
         self.goal = torch.as_tensor(np.asarray(goal_tokens), dtype=torch.long).view(1, 1, tk.GOAL_LEN)
+        self.category = category
         with torch.inference_mode():
             self.goal_embedding = self.model.embed_goal(self.goal)  # the same every step
         self.stream = FrameStream(self.model, self.window)
@@ -154,7 +167,7 @@ class StreamingPolicy:
             self.out["PG"] = self.stream.pose_goal(x[0])[None]
             self.last["action_logits"] = logits = m.action_logits(self._cat("C", "PG"))[0, -1].float()
             if action is None:
-                action = self._choose(logits)
+                action = self._choose(self._gated(logits))
             act = torch.tensor(int(action)).view(1, 1)
             self.stream.action(m.embed_action(act)[0])
         self.history.append({"image": image.view(-1), "pose": pose, "action": act.view(()), "goal": self.goal.view(-1),
@@ -164,6 +177,17 @@ class StreamingPolicy:
         self.last["pose"] = pose
         self.t += 1
         return int(action)
+
+    def _gated(self, logits: torch.Tensor) -> torch.Tensor:
+        """``logits`` with Stop ruled out where the object head doubts the goal is in view."""
+        if self.stop_gate is None or self.category is None:
+            return logits
+        m = self.model
+        probs = torch.softmax(m.object_logits(self.out["C"][:, :, :m.layout.S])[0, -1].float(), -1)
+        self.last["object_probs"] = probs
+        if probs[self.category] >= self.stop_gate:
+            return logits
+        return logits.index_fill(0, torch.tensor([tk.STOP]), float("-inf"))
 
     def _choose(self, logits: torch.Tensor) -> int:
         if self.temperature <= 0:
@@ -337,7 +361,8 @@ class Agent:
     @classmethod
     def from_checkpoint(cls, run: str | Path, *, pose_sensor: str = "none", temperature: float = 0.0,
                         seed: int = 0, precision: str = "fp32", tokenizer: str | None = None,
-                        head_weight: float | None = None, heading_weight: float | None = None) -> "Agent":
+                        head_weight: float | None = None, heading_weight: float | None = None,
+                        stop_gate: float | None = None) -> "Agent":
         """Load ``RUN/last.pt`` (a directory or the checkpoint file itself) and its tokenizer."""
         from entl.tokenizer import Tokenizer
         from entl.train.checkpoint import load_checkpoint
@@ -369,12 +394,14 @@ class Agent:
                           if config.frame_features else None)
         policy = StreamingPolicy(model, temperature=temperature, seed=seed, precision=precision,
                                  head_weight=head_weight, token_features=token_features,
-                                 heading_weight=heading_weight)
+                                 heading_weight=heading_weight, stop_gate=stop_gate)
         name = f"entl:{run.name}" + (f"+T{temperature:g}" if temperature > 0 else "")
         if head_weight is not None and head_weight != HEAD_WEIGHT:
             name += f"+hw{head_weight:g}"
         if heading_weight is not None:
             name += f"+thw{heading_weight:g}"
+        if stop_gate is not None:
+            name += f"+gate{stop_gate:g}"
         return cls(policy, tok, pose_sensor=pose_sensor, name=name)
 
     # -- env-facing API ----------------------------------------------------------------------
@@ -382,13 +409,15 @@ class Agent:
         """Start an episode. ``goal``: PointNav offset (forward, left) m in the start frame, an
         ObjectNav category index, or None (no task: watching only). ``start_pose``: world pose,
         only read with ``pose_sensor="gt"``."""
+        category = None
         if goal is None:
             tokens = tk.no_goal()
         elif (task or ("objectnav" if np.ndim(goal) == 0 else "pointnav")) == "objectnav":
-            tokens = tk.objectnav_goal(int(goal))
+            category = int(goal)
+            tokens = tk.objectnav_goal(category)
         else:
             tokens = tk.pointnav_goal(np.asarray(goal, float))
-        self.policy.reset(tokens)
+        self.policy.reset(tokens, category)
         self.start_pose = None if start_pose is None else np.asarray(start_pose, float)[:3]
 
     def encode(self, rgb: np.ndarray) -> torch.Tensor:

@@ -55,6 +55,9 @@ def make_agent(spec: str, task: str, seed: int = 0, **options):
         if run_kind(spec) is not None:  # a baseline run (`entl baseline train`); ENTL runs have no "kind"
             if {options.pop("head_weight", None), options.pop("heading_weight", None)} != {None}:
                 raise ValueError(f"{spec} is a baseline run: it has no pose head to weigh (--pose-head-weight is for ENTL runs)")
+            if options.pop("stop_gate", None) is not None:
+                raise ValueError(f"{spec} is a baseline run: it has no object head to gate its Stop (--stop-gate is "
+                                 "for ENTL runs trained with the object head)")
             return load_baseline(spec, task, seed=seed, **options)
         from entl.agent import Agent
 

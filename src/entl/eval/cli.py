@@ -33,6 +33,9 @@ def add_parser(sub) -> None:
                         "pose estimate (1 = the head alone, 0 = commanded motion, the head telling blocked moves)")
     p.add_argument("--heading-weight", type=float, default=None,
                    help="ENTL runs: the same weight for the heading alone (default: --pose-head-weight's)")
+    p.add_argument("--stop-gate", type=float, default=None, metavar="P",
+                   help="ObjectNav, ENTL runs with the object head (entl-pixels): Stop only where that head gives "
+                        "the goal's category probability >= P of being in view (choose P on --split dev)")
     p.add_argument("--tokenizer", default=None, help="learned agents: tokenizer file, if not where training left it")
     p.add_argument("--threads", type=positive_int, default=1,
                    help="torch threads for learned agents (one frame per step: 1 is fastest for small models)")
@@ -77,7 +80,7 @@ def _eval(args) -> int:
                       noise=args.noise, resolution=args.resolution, progress=not args.quiet,
                       pose_sensor=args.pose_sensor, temperature=args.temperature, threads=args.threads,
                       tokenizer=args.tokenizer, head_weight=args.pose_head_weight,
-                      heading_weight=args.heading_weight, maps=args.maps)
+                      heading_weight=args.heading_weight, maps=args.maps, stop_gate=args.stop_gate)
     print(format_result(result))
     if args.json_out:
         write_result(result, args.json_out)
@@ -87,7 +90,7 @@ def _eval(args) -> int:
 def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, noise=None, resolution=64,
              progress=True, pose_sensor="none", temperature=0.0, threads: int | None = 1,
              tokenizer: str | None = None, head_weight: float | None = None,
-             heading_weight: float | None = None, maps: str | None = None) -> dict:
+             heading_weight: float | None = None, maps: str | None = None, stop_gate: float | None = None) -> dict:
     """The Python API behind ``entl eval``: one task's result dict."""
     from entl.errors import check_choice
     from entl.eval.agents import make_agent
@@ -101,7 +104,8 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
     if agent_spec in ("expert", "random"):
         given = [flag for flag, value, default in (("--pose-sensor", pose_sensor, "none"), ("--temperature", temperature, 0.0),
                                                    ("--tokenizer", tokenizer, None), ("--pose-head-weight", head_weight, None),
-                                                   ("--heading-weight", heading_weight, None)) if value != default]
+                                                   ("--heading-weight", heading_weight, None),
+                                                   ("--stop-gate", stop_gate, None)) if value != default]
         if given:
             raise ValueError(f"{', '.join(given)} set a learned agent; the {agent_spec} agent has no such setting: drop "
                              f"{'it' if len(given) == 1 else 'them'}, or give a training run as --agent")
@@ -110,14 +114,17 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
 
         opts = ({"pose_sensor": pose_sensor, "temperature": temperature, "tokenizer": tokenizer}
                 if agent_spec not in ("expert", "random") else {})
-        for k, w in (("head_weight", head_weight), ("heading_weight", heading_weight)):
+        if stop_gate is not None and task != "objectnav":
+            raise ValueError(f"--stop-gate checks the ObjectNav goal's category; --task {task} has none: drop it")
+        for k, w in (("head_weight", head_weight), ("heading_weight", heading_weight), ("stop_gate", stop_gate)):
             if w is not None:
                 opts[k] = w
         agent = make_agent(agent_spec, task, seed=seed, **opts)
         return evaluate(agent, task, split=split, episodes=episodes, seed=seed, noise=noise or "none",
                         resolution=resolution, progress=progress, maps=maps)
-    if maps:
-        raise ValueError(f"--maps draws navigation episodes (pointnav, objectnav), not --task {task}")
+    if maps or stop_gate is not None:
+        flag = "--maps draws" if maps else "--stop-gate gates the Stop of"
+        raise ValueError(f"{flag} navigation episodes (pointnav, objectnav), not --task {task}")
     from entl.baselines.agent import run_kind
 
     if agent_spec in ("expert", "random") or run_kind(agent_spec) is not None:
