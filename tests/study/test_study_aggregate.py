@@ -247,3 +247,14 @@ def test_ppo_budget_is_stated_against_the_training_set_and_the_windows():
     md = render_markdown(study)
     assert ("PPO trains in the simulator for 30,000 env steps, 20.0× the 1,500 frames of the training set "
             "the other rows learn from (7.50× the window frames the `entl` row trained on)") in md
+
+
+def test_the_navigation_variant_joins_tables_1_and_2_when_run():
+    cells = [cell("entl", 0, 0, 0.5), cell("entl-pixels", 0, 0, 0.75)]
+    with_it = render_markdown(build_study(cells, rows=["entl", "entl-pixels"], seeds=1,
+                                          preset={"name": "smoke", "model": "entl-tiny", "episodes": 2}))
+    table1 = with_it.split("## Table 1: PointNav")[1].split("## Table 2")[0]
+    assert "| ENTL + pixel encoder" in table1 and "0.750" in table1
+    without = render_markdown(build_study(cells[:1], rows=["entl"], seeds=1,
+                                          preset={"name": "smoke", "model": "entl-tiny", "episodes": 2}))
+    assert "| ENTL + pixel encoder" not in without.split("## Table 1: PointNav")[1].split("## Table 3")[0]

@@ -334,3 +334,21 @@ def test_gpu_preset_gives_ppo_twenty_times_entls_frames():
     p = get_preset("gpu")
     assert {"ppo", "ppo-rgbd"} <= set(p.rows)
     assert ppo_frames(p) >= 20 * p.train_frames
+
+
+def test_every_rows_evaluation_options_are_run_eval_keywords():
+    """entl-pixels gates its ObjectNav Stop; each row's options are part of its settings and name
+    keywords that run_eval takes (a misspelt one would fail only when the row is evaluated)."""
+    import inspect
+
+    from entl.eval.cli import run_eval
+    from entl.study.presets import ROWS as ALL_ROWS
+    from entl.study.runner import eval_settings
+
+    params = set(inspect.signature(run_eval).parameters)
+    for spec in ALL_ROWS.values():
+        for task, options in spec.eval_args:
+            assert {k for k, _ in options} <= params, spec.name
+    p = get_preset("cpu")
+    assert eval_settings(p, "entl-pixels", "objectnav", "shift", p.steps)["options"] == {"stop_gate": 0.5}
+    assert "options" not in eval_settings(p, "entl-pixels", "pointnav", "val", p.steps)

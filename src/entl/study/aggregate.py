@@ -48,7 +48,7 @@ SENSITIVITY_METRICS = ("pointnav_val_success", "pointnav_val_spl", "objectnav_va
 METRIC_LABELS = {"pointnav_val_success": "PointNav val success", "pointnav_val_spl": "PointNav val SPL",
                  "objectnav_val_success": "ObjectNav val success", "objectnav_val_spl": "ObjectNav val SPL",
                  "localization_error": "localization error (m)", "ssim_1step": "SSIM 1 step"}
-NAV_ROWS = ("entl", *BASELINE_ROWS)
+NAV_VARIANTS = ("entl-pixels",)  # ENTL variants built to navigate better: beside ENTL in Tables 1-2 when run
 
 
 def _number(x) -> float | None:
@@ -258,11 +258,12 @@ def render_markdown(study: dict, plots: bool = True) -> str:
              + "; training used the `train` houses. "
              "*frames* = frames each run trained on (steps × batch × window, the window frames seen; env steps for PPO)."
              + ppo_note, ""]
+    nav_rows = ("entl", *(r for r in NAV_VARIANTS if r in study["rows"]), *BASELINE_ROWS)
     for title, task in (("Table 1: PointNav", "pointnav"), ("Table 2: ObjectNav", "objectnav")):
         ms = [f"{task}_{s}_{f}" for s in ("val", "shift") for f in ("success", "spl")]
         lines += [f"## {title}", ""]
         lines += _table(["method", "frames", "seeds", "val success", "val SPL", "shift success", "shift SPL"],
-                        [head(r) + cells(r, ms) for r in NAV_ROWS])
+                        [head(r) + cells(r, ms) for r in nav_rows])
         lines.append("")
     lines += ["## How the episodes fail", "",
               "Share of the episodes that ended with Stop away from the goal / that ran out of steps "
@@ -279,7 +280,7 @@ def render_markdown(study: dict, plots: bool = True) -> str:
 
     lines += _table(["method", "PointNav val", "PointNav shift", "ObjectNav val", "ObjectNav shift"],
                     [[label(r), *[failures(r, t, s) for t in ("pointnav", "objectnav") for s in ("val", "shift")]]
-                     for r in NAV_ROWS if r in study["rows"]])
+                     for r in nav_rows if r in study["rows"]])
     lines.append("")
     abl = ["pointnav_val_success", "pointnav_val_spl", "objectnav_val_success", "localization_error", "ssim_1step"]
     abl_head = ["PointNav val success", "PointNav val SPL", "ObjectNav val success", "localization error (m)",

@@ -51,9 +51,12 @@ ROWS: dict[str, Row] = {r.name: r for r in (
         eval_args=(("localization", (("head_weight", 0.0), ("heading_weight", 1.0))),)),
     # the tokens and, in their slots, what a CNN reads of the frame's pixels (entl.model.pixels):
     # at 4x4 tokens a classifier reads the category in view 24% of the time, from the pixels 92%;
-    # with the object head, which labels what is in view at every frame
-    Row("entl-pixels", "entl", "ENTL + pixel encoder (RGB CNN into the image-token slots) + object head",
-        ("--set", "pixel_encoder=16", "--set", "object_loss_weight=1")),
+    # with the object head, which labels what is in view at every frame. Its ObjectNav agent stops
+    # only where that head gives the goal's category >= 0.5, the gate chosen on the dev split (seed 0's
+    # model, 30 episodes: no gate 0.20, 0.3 -> 0.53, 0.5 -> 0.67, 0.7 -> 0.50)
+    Row("entl-pixels", "entl", "ENTL + pixel encoder (RGB CNN into the image-token slots) + object head, "
+        "its Stop gated on that head", ("--set", "pixel_encoder=16", "--set", "object_loss_weight=1"),
+        eval_args=(("objectnav", (("stop_gate", 0.5),)),)),
     *(Row(m, "entl", f"ENTL `{m}`", (), m) for m in SCALING_ROWS),
     Row("il-lstm", "il-lstm", "IL RGB + LSTM (behaviour cloning)"),
     Row("decision-transformer", "decision-transformer", "Decision Transformer"),
