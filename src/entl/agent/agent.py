@@ -82,8 +82,8 @@ class StreamingPolicy:
                 raise ValueError(f"{name} is a weight in [0, 1], got {w}")
         if stop_gate is not None:
             if not model.config.object_loss_weight:
-                raise ValueError("the Stop gate (--stop-gate) reads the object head, which this model lacks: train it with "
-                                 "--set object_loss_weight=1 (the entl-pixels recipe), or drop the gate")
+                raise ValueError("the Stop gate (--stop-gate) reads the object head, which this model lacks: "
+                                 "train it with --set object_loss_weight=1 (the entl-pixels recipe), or drop the gate")
             if not 0.0 <= stop_gate <= 1.0:
                 raise ValueError(f"stop_gate is a probability in [0, 1], got {stop_gate}")
         self.stop_gate = stop_gate
