@@ -102,10 +102,10 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
 
     check_choice("--pose-sensor", pose_sensor, ("none", "gt"))
     if agent_spec in ("expert", "random"):
-        given = [flag for flag, value, default in (("--pose-sensor", pose_sensor, "none"), ("--temperature", temperature, 0.0),
-                                                   ("--tokenizer", tokenizer, None), ("--pose-head-weight", head_weight, None),
-                                                   ("--heading-weight", heading_weight, None),
-                                                   ("--stop-gate", stop_gate, None)) if value != default]
+        learned = (("--pose-sensor", pose_sensor, "none"), ("--temperature", temperature, 0.0),
+                   ("--tokenizer", tokenizer, None), ("--pose-head-weight", head_weight, None),
+                   ("--heading-weight", heading_weight, None), ("--stop-gate", stop_gate, None))
+        given = [flag for flag, value, default in learned if value != default]
         if given:
             raise ValueError(f"{', '.join(given)} set a learned agent; the {agent_spec} agent has no such setting: drop "
                              f"{'it' if len(given) == 1 else 'them'}, or give a training run as --agent")
