@@ -1,6 +1,7 @@
 """The study's aggregation on hand-made per-seed values: means, 95% intervals, missing cells
 as "—" (never a number), frames per row and the data-order / model-seed sensitivity."""
 
+import json
 import math
 import re
 
@@ -258,3 +259,18 @@ def test_the_navigation_variant_joins_tables_1_and_2_when_run():
     without = render_markdown(build_study(cells[:1], rows=["entl"], seeds=1,
                                           preset={"name": "smoke", "model": "entl-tiny", "episodes": 2}))
     assert "| ENTL + pixel encoder" not in without.split("## Table 1: PointNav")[1].split("## Table 3")[0]
+
+
+def test_a_result_evaluated_without_its_rows_options_is_left_out(tmp_path):
+    """entl-pixels gates its ObjectNav Stop: an ObjectNav result recorded without the gate is
+    another agent's, and shows as not run; its other results stay."""
+    from entl.study.aggregate import load_cell
+
+    ev = tmp_path / "entl-pixels" / "seed-0" / "eval"
+    ev.mkdir(parents=True)
+    result = {"success": 0.2, "spl": 0.1, "study": {"episodes": 20}}
+    for name in ("objectnav-val", "pointnav-val"):
+        (ev / f"{name}.json").write_text(json.dumps(result))
+    assert set(load_cell("entl-pixels", ev.parent)["results"]) == {"pointnav-val"}
+    (ev / "objectnav-val.json").write_text(json.dumps({**result, "study": {"episodes": 20, "options": {"stop_gate": 0.5}}}))
+    assert set(load_cell("entl-pixels", ev.parent)["results"]) == {"objectnav-val", "pointnav-val"}

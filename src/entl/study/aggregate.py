@@ -500,6 +500,15 @@ def step_seconds(log: list[dict], config: dict) -> float | None:
     return total or None
 
 
+def _options_match(row: str, name: str, result: dict) -> bool:
+    """Whether ``result`` was evaluated with the agent options its row now has (e.g. a Stop gate):
+    one evaluated before the row gained them describes another agent, and shows as not run until
+    the study evaluates it again."""
+    if row not in ROWS or "study" not in result:
+        return True
+    return result["study"].get("options", {}) == ROWS[row].eval_kwargs(name.rsplit("-", 1)[0])
+
+
 def load_cell(row: str, cell_dir: Path) -> dict | None:
     seeds = parse_cell_name(cell_dir.name)
     if seeds is None:
@@ -508,7 +517,8 @@ def load_cell(row: str, cell_dir: Path) -> dict | None:
     log_path = cell_dir / "metrics.jsonl"
     log = [json.loads(ln) for ln in log_path.read_text().splitlines() if ln.strip()] if log_path.exists() else []
     ppo_frames = max((r.get("frames", 0) for r in log), default=None) if config.get("kind") == "ppo" and log else None
-    results = {p.stem: r for p in sorted((cell_dir / "eval").glob("*.json")) if (r := _read_json(p)) is not None}
+    results = {p.stem: r for p in sorted((cell_dir / "eval").glob("*.json"))
+               if (r := _read_json(p)) is not None and _options_match(row, p.stem, r)}
     info = _read_json(cell_dir / "cell.json") or {}
     return {"row": row, "model_seed": seeds[0], "data_seed": seeds[1], "frames": training_frames(config, ppo_frames),
             "params": config.get("params"), "train_seconds": info.get("train_seconds"),
