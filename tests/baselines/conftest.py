@@ -3,6 +3,7 @@ image tokens (the end-to-end tests use the shared ``tokenized`` fixture)."""
 
 import pytest
 
+
 @pytest.fixture(scope="session")
 def token_data(tmp_path_factory, make_dataset):
     """A dataset with its image tokens given directly (no tokenizer)."""

@@ -25,11 +25,11 @@ def test_expert_succeeds_where_it_looped(task, split, seed, index):
     try:
         env.reset(seed=episode_seed(split, seed, index))
         u = env.unwrapped
-        for steps in range(1, 101):
+        for _ in range(100):
             _, _, terminated, truncated, info = env.step(expert_action(u.world, u.expert_goal))
             if terminated or truncated:
                 break
-        assert terminated and info["success"], f"{task} {split} {seed} #{index}: no success after {steps} steps"
+        assert terminated and info["success"], f"{task} {split} {seed} #{index}: no success within 100 steps"
         # both are short: the expert's path stays within 1.1x the shortest, a turn's worth added
         assert info["path_length"] <= 1.1 * info["shortest_path_length"] + 0.25
     finally:

@@ -7,9 +7,10 @@ from entl.envs.visibility import visible_instances
 CAM_H, FOV = 0.75, 60.0
 
 
-def vis(obj_xz, walls=np.zeros((0, 2, 2)), heading=0.0, pitch=0.0):
+def vis(obj_xz, walls=None, heading=0.0, pitch=0.0):
+    walls = np.zeros((0, 2, 2)) if walls is None else np.asarray(walls, float)
     return visible_instances(np.array([0.0, 0.0]), heading, pitch, CAM_H, FOV,
-                             np.array(obj_xz, float), np.full(len(obj_xz), 0.5), np.asarray(walls, float))
+                             np.array(obj_xz, float), np.full(len(obj_xz), 0.5), walls)
 
 
 def test_in_front_near_is_visible_behind_or_far_is_not():

@@ -5,9 +5,9 @@ import math
 import pytest
 import torch
 
-from entl.model import ENTL, ENTLConfig, KVCache, PRESETS
-from entl.model.model import object_labels
+from entl.model import ENTL, PRESETS, ENTLConfig, KVCache
 from entl.model import tokens as tk
+from entl.model.model import object_labels
 
 
 def test_output_shapes_and_losses(make_model):

@@ -12,7 +12,8 @@ def _fake_eval(calls, weights=None):
         calls.append((agent, task, kw.get("temperature", 0.0)))
         weights.append((task, kw.get("head_weight")))
         nav = {"task": task, "episodes": kw["episodes"], "success": 0.5 if kw.get("temperature") else 0.25,
-               "success_ci95": 0.1, "success_wilson95": [0.3, 0.7], "spl": 0.4, "spl_ci95": 0.1, "distance_to_goal": 1.0, "distance_to_goal_ci95": 0.2}
+               "success_ci95": 0.1, "success_wilson95": [0.3, 0.7], "spl": 0.4, "spl_ci95": 0.1,
+               "distance_to_goal": 1.0, "distance_to_goal_ci95": 0.2}
         if task == "localization":
             return {"task": task, "steps": 50, "noise": kw["noise"], "error_mean": 0.2 + 0.1 * (kw.get("head_weight") or 0),
                     "error_ci95": 0.1,

@@ -7,9 +7,21 @@ import re
 
 import pytest
 
-from entl.study.aggregate import (MISSING, aggregate_rows, build_study, cell_name, fmt, parse_cell_name,
-                                  plot_success_by_seed, plot_success_vs_frames, render_markdown, sensitivity,
-                                  step_seconds, summarize, training_frames)
+from entl.study.aggregate import (
+    MISSING,
+    aggregate_rows,
+    build_study,
+    cell_name,
+    fmt,
+    parse_cell_name,
+    plot_success_by_seed,
+    plot_success_vs_frames,
+    render_markdown,
+    sensitivity,
+    step_seconds,
+    summarize,
+    training_frames,
+)
 
 T975_2 = 4.302652729911275  # Student t, 0.975 quantile, 2 degrees of freedom
 

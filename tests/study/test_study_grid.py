@@ -8,8 +8,8 @@ import json
 import pytest
 
 import entl.cli
-from entl.errors import EntlError
 from entl.cli import main
+from entl.errors import EntlError
 from entl.study.presets import get_preset
 from entl.study.runner import PUBLISH_BEGIN, PUBLISH_END, StudyConfig, eval_plan, plan_cells, run_study
 from entl.study.status import study_status
@@ -347,7 +347,7 @@ def test_every_rows_evaluation_options_are_run_eval_keywords():
 
     params = set(inspect.signature(run_eval).parameters)
     for spec in ALL_ROWS.values():
-        for task, options in spec.eval_args:
+        for _task, options in spec.eval_args:
             assert {k for k, _ in options} <= params, spec.name
     p = get_preset("cpu")
     assert eval_settings(p, "entl-pixels", "objectnav", "shift", p.steps)["options"] == {"stop_gate": 0.5}

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+
 @pytest.fixture(scope="session")
 def tiny_data(tmp_path_factory, make_dataset):
     root = tmp_path_factory.mktemp("data")

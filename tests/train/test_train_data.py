@@ -48,7 +48,8 @@ def test_windows_carry_rgb_pairs_for_a_motion_encoder(tiny_data):
     assert (first["prev_rgb"][0] == 0).all() and np.array_equal(first["prev_rgb"][1:], first["rgb"][:-1])
     b = ds.batch(range(3), data_seed=0)
     assert b["rgb"].dtype == torch.uint8 and b["rgb"].shape == (3, 8, *frames.shape[1:])
-    assert "rgb" not in WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8).window_at(0, np.random.default_rng(0))
+    tokens_only = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=8)
+    assert "rgb" not in tokens_only.window_at(0, np.random.default_rng(0))
 
 
 def test_random_origin_is_an_earlier_frame_of_the_episode(tiny_data):
@@ -154,7 +155,8 @@ def test_exploring_objectnav_episodes_keep_their_category_and_expert_labels(tiny
         w = alls.window_at(i, np.random.default_rng(i))
         s = int(alls.starts[i]) - len(tours.action)
         if s < n:  # the PointNav episode
-            assert (w["goal"][:, 0] == tk.TASK_POINTNAV).all() and np.array_equal(w["action_label"], point["expert_action"][s:s + 8])
+            assert (w["goal"][:, 0] == tk.TASK_POINTNAV).all()
+            assert np.array_equal(w["action_label"], point["expert_action"][s:s + 8])
         else:
             s -= n
             assert (w["goal"] == tk.objectnav_goal(2)).all()

@@ -362,7 +362,7 @@ class Agent:
     def from_checkpoint(cls, run: str | Path, *, pose_sensor: str = "none", temperature: float = 0.0,
                         seed: int = 0, precision: str = "fp32", tokenizer: str | None = None,
                         head_weight: float | None = None, heading_weight: float | None = None,
-                        stop_gate: float | None = None) -> "Agent":
+                        stop_gate: float | None = None) -> Agent:
         """Load ``RUN/last.pt`` (a directory or the checkpoint file itself) and its tokenizer."""
         from entl.tokenizer import Tokenizer
         from entl.train.checkpoint import load_checkpoint

@@ -75,6 +75,6 @@ def run(args) -> dict:
             out[f"speedup_t{t}"] = round(recompute_s / step_s, 2)
         else:
             policy.step(img)
-    out["latency_ratio_t%d_t%d" % (ts[-1], ts[0])] = round(out[f"cached_ms_t{ts[-1]}"] / out[f"cached_ms_t{ts[0]}"], 3)
+    out[f"latency_ratio_t{ts[-1]}_t{ts[0]}"] = round(out[f"cached_ms_t{ts[-1]}"] / out[f"cached_ms_t{ts[0]}"], 3)
     out["max_abs_diff"] = worst
     return out

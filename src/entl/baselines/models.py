@@ -72,7 +72,7 @@ class BaselineConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "BaselineConfig":
+    def from_dict(cls, d: dict) -> BaselineConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:

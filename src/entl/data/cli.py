@@ -57,7 +57,8 @@ def _collect(args) -> int:
     policy = policy_settings(args.policy, args.temperature, args.expert_prob, args.max_steps) if args.policy else None
     explore = explore_settings(args.explore, args.max_steps) if args.explore else None
     m = collect(args.out, args.frames, workers=args.workers, split=args.split, resolution=args.resolution,
-                noise=args.noise, perturb=args.perturb, seed=args.seed, episodes_per_shard=args.episodes_per_shard or EPISODES_PER_SHARD,
+                noise=args.noise, perturb=args.perturb, seed=args.seed,
+                episodes_per_shard=args.episodes_per_shard or EPISODES_PER_SHARD,
                 progress=not args.quiet, policy=policy, explore=explore, keep_clear=args.keep_clear)
     print(f"{args.out}: {m['frames']} frames, {m['episodes']} episodes, {len(m['shards'])} shards, "
           f"shortest episode {m['min_episode_len']} steps")

@@ -90,13 +90,13 @@ class Occupancy:
     @classmethod
     def build(cls, walls: np.ndarray, rooms: list[tuple[float, float, float, float]],
               obstacles: np.ndarray, radius: float, margin: float = 0.05, keep_clear: float = 0.0,
-              boxes: np.ndarray | None = None) -> "Occupancy":
+              boxes: np.ndarray | None = None) -> Occupancy:
         """Grid for wall segments (K, 2, 2), room boxes (min_x, max_x, min_z, max_z), disc
         obstacles (n, 3) as (x, z, r) and rectangular ones (``boxes``, (m, 7) as x, z, dir and
         the rectangle's centre and half extents in the object's frame, see
         ``world.footprint_distance``), all inflated by ``radius + margin``."""
-        x0 = min(r[0] for r in rooms); x1 = max(r[1] for r in rooms)
-        z0 = min(r[2] for r in rooms); z1 = max(r[3] for r in rooms)
+        x0, x1 = min(r[0] for r in rooms), max(r[1] for r in rooms)
+        z0, z1 = min(r[2] for r in rooms), max(r[3] for r in rooms)
         xs = np.arange(x0 + CELL / 2, x1, CELL)
         zs = np.arange(z0 + CELL / 2, z1, CELL)
         gx, gz = np.meshgrid(xs, zs)                   # (nz, nx)

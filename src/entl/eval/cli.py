@@ -147,8 +147,8 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
                                      noise=noise or "stochastic", progress=progress)
     from entl.eval.frames import evaluate_frames
 
-    return evaluate_frames(Agent.from_checkpoint(agent_spec, pose_sensor="gt", tokenizer=tokenizer), split=split, episodes=episodes,
-                           seed=seed, progress=progress)
+    agent = Agent.from_checkpoint(agent_spec, pose_sensor="gt", tokenizer=tokenizer)
+    return evaluate_frames(agent, split=split, episodes=episodes, seed=seed, progress=progress)
 
 
 def write_result(result: dict, path) -> None:

@@ -77,9 +77,9 @@ def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0
         rep = ssim_per_image(last, target)
         rep_tok = ssim_per_image(last_tok, target)
         ceil = ssim_per_image(recon[c + 1:c + 1 + HORIZON], target)
-        rows["rep1"].append(rep[0]); rows["rep5"].append(rep.mean())
-        rows["rep1_tok"].append(rep_tok[0]); rows["rep5_tok"].append(rep_tok.mean())
-        rows["ceil1"].append(ceil[0]); rows["ceil5"].append(ceil.mean())
+        for one, five, per_step in (("rep1", "rep5", rep), ("rep1_tok", "rep5_tok", rep_tok), ("ceil1", "ceil5", ceil)):
+            rows[one].append(per_step[0])            # 1 step
+            rows[five].append(per_step.mean())       # the mean over the 5 steps
         rows["acc1"].append(float((pred_reseed[0] == true_tokens[c + 1]).float().mean()))
         rows["copy_acc1"].append(float((true_tokens[c] == true_tokens[c + 1]).float().mean()))
         if len(examples) < keep_examples:

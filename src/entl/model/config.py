@@ -80,7 +80,7 @@ class ENTLConfig:
         return self.d_model // self.n_heads
 
     @classmethod
-    def preset(cls, name: str, **overrides) -> "ENTLConfig":
+    def preset(cls, name: str, **overrides) -> ENTLConfig:
         """A named preset (see ``PRESETS``) with fields replaced by ``overrides``."""
         check_choice("preset", name, PRESETS)
         fields = {f.name for f in dataclasses.fields(cls)}
@@ -102,7 +102,7 @@ class ENTLConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ENTLConfig":
+    def from_dict(cls, d: dict) -> ENTLConfig:
         fields = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in fields})
 

@@ -22,7 +22,8 @@ def add_parser(sub) -> None:
 
     from entl.report.demo import DemoConfig
 
-    d = sub.add_parser("demo", help="the whole pipeline on the quick preset (about 35 min on 2 CPU cores with AMX, an hour without)")
+    d = sub.add_parser("demo", help="the whole pipeline on the quick preset "
+                                    "(about 35 min on 2 CPU cores with AMX, an hour without)")
     defaults = DemoConfig()
     d.add_argument("--out", default=defaults.out, help="directory for every stage's output (re-run to resume)")
     for name in ("train_frames", "val_frames", "workers", "tokenizer_steps", "train_steps", "batch_size", "episodes", "seed"):

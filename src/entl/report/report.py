@@ -128,9 +128,10 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
     lines += ["## Navigation (paper Tables 1–2)", "",
               "| agent | task | episodes | success | SPL | distance to goal at stop (m) |", "|---|---|---|---|---|---|"]
     ours = f"ENTL (ours), actions sampled at temperature {temperature:g}" if temperature > 0 else "ENTL (ours)"
+    expert = "expert (privileged map, upper bound)"
     for key, label in (("pointnav", ours), ("pointnav_greedy", "ENTL, greedy actions"), ("random_pointnav", "random"),
-                       ("expert_pointnav", "expert (privileged map, upper bound)"), ("objectnav", ours),
-                       ("objectnav_greedy", "ENTL, greedy actions"), ("expert_objectnav", "expert (privileged map, upper bound)")):
+                       ("expert_pointnav", expert), ("objectnav", ours),
+                       ("objectnav_greedy", "ENTL, greedy actions"), ("expert_objectnav", expert)):
         if key in r:
             x = r[key]
             lines.append(f"| {label} | {x['task']} | {x['episodes']} | {_success(x)} | "
@@ -143,8 +144,8 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
         if "localization_head" in r:
             h = r["localization_head"]
             lines.append(f"| ENTL, pose head alone | {_f(h['error_mean'], h['error_ci95'])} | {_f(h['error_std'])} |")
-        lines.append(f"| dead reckoning from commanded actions | {_f(x['dead_reckoning_error_mean'], x['dead_reckoning_error_ci95'])} | "
-                     f"{_f(x['dead_reckoning_error_std'])} |")
+        dr = _f(x["dead_reckoning_error_mean"], x["dead_reckoning_error_ci95"])
+        lines.append(f"| dead reckoning from commanded actions | {dr} | {_f(x['dead_reckoning_error_std'])} |")
         if "compass_error_mean" in x:
             lines.append(f"| dead reckoning with the true heading, blocked moves known (reference) | "
                          f"{_f(x['compass_error_mean'], x['compass_error_ci95'])} | {_f(x['compass_error_std'])} |")
@@ -155,18 +156,29 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
                   "heading it shows what reading the heading alone from the images would be worth."]
     if "frames" in r:
         x = r["frames"]
+
+        def row(label, one, five):  # one = (key of the 1-step mean, key of its interval); five likewise or a key
+            five = _f(x[five[0]], x[five[1]]) if isinstance(five, tuple) else _f(x[five])
+            return f"| {label} | {_f(x[one[0]], x[one[1]])} | {five} |"
+
         lines += ["", f"## Future-frame prediction (SSIM, {x['episodes']} trajectories, context {x['context']} frames)", "",
                   "| prediction | 1 step | 5 steps (mean) |", "|---|---|---|",
-                  f"| ENTL, reseeded with true frames | {_f(x['ssim_1step'], x['ssim_1step_ci95'])} | {_f(x['ssim_5step_reseed'], x['ssim_5step_reseed_ci95'])} |",
-                  f"| ENTL, open loop (no reseeding) | {_f(x['ssim_1step'], x['ssim_1step_ci95'])} | {_f(x['ssim_5step_noreseed'], x['ssim_5step_noreseed_ci95'])} |",
-                  f"| repeat last frame (raw) | {_f(x['repeat_last_ssim'], x['repeat_last_ssim_ci95'])} | {_f(x['repeat_last_ssim_5step'])} |",
-                  f"| repeat last frame, tokenized (fair baseline) | {_f(x['repeat_last_tokenized_ssim'], x['repeat_last_tokenized_ssim_ci95'])} | {_f(x['repeat_last_tokenized_ssim_5step'])} |",
-                  f"| tokenizer reconstruction of the true frame (ceiling) | {_f(x['tokenizer_ssim'], x['tokenizer_ssim_ci95'])} | {_f(x['tokenizer_ssim_5step'])} |",
+                  row("ENTL, reseeded with true frames", ("ssim_1step", "ssim_1step_ci95"),
+                      ("ssim_5step_reseed", "ssim_5step_reseed_ci95")),
+                  row("ENTL, open loop (no reseeding)", ("ssim_1step", "ssim_1step_ci95"),
+                      ("ssim_5step_noreseed", "ssim_5step_noreseed_ci95")),
+                  row("repeat last frame (raw)", ("repeat_last_ssim", "repeat_last_ssim_ci95"), "repeat_last_ssim_5step"),
+                  row("repeat last frame, tokenized (fair baseline)",
+                      ("repeat_last_tokenized_ssim", "repeat_last_tokenized_ssim_ci95"), "repeat_last_tokenized_ssim_5step"),
+                  row("tokenizer reconstruction of the true frame (ceiling)", ("tokenizer_ssim", "tokenizer_ssim_ci95"),
+                      "tokenizer_ssim_5step"),
                   "", f"Token accuracy, 1 step: ENTL {_f(x['token_accuracy_1step'])} vs copying the last frame's tokens "
                   f"{_f(x['copy_last_token_accuracy'])}."]
     lines += ["", "## Pictures", ""]
-    captions = {"curves": "Training curves: per-head loss, train and validation", "rollout": "PointNav rollout: top-down path and first-person frames",
-                "frames": "Future frames: truth / predicted (reseeded) / predicted (open loop)", "video": "Agent video (first-person, PointNav)"}
+    captions = {"curves": "Training curves: per-head loss, train and validation",
+                "rollout": "PointNav rollout: top-down path and first-person frames",
+                "frames": "Future frames: truth / predicted (reseeded) / predicted (open loop)",
+                "video": "Agent video (first-person, PointNav)"}
     for key, caption in captions.items():
         if fig.get(key):
             lines += [f"**{caption}**", "", f"![{caption}]({Path(fig[key]).name})", ""]

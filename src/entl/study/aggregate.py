@@ -235,7 +235,8 @@ def render_markdown(study: dict, plots: bool = True) -> str:
 
     def head(row):
         r = res.get(row)
-        return [label(row) + ("" if row in study["rows"] else " (not run)"), _frames(r["frames"]) if r else MISSING, str(r["n_seeds"]) if r else "0"]
+        name = label(row) + ("" if row in study["rows"] else " (not run)")
+        return [name, _frames(r["frames"]) if r else MISSING, str(r["n_seeds"]) if r else "0"]
 
     ppo_note = ""
     if has_ppo(study["rows"]):
@@ -254,7 +255,8 @@ def render_markdown(study: dict, plots: bool = True) -> str:
              f"has, and {MISSING} marks a cell not run (or not finished). "
              f"Evaluation: fixed episode sets (eval seed 0) in unseen `val` and `shift` houses, "
              f"{preset.get('episodes', '?')} navigation episodes per task and split"
-             + (f", actions sampled at temperature {preset['temperature']:g}" if preset.get("temperature") else ", greedy actions")
+             + (f", actions sampled at temperature {preset['temperature']:g}" if preset.get("temperature")
+                else ", greedy actions")
              + "; training used the `train` houses. "
              "*frames* = frames each run trained on (steps × batch × window, the window frames seen; env steps for PPO)."
              + ppo_note, ""]

@@ -100,7 +100,7 @@ class TokenizerConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TokenizerConfig":
+    def from_dict(cls, d: dict) -> TokenizerConfig:
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         if unknown:
@@ -108,7 +108,7 @@ class TokenizerConfig:
         tuples = {f.name for f in fields(cls) if "tuple" in str(f.type)}
         return cls(**{k: tuple(v) if k in tuples else v for k, v in d.items()})
 
-    def with_overrides(self, **kw) -> "TokenizerConfig":
+    def with_overrides(self, **kw) -> TokenizerConfig:
         return replace(self, **{k: v for k, v in kw.items() if v is not None})
 
 

@@ -173,7 +173,7 @@ class Tokenizer:
                      "model": state, "hash": self.hash, "meta": meta or {}}, path)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, *, device: str = "cpu", precision: str = "auto") -> "Tokenizer":
+    def load(cls, path: str | os.PathLike, *, device: str = "cpu", precision: str = "auto") -> Tokenizer:
         hint = "train one with `entl tokenizer train --data DIR --out FILE`"
         obj = load_checked(path, TOKENIZER_FORMAT, hint)
         try:

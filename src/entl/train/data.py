@@ -30,7 +30,6 @@ from entl.model import tokens as tk
 from entl.model.model import NO_TOKEN
 from entl.train.hst import hindsight_relabel
 
-
 UNKNOWN_INSTANCE = -2  # ``target_instance`` of a dataset that did not record it (-1: no target)
 
 
@@ -122,12 +121,12 @@ class WindowDataset:
         self.episode_start = starts[np.concatenate(self.episode_of_start)]  # (W,)
 
     @classmethod
-    def from_dir(cls, root: str | os.PathLike, tokens: np.ndarray, **kw) -> "WindowDataset":
+    def from_dir(cls, root: str | os.PathLike, tokens: np.ndarray, **kw) -> WindowDataset:
         """Windows of an ``entl.data.Dataset`` directory with its (tokenized-view) tokens."""
         return cls.from_dirs([root], [tokens], **kw)
 
     @classmethod
-    def from_dirs(cls, roots, tokens: list, features: list | None = None, rgb: bool = False, **kw) -> "WindowDataset":
+    def from_dirs(cls, roots, tokens: list, features: list | None = None, rgb: bool = False, **kw) -> WindowDataset:
         """Windows of several dataset directories (e.g. expert tours and policy-driven episodes)
         as one dataset, each with its tokens (and ``features``) from the same tokenizer; with
         ``rgb``, their frames are read into memory too (12 KB a frame at 64×64)."""
