@@ -31,7 +31,7 @@ class DemoConfig:
     """DART perturbation of the expert: the data then shows how to recover from off-path states"""
     keep_clear: float = 0.3
     """the expert keeps this many metres clear of walls and objects (``entl collect --keep-clear``): a
-    policy that copies corner-cutting paths ends pinned beside doorways (README, "Where PointNav fails")"""
+    policy that copies corner-cutting paths ends pinned beside doorways (docs/experiments.md, "Where PointNav fails")"""
     tokenizer_steps: int = 1000
     train_steps: int = 1600
     batch_size: int = 16

@@ -83,7 +83,7 @@ class StudyPreset:
     """frames of validation tours (val houses): the training runs' validation loss"""
     workers: int = 2
     # the expert keeps 0.3 m clear of walls: it halved the PointNav timeouts pinned against a wall
-    # (README, "Where PointNav fails")
+    # (docs/experiments.md, "Where PointNav fails")
     collect_args: tuple[str, ...] = ("--noise", "stochastic", "--perturb", "0.2", "--keep-clear", "0.3")
     tokenizer_preset: str = "quick"
     tokenizer_steps: int = 1000

@@ -30,7 +30,7 @@ inputs I, p, a). Each sequence is relabelled for one task, as an evaluation epis
   An incidental stop's goal lasts one frame, so the goal changes there and back, which the
   action head could read a Stop from without looking at the frame. Giving the states since
   the previous stop the incidental category instead (the literal rule below) removed the
-  Stop's dependence on the goal (README, "Can the agent see which object is in view?"): a
+  Stop's dependence on the goal (docs/experiments.md, "Can the agent see which object is in view?"): a
   state whose goal is in view must then stop, and 72% of the states seeing only other
   categories became Stops, against 50%, so few states showed an object passed by.
 
