@@ -72,3 +72,13 @@ def test_bad_inputs_say_what_to_do(tmp_path, capsys):
     loc.write_text(json.dumps({"task": "localization"}))
     assert main(["compare", str(loc), str(loc)]) == 2
     assert "a localization result" in capsys.readouterr().err
+
+
+def test_a_shift_factor_compares_with_its_base_family():
+    """``shift-textures`` runs ``val``'s episodes, ``shift-layout`` ``shift``'s: B − A is the change's cost."""
+    c = compare(result([1, 1, 1, 0]), result([1, 0, 0, 0], split="shift-textures"))
+    assert c["split"] == "val → shift-textures" and c["success"]["difference"] == pytest.approx(-0.5)
+    assert compare(result([1, 0], split="shift"), result([0, 0], split="shift-layout"))["split"] == "shift → shift-layout"
+    for a, b in (("val", "shift-layout"), ("shift", "shift-light"), ("shift-textures", "shift-layout")):
+        with pytest.raises(ValueError, match="different episode sets: split"):
+            compare(result([1, 0], split=a), result([1, 1], split=b))

@@ -11,18 +11,33 @@ occupancy grid and the expert. Families (DESIGN §1):
   temperature, a loss weight) without touching the houses of the reported ``val`` sets.
 * ``shift``: evaluation only — textures that ``train`` never uses, rooms of other sizes and
   aspect ratios joined by corridors (gaps between grid cells), and other lighting.
+
+Three more evaluation families take ``shift``'s changes one at a time, to tell which of them an
+agent loses to (``SHIFT_FACTORS``): ``shift-textures`` and ``shift-light`` are the ``val`` houses
+with ``shift``'s textures or lighting, ``shift-layout`` is the ``shift`` houses with ``train``'s
+textures and lighting. Each keeps its base family's rooms, doorways, objects and episodes, so
+an agent's results on a factor family and on its base are paired, episode by episode.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from entl.errors import check_choice
 
 SPLITS = ("train", "val", "shift", "dev")
+# evaluation families: one of shift's changes on the houses (and episodes) of a base family
+SHIFT_FACTORS = {"shift-textures": ("val", "textures"), "shift-light": ("val", "light"),
+                 "shift-layout": ("shift", "layout")}
+EVAL_SPLITS = SPLITS + tuple(SHIFT_FACTORS)
+
+
+def base_split(split: str) -> str:
+    """The family whose houses and episodes ``split`` shares (itself, but for the shift factors)."""
+    return SHIFT_FACTORS[split][0] if split in SHIFT_FACTORS else split
 
 # Object categories: (name, kind, height m). Kinds map onto MiniWorld entities in world.py.
 CATEGORIES = (
@@ -110,7 +125,7 @@ class HouseSpec:
 
 def split_seed(split: str, index: int) -> int:
     """A 63-bit seed for house ``index`` of ``split``; the splits' seed streams never meet."""
-    check_choice("split", split, SPLITS)
+    check_choice("split", split, EVAL_SPLITS)
     if index < 0:
         raise ValueError(f"house index must be >= 0, got {index}")
     digest = hashlib.sha256(f"entl-house/{split}/{index}".encode()).digest()
@@ -130,6 +145,8 @@ def _grid_cells(rng: np.random.Generator, k: int, cols: int, rows: int) -> list[
 
 def generate_house(split: str, index: int) -> HouseSpec:
     """The house ``index`` of family ``split``: deterministic, no simulator needed."""
+    if split in SHIFT_FACTORS:
+        return _with_shift_factor(split, index)
     seed = split_seed(split, index)
     rng = np.random.default_rng(seed)
     shift = split == "shift"
@@ -182,12 +199,35 @@ def generate_house(split: str, index: int) -> HouseSpec:
             doors.append(Door(i, j, axis, start, start + DOOR_WIDTH))
 
     objects = _place_objects(rng, rooms, doors)
-    if shift:
-        light = {"light_color": list(rng.uniform(0.5, 0.9, 3)), "light_ambient": list(rng.uniform(0.25, 0.4, 3)),
-                 "sky_color": list(rng.uniform(0.0, 0.3, 3))}
-    else:
-        light = {"light_color": [0.7, 0.7, 0.7], "light_ambient": [0.45, 0.45, 0.45], "sky_color": [0.25, 0.82, 1.0]}
+    light = _shift_light(rng) if shift else dict(TRAIN_LIGHT)
     return HouseSpec(split, index, seed, rooms, doors, objects, light)
+
+
+TRAIN_LIGHT = {"light_color": [0.7, 0.7, 0.7], "light_ambient": [0.45, 0.45, 0.45], "sky_color": [0.25, 0.82, 1.0]}
+
+
+def _shift_light(rng: np.random.Generator) -> dict:
+    """Dimmer, tinted light and a dark sky."""
+    return {"light_color": list(rng.uniform(0.5, 0.9, 3)), "light_ambient": list(rng.uniform(0.25, 0.4, 3)),
+            "sky_color": list(rng.uniform(0.0, 0.3, 3))}
+
+
+def _with_shift_factor(split: str, index: int) -> HouseSpec:
+    """House ``index`` of the base family with one of ``shift``'s changes swapped in or out;
+    the swapped-in textures or light come from a seed stream of the factor family's own."""
+    base, factor = SHIFT_FACTORS[split]
+    house = generate_house(base, index)
+    rng = np.random.default_rng(split_seed(split, index))
+    rooms, light = house.rooms, house.light
+    if factor in ("textures", "layout"):  # shift's textures on val's houses, or train's on shift's
+        tex = TEXTURES["shift" if factor == "textures" else "train"]
+        rooms = [replace(r, wall_tex=str(rng.choice(tex["wall"])), floor_tex=str(rng.choice(tex["floor"])),
+                         ceil_tex=str(rng.choice(tex["ceil"]))) for r in rooms]
+    if factor == "light":
+        light = _shift_light(rng)
+    elif factor == "layout":
+        light = dict(TRAIN_LIGHT)
+    return HouseSpec(split, index, house.seed, rooms, house.doors, house.objects, light)
 
 
 def _door_points(rooms: list[Room], doors: list[Door]) -> np.ndarray:

@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from entl.envs.house import CATEGORY_NAMES, SPLITS, generate_house
+from entl.envs.house import CATEGORY_NAMES, EVAL_SPLITS, SHIFT_FACTORS, base_split, generate_house
 from entl.envs.visibility import GOAL_RADIUS
 from entl.errors import check_choice
 
@@ -37,12 +37,14 @@ MAX_STEPS = 500
 POINT_SUCCESS_RADIUS = 0.2
 # Houses each split draws from; train's pool is effectively unbounded.
 HOUSE_POOL = {"train": 1_000_000, "val": 1000, "shift": 1000, "dev": 1000}
+HOUSE_POOL.update({f: HOUSE_POOL[base_split(f)] for f in SHIFT_FACTORS})
 POINTNAV_RANGE = (1.5, 12.0)   # geodesic start→goal distance (m) of PointNav episodes
 
 
 def episode_seed(split: str, seed: int, index: int) -> int:
-    """Seed of evaluation episode ``index`` in the fixed set ``(split, seed)``."""
-    digest = hashlib.sha256(f"entl-episode/{split}/{seed}/{index}".encode()).digest()
+    """Seed of evaluation episode ``index`` in the fixed set ``(split, seed)``; a shift factor
+    family draws its base family's episodes (the same houses, starts and goals)."""
+    digest = hashlib.sha256(f"entl-episode/{base_split(split)}/{seed}/{index}".encode()).digest()
     return int.from_bytes(digest[:8], "little") >> 1
 
 
@@ -74,7 +76,7 @@ class NavEnv(gym.Env):
                  house_episodes: int = 1):
         from entl.envs.world import ACTIONS, NOISE_PROFILES, HouseWorld
 
-        check_choice("split", split, SPLITS)
+        check_choice("split", split, EVAL_SPLITS)
         check_choice("noise profile", noise, NOISE_PROFILES)
         if resolution not in (64, 128, 256):
             raise ValueError(f"unknown resolution {resolution}; valid: 64, 128, 256")

@@ -20,7 +20,9 @@ def add_parser(sub) -> None:
                    help="pointnav, objectnav, localization, frames, or goal-probe (ENTL runs: does the Stop "
                         "depend on the ObjectNav goal? read on the run's validation tours)")
     p.add_argument("--split", default="val",
-                   help="val or shift (reported), dev (val's family in other houses: for choosing settings)")
+                   help="val or shift (reported), dev (val's family in other houses: for choosing settings), "
+                        "or one of shift's changes alone on its base family's episodes: shift-textures, "
+                        "shift-light (val houses), shift-layout (shift houses, train textures and light)")
     p.add_argument("--episodes", type=int, default=None,
                    help="number of episodes of the fixed set (default 30; goal-probe: windows, default 200)")
     p.add_argument("--seed", type=int, default=0, help="which fixed episode set")
@@ -67,10 +69,11 @@ def _compare(args) -> int:
 
 
 def _eval(args) -> int:
+    from entl.envs.house import SHIFT_FACTORS
     from entl.errors import check_choice
 
     check_choice("task", args.task, TASKS)
-    check_choice("split", args.split, ("val", "shift", "dev"))
+    check_choice("split", args.split, ("val", "shift", "dev", *SHIFT_FACTORS))
     if args.episodes is not None and args.episodes <= 0:
         raise ValueError(f"--episodes must be positive, got {args.episodes}")
     if args.json_out:

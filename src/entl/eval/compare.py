@@ -8,7 +8,9 @@ exact McNemar test, a two-sided binomial test of "only B" among the discordant e
 
 A result is checked to be of the same episode set before it is compared: the same task, split,
 noise, set seed and number of episodes, and episode by episode the same house (a result of an
-older episode sampler, drawn from the same seed, lands in other houses).
+older episode sampler, drawn from the same seed, lands in other houses). A shift factor family
+(``shift-textures``, ``shift-light``, ``shift-layout``) shares its base family's episodes, so
+one agent on ``val`` and on ``shift-textures`` compares too: B − A is then what the change costs.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from entl.envs.house import EVAL_SPLITS, base_split
 from entl.eval.metrics import mean_ci
 
 NAV_TASKS = ("pointnav", "objectnav")
@@ -50,8 +53,12 @@ def load_result(path) -> dict:
 
 def check_same_set(a: dict, b: dict) -> None:
     """Raise ValueError naming the first difference if ``a`` and ``b`` are not one episode set."""
+    def episodes_of(key, result):  # a shift factor family runs its base family's episodes
+        value = result.get(key)
+        return base_split(value) if key == "split" and value in EVAL_SPLITS else value
+
     for key in SAME_SET:
-        if a.get(key) != b.get(key):
+        if episodes_of(key, a) != episodes_of(key, b):
             raise ValueError(f"the results are of different episode sets: {key} {a.get(key)!r} vs {b.get(key)!r} "
                              "(evaluate both with the same --task, --split, --noise, --seed and --episodes)")
     for ea, eb in zip(a["per_episode"], b["per_episode"]):
@@ -77,6 +84,7 @@ def compare(a: dict, b: dict) -> dict:
     mcnemar = float(stats.binomtest(counts["only_b"], discordant, 0.5).pvalue) if discordant else 1.0
     return {
         **{k: a[k] for k in SAME_SET},
+        "split": a["split"] if a["split"] == b["split"] else f"{a['split']} → {b['split']}",
         "agent_a": a.get("agent"), "agent_b": b.get("agent"),
         "success": _paired(sa, sb),
         "spl": _paired([e["spl"] for e in a["per_episode"]], [e["spl"] for e in b["per_episode"]]),

@@ -13,7 +13,11 @@ import numpy as np
 
 
 def trajectory_seed(kind: str, split: str, seed: int, index: int) -> int:
-    digest = hashlib.sha256(f"entl-trajectory/{kind}/{split}/{seed}/{index}".encode()).digest()
+    """Seed of trajectory ``index`` of the set ``(kind, split, seed)``; a shift factor family
+    draws its base family's trajectories."""
+    from entl.envs.house import base_split
+
+    digest = hashlib.sha256(f"entl-trajectory/{kind}/{base_split(split)}/{seed}/{index}".encode()).digest()
     return int.from_bytes(digest[:8], "little") >> 1
 
 
