@@ -160,3 +160,17 @@ def test_keep_clear_tours_stay_off_the_walls_and_are_a_setting(reference, tmp_pa
         collect(tmp_path, frames=10, **KW)  # resuming needs the same setting
     with pytest.raises(ValueError, match="keep-clear"):
         collect(tmp_path / "bad", frames=10, keep_clear=-0.1, **KW)
+
+
+def test_randomized_appearance_keeps_the_tours_and_changes_the_pixels(reference, tmp_path):
+    collect(tmp_path, frames=10**6, max_shards=3, randomize_appearance=True, **KW)
+    assert json.loads((tmp_path / "collection.json").read_text())["randomize_appearance"] is True
+    plain, varied = Dataset(reference), Dataset(tmp_path)
+    assert varied.num_episodes == plain.num_episodes
+    for e in range(plain.num_episodes):
+        a, b = plain.episode(e), varied.episode(e)
+        assert np.array_equal(a["action"], b["action"]) and np.array_equal(a["pose"], b["pose"])
+        assert np.array_equal(a["visible"], b["visible"])  # what is in view does not depend on colours
+        assert np.abs(a["rgb"].astype(int) - b["rgb"].astype(int)).mean() > 5
+    with pytest.raises(EntlError, match="randomize_appearance"):
+        collect(tmp_path, frames=10, **KW)  # resuming needs the same setting

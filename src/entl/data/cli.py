@@ -22,6 +22,9 @@ def add_parser(sub) -> None:
     p.add_argument("--keep-clear", type=float, default=0.0, metavar="M",
                    help="the expert keeps M metres clear of walls and objects where it can (through the middle of "
                         "doorways), at a cost up to 3× per metre beside them; 0: plain shortest paths")
+    p.add_argument("--randomize-appearance", action="store_true",
+                   help="recolour each house's textures and draw its white light (appearance randomization): "
+                        "the same houses and tours, other pixels")
     p.add_argument("--seed", type=int, default=0, help="collection seed (episode seeds derive from it)")
     p.add_argument("--episodes-per-shard", type=positive_int, default=None, help="episodes per shard store (default 2)")
     p.add_argument("--policy", help="an ENTL run that drives PointNav episodes instead of expert tours; the "
@@ -59,7 +62,8 @@ def _collect(args) -> int:
     m = collect(args.out, args.frames, workers=args.workers, split=args.split, resolution=args.resolution,
                 noise=args.noise, perturb=args.perturb, seed=args.seed,
                 episodes_per_shard=args.episodes_per_shard or EPISODES_PER_SHARD,
-                progress=not args.quiet, policy=policy, explore=explore, keep_clear=args.keep_clear)
+                progress=not args.quiet, policy=policy, explore=explore, keep_clear=args.keep_clear,
+                randomize_appearance=args.randomize_appearance)
     print(f"{args.out}: {m['frames']} frames, {m['episodes']} episodes, {len(m['shards'])} shards, "
           f"shortest episode {m['min_episode_len']} steps")
     return 0

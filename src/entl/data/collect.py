@@ -33,8 +33,9 @@ KEYS = ("format", "split", "resolution", "noise", "perturb", "seed", "episodes_p
 # and those of a policy-driven collection (``--policy``) or of the exploring expert
 # (``--explore``: ``expert``, ``task``), present only in one
 POLICY_KEYS = ("policy", "policy_checksum", "temperature", "expert_prob", "max_steps", "expert", "task")
-# and the expert's clearance from walls, present only where it keeps clear (> 0)
-OPTIONAL_KEYS = ("keep_clear",)
+# and the expert's clearance from walls, present only where it keeps clear (> 0), and the houses'
+# appearance randomization, present only where it is on
+OPTIONAL_KEYS = ("keep_clear", "randomize_appearance")
 
 
 def policy_settings(policy: str | os.PathLike, temperature: float = 0.5, expert_prob: float = 0.0,
@@ -64,7 +65,7 @@ def explore_settings(task: str = "pointnav", max_steps: int = 300) -> dict:
 
 def collection_settings(split: str, resolution: int, noise: str, seed: int,
                         episodes_per_shard: int = EPISODES_PER_SHARD, min_episode_len: int = 100,
-                        perturb: float = 0.0, keep_clear: float = 0.0) -> dict:
+                        perturb: float = 0.0, keep_clear: float = 0.0, randomize_appearance: bool = False) -> dict:
     from entl.envs.world import NOISE_PROFILES
 
     check_choice("split", split, SPLITS)
@@ -78,7 +79,8 @@ def collection_settings(split: str, resolution: int, noise: str, seed: int,
     return {"format": FORMAT, "split": split, "resolution": int(resolution), "noise": noise,
             "perturb": float(perturb), "seed": int(seed),
             "episodes_per_shard": int(episodes_per_shard), "min_episode_len": int(min_episode_len),
-            "categories": list(CATEGORY_NAMES)} | ({"keep_clear": float(keep_clear)} if keep_clear > 0 else {})
+            "categories": list(CATEGORY_NAMES)} | ({"keep_clear": float(keep_clear)} if keep_clear > 0 else {}) \
+        | ({"randomize_appearance": True} if randomize_appearance else {})
 
 
 def _episode_seed(settings: dict, shard: int, j: int) -> int:
@@ -138,7 +140,7 @@ def _init_worker(resolution: int, progress_queue) -> None:
 
 def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=None) -> dict:
     """Collect and publish shard ``shard``; returns its manifest entry."""
-    from entl.envs.house import generate_house
+    from entl.envs.house import generate_house, randomize_appearance
     from entl.envs.tasks import HOUSE_POOL
 
     world = world or _WORLD
@@ -151,7 +153,8 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
         attempt += 1
         rng = np.random.default_rng(seed)
         house = int(rng.integers(HOUSE_POOL[settings["split"]]))
-        world.load(generate_house(settings["split"], house))
+        spec = generate_house(settings["split"], house)
+        world.load(randomize_appearance(spec) if settings.get("randomize_appearance") else spec)
         ep = _episode(world, rng, settings, seed)
         if ep is None:
             continue  # a house with nothing reachable to see: the next seed replaces it
@@ -203,7 +206,8 @@ def check_settings(root: Path, settings: dict) -> None:
 def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = "train", resolution: int = 64,
             noise: str = "none", seed: int = 0, episodes_per_shard: int = EPISODES_PER_SHARD,
             progress: bool = True, max_shards: int | None = None, perturb: float = 0.0,
-            policy: dict | None = None, explore: dict | None = None, keep_clear: float = 0.0) -> dict:
+            policy: dict | None = None, explore: dict | None = None, keep_clear: float = 0.0,
+            randomize_appearance: bool = False) -> dict:
     """Collect expert tours into ``out`` until it holds at least ``frames`` frames.
 
     :param policy: :func:`policy_settings`: a trained agent drives PointNav episodes instead,
@@ -211,6 +215,8 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     :param explore: :func:`explore_settings`: the exploring expert drives PointNav or ObjectNav
         episodes instead (or, with ``policy``, labels its PointNav episodes).
     :param keep_clear: metres the expert keeps clear of walls and objects (``Occupancy.keep_clear``).
+    :param randomize_appearance: each house's textures recoloured and its light drawn
+        (``entl.envs.house.randomize_appearance``): the same houses and tours, other pixels.
     :returns: the manifest (``shards``, ``frames``, ``episodes``, ``min_episode_len``).
     """
     if frames <= 0:
@@ -221,7 +227,8 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
         raise ValueError("a policy drives PointNav episodes only; use --explore pointnav with --policy")
     root = Path(out)
     settings = collection_settings(split, resolution, noise, seed, episodes_per_shard, perturb=perturb,
-                                   keep_clear=keep_clear, **({"min_episode_len": 1} if policy or explore else {})
+                                   keep_clear=keep_clear, randomize_appearance=randomize_appearance,
+                                   **({"min_episode_len": 1} if policy or explore else {})
                                    ) | (explore or {}) | (policy or {})
     root.mkdir(parents=True, exist_ok=True)
     check_settings(root, settings)

@@ -230,6 +230,37 @@ def _with_shift_factor(split: str, index: int) -> HouseSpec:
     return HouseSpec(split, index, house.seed, rooms, house.doors, house.objects, light)
 
 
+# Appearance randomization: a house's textures recoloured, its white light brighter or dimmer
+# (entl.envs.textures.RECOLOURS recolourings; 0 keeps a texture as it is), and some surfaces
+# given one of MiniWorld's textures that neither pool uses. shift's textures and its coloured
+# light stay outside what it draws.
+APPEARANCE_LIGHT = {"light_color": (0.5, 1.0), "light_ambient": (0.3, 0.6)}
+APPEARANCE_EXTRA = {"wall": ("picket_fence", "door_doom", "slime"), "floor": ("water", "lava", "slime"),
+                    "ceil": ("water", "slime")}
+APPEARANCE_EXTRA_P = 0.25  # a surface's chance of an extra texture
+
+
+def randomize_appearance(house: HouseSpec) -> HouseSpec:
+    """``house`` with each room's textures recoloured and a light of its own, drawn from a seed
+    stream of the house's own: the same rooms, doorways and objects, other pixels."""
+    from entl.envs.textures import RECOLOURS
+
+    digest = hashlib.sha256(f"entl-appearance/{house.split}/{house.index}".encode()).digest()
+    rng = np.random.default_rng(int.from_bytes(digest[:8], "little"))
+
+    def recoloured(name: str, surface: str) -> str:
+        extra = rng.random() < APPEARANCE_EXTRA_P
+        name = str(rng.choice(APPEARANCE_EXTRA[surface])) if extra else name
+        k = int(rng.integers(RECOLOURS + 1))
+        return f"{name}~{k}" if k else name
+
+    rooms = [replace(r, wall_tex=recoloured(r.wall_tex, "wall"), floor_tex=recoloured(r.floor_tex, "floor"),
+                     ceil_tex=recoloured(r.ceil_tex, "ceil")) for r in house.rooms]
+    light = {key: [float(rng.uniform(*APPEARANCE_LIGHT[key]))] * 3 for key in APPEARANCE_LIGHT}  # white light
+    light["sky_color"] = list(house.light.get("sky_color", TRAIN_LIGHT["sky_color"]))
+    return replace(house, rooms=rooms, light=light)
+
+
 def _door_points(rooms: list[Room], doors: list[Door]) -> np.ndarray:
     """Centre points (x, z) of every doorway, to keep objects out of the way."""
     pts = []

@@ -113,7 +113,7 @@ class HouseWorld(MiniWorldEnv):
 
     def load(self, spec: HouseSpec) -> None:
         """Build ``spec`` (no-op if it is already loaded) and its occupancy grid."""
-        if self.occupancy is not None and spec.seed == self._spec.seed and spec.split == self._spec.split:
+        if self.occupancy is not None and spec == self._spec:  # the same house, textures and light
             return
         self._spec = spec
         for key, value in spec.light.items():
