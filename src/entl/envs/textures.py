@@ -10,7 +10,7 @@ bit-identical; a test checks that against the original loader.
 
 Recoloured textures (appearance randomization, ``entl.envs.house.randomize_appearance``): a
 texture named ``"brick_wall~3"`` is MiniWorld's ``brick_wall`` with recolouring 3 of
-``RECOLOURS``, a fixed rotation of its hue and scaling of its saturation and brightness.
+``RECOLOURS``: a fixed rotation of its hue, scaling of its saturation and brightness, and a tint.
 """
 
 from __future__ import annotations
