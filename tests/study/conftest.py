@@ -34,3 +34,18 @@ def fake_eval(monkeypatch):
 
     monkeypatch.setattr(entl.eval.cli, "run_eval", run_eval)
     return calls
+
+
+@pytest.fixture
+def calls(monkeypatch):
+    """The `entl` subcommands the study runs, by name (train / baseline / tokenizer ...)."""
+    import entl.cli
+
+    seen, real = [], entl.cli.main
+
+    def spy(argv):
+        seen.append(argv)
+        return real(argv)
+
+    monkeypatch.setattr(entl.cli, "main", spy)
+    return seen

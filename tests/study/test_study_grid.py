@@ -31,19 +31,6 @@ def test_plan_cells_grid_and_sensitivity():
                                              ("frames", "val")]
 
 
-@pytest.fixture
-def calls(monkeypatch):
-    """The `entl` subcommands the study runs, by name (train / baseline / tokenizer ...)."""
-    seen, real = [], entl.cli.main
-
-    def spy(argv):
-        seen.append(argv)
-        return real(argv)
-
-    monkeypatch.setattr(entl.cli, "main", spy)
-    return seen
-
-
 def _config(tiny_inputs, out, steps=2, **kw):
     preset = dataclasses.replace(get_preset("smoke"), steps=steps, batch_size=2, warmup=1)
     return StudyConfig(preset=preset, out=str(out), seeds=2, rows=ROWS, data=str(tiny_inputs["data"]),

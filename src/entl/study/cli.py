@@ -25,6 +25,10 @@ def add_parser(sub) -> None:
                    help="train and evaluate nothing: rewrite study.md/json from what DIR holds")
     p.add_argument("--status", action="store_true",
                    help="train and evaluate nothing: say what DIR's cells have done and how long the rest will take")
+    p.add_argument("--export", metavar="REC",
+                   help="train and evaluate nothing: copy DIR's record (settings, tokenizer, finished cells' logs "
+                        "and evaluations, no checkpoints or data; a few MB) to REC. Copy REC to a new DIR and re-run "
+                        "the study there to continue it on another machine")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--jobs", type=positive_int, default=1,
                    help="cells trained and evaluated at once, each in its own process; with the cpu preset's "
@@ -38,6 +42,17 @@ def _study(args) -> int:
     if args.status and (args.aggregate_only or args.publish):
         raise ValueError("--status only reports on DIR; run it alone, and --aggregate-only [--publish FILE] "
                          "as a separate command")
+    if args.export:
+        if args.status or args.aggregate_only or args.publish:
+            raise ValueError("--export only copies DIR's record; run --status, --aggregate-only or --publish "
+                             "as a separate command")
+        from entl.study.record import export_study
+
+        rec = export_study(args.out, args.export)
+        left = f"; left out, part-way: {', '.join(rec['left_out'])}" if rec["left_out"] else ""
+        print(f"entl study: record of {len(rec['cells'])} finished cell(s), {rec['bytes'] / 1e6:.1f} MB -> "
+              f"{args.export}{left}")
+        return 0
     if args.publish:
         publish_target(args.publish)
 

@@ -11,6 +11,7 @@ evaluation episodes and which rows run by default. Kept free of heavy imports so
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from entl.errors import check_choice
@@ -145,6 +146,12 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
 def get_preset(name: str) -> StudyPreset:
     check_choice("study preset", name, PRESETS)
     return PRESETS[name]
+
+
+def preset_from_dict(d: dict) -> StudyPreset:
+    """The preset a study recorded (``study_config.json``), rebuilt; keys of other versions are ignored."""
+    names = {f.name for f in dataclasses.fields(StudyPreset)}
+    return StudyPreset(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names})
 
 
 def parse_rows(text: str | None, preset: StudyPreset) -> tuple[str, ...]:

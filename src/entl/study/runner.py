@@ -38,6 +38,7 @@ from entl.errors import EntlError
 from entl.fileio import atomic_write_json
 from entl.study.aggregate import PLOTS, build_study, cell_name, load_cells, render_markdown
 from entl.study.presets import ROWS, StudyPreset, has_ppo, row_model
+from entl.study.record import FINGERPRINT, check_data, code_commit
 
 EVAL_SEED = 0  # one fixed episode set for every row, seed and study
 NAV = [("pointnav", "val"), ("pointnav", "shift"), ("objectnav", "val"), ("objectnav", "shift")]
@@ -113,6 +114,20 @@ def evaluated(path: Path, settings: dict) -> bool:
         return json.loads(path.read_text()).get("study") == settings
     except (OSError, ValueError):
         return False
+
+
+def cell_target(preset: StudyPreset, kind: str) -> int:
+    """What a cell trains to: env steps for PPO, optimiser steps for the others."""
+    return ppo_frames(preset) if kind == "ppo" else preset.steps
+
+
+def cell_evaluated(preset: StudyPreset, row: str, run: Path, grid: bool = True) -> bool:
+    """Whether every evaluation the cell at ``run`` plans is on disk with its current settings: such a
+    cell is finished and needs no checkpoint (a study carried to another machine by its record)."""
+    kind = ROWS[row].kind
+    target = cell_target(preset, kind)
+    return all(evaluated(run / "eval" / f"{task}-{split}.json", eval_settings(preset, row, task, split, target))
+               for task, split in eval_plan(kind, grid))
 
 
 def ppo_frames(preset: StudyPreset) -> int:
@@ -209,6 +224,14 @@ class Study:
         for d in (self.train_dir, self.val_dir):  # a no-op when the view exists
             self._entl(["tokenizer", "encode", "--tokenizer", str(self.tok), "--data", str(d), *latents,
                         *self.threads], f"tokenizing {d}")
+        # a study continued from its record on another machine collects its data again: say whether
+        # they are the bytes its earlier cells trained on
+        differ = check_data(self.out, {"train": self.train_dir, "val": self.val_dir})
+        if differ:
+            self.session["data_differs"] = differ
+            self._say(f"entl study: the data here differ from those the study's earlier cells trained on "
+                      f"({FINGERPRINT}), in {len(differ)} shard(s): {'; '.join(differ[:5])}"
+                      f"{' ...' if len(differ) > 5 else ''}; recorded in timings.json")
 
     def train_argv(self, row: str, m: int, d: int, run: Path, resume: bool) -> list[str]:
         p, spec = self.p, ROWS[row]
@@ -231,11 +254,11 @@ class Study:
     def run_cell(self, row: str, m: int, d: int, index: int, total: int) -> None:
         kind = ROWS[row].kind
         run = self.out / "runs" / row / cell_name(m, d)
-        target = ppo_frames(self.p) if kind == "ppo" else self.p.steps
+        target = cell_target(self.p, kind)
         where = f"[{index}/{total}] {row} {run.name}"
         info_path = run / "cell.json"
         info = json.loads(info_path.read_text()) if info_path.exists() else {}
-        if not trained(run, kind, target):
+        if not trained(run, kind, target) and not cell_evaluated(self.p, row, run, grid=m == d):
             resume = (run / ("last.zip" if kind == "ppo" else "last.pt")).exists()
             self._say(f"== {where}: {'resume' if resume else 'train'} (model seed {m}, data seed {d}) ==")
             t = time.time()
@@ -343,7 +366,7 @@ class Study:
         self.sessions = json.loads(timings.read_text())["sessions"] if timings.exists() else []
         self.started = time.time()
         self.session = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "seconds": 0.0, "trained": 0, "evaluated": 0,
-                        "jobs": cfg.jobs}
+                        "jobs": cfg.jobs, "code": code_commit()}
         self.sessions.append(self.session)
         if any(ROWS[r].kind != "ppo" for r in cfg.rows):
             self.prepare_data()

@@ -16,7 +16,6 @@ machine without native bf16: the status names such cells and what to do.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import statistics
 import time
@@ -24,15 +23,10 @@ from pathlib import Path
 
 from entl.errors import EntlError
 from entl.study.aggregate import cell_name
-from entl.study.presets import ROWS, StudyPreset, row_model
+from entl.study.presets import ROWS, StudyPreset, preset_from_dict, row_model
 from entl.study.runner import eval_plan, eval_settings, evaluated, plan_cells, read_study_config
 
 ACTIVE_SECONDS = 600  # a run whose log changed this recently is taken to be training now
-
-
-def _preset(d: dict) -> StudyPreset:
-    names = {f.name for f in dataclasses.fields(StudyPreset)}
-    return StudyPreset(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names})
 
 
 def _log(run: Path) -> list[dict]:
@@ -66,7 +60,7 @@ def study_status(out) -> dict:
     """Per planned cell its state and estimated seconds left, and the study's totals."""
     out = Path(out)
     config = read_study_config(out)
-    p = _preset(config["preset"])
+    p = preset_from_dict(config["preset"])
     rows = [r for r in config.get("invocation_rows") or config["rows"] if r in ROWS]  # a retired row: skipped
     sessions = _read(out / "timings.json").get("sessions", [])
     jobs = sessions[-1].get("jobs", 1) if sessions else 1
@@ -87,6 +81,7 @@ def study_status(out) -> dict:
         plan = eval_plan(kind, grid=m == d)
         settings = {f"{t}-{s}": eval_settings(p, row, t, s, target if kind == "ppo" else p.steps) for t, s in plan}
         missing = [name for name, st in settings.items() if not evaluated(run / "eval" / f"{name}.json", st)]
+        finished = finished or not missing  # evaluated: finished, with or without its checkpoint (a record)
         rates = [r["frames_per_s"] for r in log if r.get("frames_per_s")]
         try:
             active = time.time() - (run / "metrics.jsonl").stat().st_mtime < ACTIVE_SECONDS
