@@ -262,6 +262,18 @@ def test_ppo_budget_is_stated_against_the_training_set_and_the_windows():
             "the other rows learn from (7.50× the window frames the `entl` row trained on)") in md
 
 
+def test_ppo_budget_is_also_stated_against_the_smaller_training_set_of_the_data_row():
+    cells = [cell("entl", 0, 0, 0.5, frames=4000), cell("ppo", 0, 0, 0.25, frames=30_000),
+             {**cell("entl-data-20k", 0, 0, 0.375, frames=4000), "data_frames": 500}]
+    study = build_study(cells, rows=["entl", "entl-data-20k", "ppo"], seeds=1, notes={"ppo_frames": 30_000},
+                        preset={"name": "smoke", "model": "entl-tiny", "episodes": 2, "train_frames": 1500})
+    assert study["results"]["entl-data-20k"]["data_frames"] == 500
+    md = render_markdown(study)
+    assert "and 60.0× the 500 frames `entl-data-20k` learns from" in md
+    table1 = md.split("## Table 1")[1].split("## Table 2")[0]
+    assert "| ENTL on the first 20,000 frames of the tours | 4,000 | 1 | 0.375 |" in table1
+
+
 def test_the_navigation_variant_joins_tables_1_and_2_when_run():
     cells = [cell("entl", 0, 0, 0.5), cell("entl-pixels", 0, 0, 0.75)]
     with_it = render_markdown(build_study(cells, rows=["entl", "entl-pixels"], seeds=1,

@@ -179,3 +179,18 @@ def test_the_state_where_a_tour_sees_its_target_ends_that_targets_leg():
         goal, label = hindsight_relabel(ds.visible[:6], np.zeros((6, 3), np.int64), ds.action[:6],
                                         np.random.default_rng(seed), task=tk.TASK_OBJECTNAV, target=ds.target[:6])
         assert label[3] == tk.STOP and goal[3, 1] == 0 and (label[:3] != tk.STOP).all()
+
+
+def test_max_frames_keeps_the_first_whole_episodes():
+    # three episodes of 10, 12 and 8 frames
+    n = 30
+    arrays = {"action": np.zeros(n, np.int64), "pose": np.zeros((n, 3)), "visible": np.zeros((n, 2), bool)}
+    spans = ([0, 10, 22], [10, 22, 30])
+    full = WindowDataset(np.zeros((n, 4), np.int64), arrays, *spans, window=4)
+    assert full.frames_used == 30 and len(full) == 7 + 9 + 5
+    for max_frames in (22, 29):  # the third episode would not fit whole
+        ds = WindowDataset(np.zeros((n, 4), np.int64), arrays, *spans, window=4, max_frames=max_frames)
+        assert ds.frames_used == 22 and len(ds) == 7 + 9 and ds.starts.max() == 22 - 4
+    assert WindowDataset(np.zeros((n, 4), np.int64), arrays, *spans, window=4, max_frames=10).frames_used == 10
+    with pytest.raises(EntlError, match="shorter than the first episode"):
+        WindowDataset(np.zeros((n, 4), np.int64), arrays, *spans, window=4, max_frames=9)

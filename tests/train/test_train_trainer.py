@@ -126,6 +126,21 @@ def test_cli_bf16_loss_weights_no_hst(tiny_data, tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err
 
 
+def test_cli_data_frames_trains_on_the_first_episodes(tiny_data, tmp_path):
+    from entl.data import Dataset
+
+    first = int(Dataset(tiny_data["data"]).episode_lengths()[0])
+    args = ["train", "--data", str(tiny_data["data"]), "--tokens", str(tiny_data["tokens_npy"]), "--steps", "1",
+            "--batch-size", "2", "--window", "5", "--precision", "fp32", "--quiet"]
+    for k, v in TINY_MODEL.items():
+        args += ["--set", f"{k}={v}"]
+    assert main([*args, "--out", str(tmp_path / "all")]) == 0
+    assert main([*args, "--out", str(tmp_path / "first"), "--data-frames", str(first)]) == 0
+    full, part = (json.loads((tmp_path / r / "config.json").read_text()) for r in ("all", "first"))
+    assert part["data_frames_used"] == first == part["train"]["data_frames"] and part["windows"] == first - 5 + 1
+    assert full["data_frames_used"] > first and full["windows"] > part["windows"]
+
+
 def test_resume_is_exact_in_bf16(tiny_data, tmp_path):
     c = cfg(tiny_data, tmp_path / "a", steps=8, precision="bf16")
     train(c, tokens=tiny_data["tokens"])

@@ -47,6 +47,8 @@ def add_parser(sub) -> None:
                    help="decision-transformer: weight of the next-frame L2 loss (default 1; 0 = off)")
     t.add_argument("--seed", type=int, default=0, help="model initialisation seed")
     t.add_argument("--data-seed", type=int, default=0, help="data order and HST seed")
+    t.add_argument("--data-frames", type=positive_int, metavar="N",
+                   help="train on the first episodes of --data, whole, up to N frames (a smaller training set)")
     t.add_argument("--precision", default="auto", choices=PRECISIONS, help=PRECISION_HELP)
     t.add_argument("--no-hst", dest="hst", action="store_false", help="no hindsight relabelling")
     t.add_argument("--no-random-origin", dest="random_origin", action="store_false",
@@ -111,7 +113,7 @@ def _train_bc(args) -> int:
         steps=args.steps, stop_at=args.stop_at, batch_size=args.batch_size, window=args.window, seed=args.seed,
         data_seed=args.data_seed, precision=args.precision, lr=1e-4 if args.lr is None else args.lr, warmup=args.warmup,
         weight_decay=args.weight_decay, grad_clip=args.grad_clip, hst=args.hst, random_origin=args.random_origin,
-        val_data=absolute(args.val_data), val_every=args.val_every, val_windows=args.val_windows,
+        data_frames=args.data_frames, val_data=absolute(args.val_data), val_every=args.val_every, val_windows=args.val_windows,
         log_every=args.log_every, save_every=100 if args.save_every is None else args.save_every, device=args.device,
         quiet=args.quiet)
     tokens = np.load(args.tokens) if args.tokens else None

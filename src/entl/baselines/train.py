@@ -67,7 +67,7 @@ class BaselineTrainer:
                 raise ValueError("give --tokenizer FILE for the image tokens")
             tokens = load_tokens(cfg.data, cfg.tokenizer)
         kw = dict(window=cfg.window, hst=cfg.hst, random_origin=cfg.random_origin)
-        self.data = WindowDataset.from_dir(cfg.data, tokens, **kw)
+        self.data = WindowDataset.from_dir(cfg.data, tokens, max_frames=cfg.data_frames, **kw)
         self.val = None
         if cfg.val_data:
             if val_tokens is None:
@@ -183,7 +183,7 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
         tr.load_state(state)
     out.mkdir(parents=True, exist_ok=True)
     resolved = {"kind": cfg.kind, "train": dataclasses.asdict(cfg), "model": tr.model_config.to_dict(),
-                "threads": torch.get_num_threads(), "windows": len(tr.data),
+                "threads": torch.get_num_threads(), "windows": len(tr.data), "data_frames_used": tr.data.frames_used,
                 "params": sum(p.numel() for p in tr.model.parameters())}
     atomic_write_json(out / "config.json", resolved)
     metrics_path = out / "metrics.jsonl"

@@ -26,7 +26,7 @@ import re
 import time
 from pathlib import Path
 
-from entl.study.presets import ABLATION_ROWS, BASELINE_ROWS, ENCODER_ROWS, ROWS, SCALING_ROWS, has_ppo
+from entl.study.presets import ABLATION_ROWS, BASELINE_ROWS, DATA_ROW, ENCODER_ROWS, ROWS, SCALING_ROWS, has_ppo
 
 MISSING = "—"
 
@@ -48,7 +48,8 @@ SENSITIVITY_METRICS = ("pointnav_val_success", "pointnav_val_spl", "objectnav_va
 METRIC_LABELS = {"pointnav_val_success": "PointNav val success", "pointnav_val_spl": "PointNav val SPL",
                  "objectnav_val_success": "ObjectNav val success", "objectnav_val_spl": "ObjectNav val SPL",
                  "localization_error": "localization error (m)", "ssim_1step": "SSIM 1 step"}
-NAV_VARIANTS = ("entl-pixels",)  # ENTL variants built to navigate better: beside ENTL in Tables 1-2 when run
+# ENTL variants beside ENTL in Tables 1-2 when run: one built to navigate better, one on fewer frames (against PPO)
+NAV_VARIANTS = ("entl-pixels", DATA_ROW)
 
 
 def _number(x) -> float | None:
@@ -138,10 +139,12 @@ def aggregate_rows(cells: list[dict], rows) -> dict:
                     for c in grid]
         frames = summarize([c.get("frames") for c in grid])
         params = summarize([c.get("params") for c in grid])
+        data_frames = summarize([c.get("data_frames") for c in grid])
         out[row] = {
             "label": ROWS[row].label if row in ROWS else row, "kind": ROWS[row].kind if row in ROWS else None,
             "n_seeds": len(grid), "frames": frames["mean"] if frames else None,
             "params": params["mean"] if params else None,
+            "data_frames": data_frames["mean"] if data_frames else None,
             "train_seconds": summarize([c.get("train_seconds") for c in grid]),
             "step_seconds": summarize([c.get("step_seconds") for c in grid]),
             "metrics": {m: summarize([s["metrics"][m] for s in per_seed]) for m in (*METRICS, *RATIOS, *OUTCOME_METRICS)},
@@ -247,6 +250,9 @@ def render_markdown(study: dict, plots: bool = True) -> str:
             budget += f", {ppo / data:.1f}× the {data:,} frames of the training set the other rows learn from"
             if window:
                 budget += f" ({ppo / window:.2f}× the window frames the `entl` row trained on)"
+            subset = (res.get(DATA_ROW) or {}).get("data_frames")
+            if subset:
+                budget += f", and {ppo / subset:.1f}× the {int(subset):,} frames `{DATA_ROW}` learns from"
         ppo_note = f" PPO trains in the simulator for {budget}, PointNav only, so its ObjectNav cells are empty."
     lines = [f"# ENTL study: preset `{preset.get('name', '?')}`, {study['seeds']} seed{'s' * (study['seeds'] != 1)}", "",
              f"Written {study.get('written', '?')}. Each figure is the mean over seeds k = 0..{study['seeds'] - 1} "
@@ -523,7 +529,8 @@ def load_cell(row: str, cell_dir: Path) -> dict | None:
                if (r := _read_json(p)) is not None and _options_match(row, p.stem, r)}
     info = _read_json(cell_dir / "cell.json") or {}
     return {"row": row, "model_seed": seeds[0], "data_seed": seeds[1], "frames": training_frames(config, ppo_frames),
-            "params": config.get("params"), "train_seconds": info.get("train_seconds"),
+            "params": config.get("params"), "data_frames": config.get("data_frames_used"),
+            "train_seconds": info.get("train_seconds"),
             "step_seconds": step_seconds(log, config), "results": results}
 
 

@@ -35,6 +35,7 @@ class Row:
         return dict(dict(self.eval_args).get(task, ()))
 
 
+DATA_ROW, DATA_ROW_FRAMES = "entl-data-20k", 20_000
 SCALING_ROWS = ("entl-micro", "entl-tiny", "entl-small", "entl-10m", "entl-50m", "entl-100m")
 ROWS: dict[str, Row] = {r.name: r for r in (
     Row("entl", "entl", "ENTL (ours)"),
@@ -59,6 +60,9 @@ ROWS: dict[str, Row] = {r.name: r for r in (
         "its Stop gated on that head", ("--set", "pixel_encoder=16", "--set", "object_loss_weight=1"),
         eval_args=(("objectnav", (("stop_gate", 0.5),)),)),
     *(Row(m, "entl", f"ENTL `{m}`", (), m) for m in SCALING_ROWS),
+    # the paper's yardstick against PPO is frames of experience: the same recipe on the first 20,000
+    # frames of the tours (a sixth of the cpu preset's), so that the cpu preset's PPO gets 20x its frames
+    Row(DATA_ROW, "entl", f"ENTL on the first {DATA_ROW_FRAMES:,} frames of the tours", ("--data-frames", str(DATA_ROW_FRAMES))),
     Row("il-lstm", "il-lstm", "IL RGB + LSTM (behaviour cloning)"),
     Row("decision-transformer", "decision-transformer", "Decision Transformer"),
     Row("ppo", "ppo", "PPO (simulator, reward; PointNav only)"),
@@ -126,13 +130,13 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
     # the demo's recipe on every row: a day or more on a 2-core CPU machine with 3 seeds and --jobs 2
     # (40 cells). Scaling is micro / tiny / small: entl-10m (7.7x tiny's FLOPs per frame, twice its
     # window) would take about 11 h per seed here. PPO gets only 3.4x ENTL's training frames, as many as
-    # the windows ENTL trains on (about 75 min per seed at ~90 frames/s); the gpu preset gives it 20x,
-    # RGB and RGB-D. The rows run in this order: the cheap
+    # the windows ENTL trains on (about 75 min per seed at ~90 frames/s), and 20x those of entl-data-20k;
+    # the gpu preset gives it 20x the full training set, RGB and RGB-D. The rows run in this order: the cheap
     # baselines early, so that the tables' comparisons fill in first.
     StudyPreset("cpu", train_frames=120000, val_frames=3000, workers=2, tokenizer_steps=1000, steps=1600,
                 batch_size=16, lr=1e-3, episodes=20, temperature=0.5,  # the demo's (`entl demo --help`)
                 rows=("entl", "il-lstm", "decision-transformer", *ABLATION_ROWS, *ENCODER_ROWS, "entl-micro",
-                      "entl-small", "ppo"),
+                      "entl-small", DATA_ROW, "ppo"),
                 ppo_frames=409_600),
     StudyPreset("gpu", train_frames=200000, val_frames=20000, workers=8, tokenizer_steps=4000, model="entl-10m",
                 steps=20000, batch_size=64, lr=3e-4, warmup=500, episodes=100,

@@ -46,6 +46,8 @@ def add_parser(sub) -> None:
     p.add_argument("--window", type=positive_int, help="frames per window (default: the preset's)")
     p.add_argument("--seed", type=int, default=0, help="model initialisation seed")
     p.add_argument("--data-seed", type=int, default=0, help="data order and HST seed")
+    p.add_argument("--data-frames", type=positive_int, metavar="N",
+                   help="train on the first episodes of --data, whole, up to N frames (a smaller training set)")
     p.add_argument("--precision", default="auto", choices=PRECISIONS, help=PRECISION_HELP)
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--warmup", type=int, default=100, help="linear warmup steps before the cosine decay")
@@ -90,7 +92,8 @@ def run(args) -> int:
         steps=args.steps, stop_at=args.stop_at, batch_size=args.batch_size, window=args.window,
         seed=args.seed, data_seed=args.data_seed, precision=args.precision, lr=args.lr,
         min_lr_ratio=args.min_lr_ratio, warmup=args.warmup, weight_decay=args.weight_decay,
-        grad_clip=args.grad_clip, hst=args.hst, random_origin=args.random_origin, frame_loss_weight=args.frame_loss_weight,
+        grad_clip=args.grad_clip, hst=args.hst, random_origin=args.random_origin, data_frames=args.data_frames,
+        frame_loss_weight=args.frame_loss_weight,
         pose_loss_weight=args.pose_loss_weight, action_loss_weight=args.action_loss_weight,
         val_data=absolute(args.val_data), val_every=args.val_every, val_windows=args.val_windows,
         log_every=args.log_every, save_every=args.save_every, keep_every=args.keep_every,

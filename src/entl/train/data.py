@@ -49,6 +49,8 @@ class WindowDataset:
         model's frame input, while the tokens stay the frame head's targets.
     :param rgb: optional (N, H, W, 3) uint8 frames: windows then carry ``rgb`` and ``prev_rgb``
         (the frame before each, zeros before an episode's first), for a model with a motion encoder.
+    :param max_frames: train on the first episodes only, whole, as many as fit in this many frames
+        (a smaller training set from the same collection: ``frames_used`` says how many it holds).
 
     Frames with a finite ``point_goal`` (N, 2) or an ``object_goal`` (N,) ≥ 0 (policy-driven
     collections and the exploring expert's, ``entl collect --policy`` / ``--explore``) are not
@@ -57,7 +59,8 @@ class WindowDataset:
 
     def __init__(self, tokens: np.ndarray, arrays: dict, episode_starts, episode_ends, *, window: int,
                  hst: bool = True, lookahead: int | None = None, pointnav_gap: int = 100,
-                 random_origin: bool = True, features: np.ndarray | None = None, rgb: np.ndarray | None = None):
+                 random_origin: bool = True, features: np.ndarray | None = None, rgb: np.ndarray | None = None,
+                 max_frames: int | None = None):
         tokens = np.asarray(tokens)
         self.tokens = tokens.reshape(len(tokens), -1)  # (N, S)
         self.features = None
@@ -98,6 +101,13 @@ class WindowDataset:
         self.random_origin = random_origin
         self.lookahead = self.pointnav_gap if lookahead is None else int(lookahead)
         starts, ends = np.asarray(episode_starts, np.int64), np.asarray(episode_ends, np.int64)
+        if max_frames is not None:
+            keep = np.cumsum(ends - starts) <= max_frames  # episodes in collection order: the same houses first
+            if not keep.any():
+                raise EntlError(f"--data-frames {max_frames} is shorter than the first episode "
+                                f"({int(ends[0] - starts[0]) if len(ends) else 0} frames); give more frames")
+            starts, ends = starts[keep], ends[keep]
+        self.frames_used = int((ends - starts).sum())
         self.leg_start[starts[starts < n]] = False  # an episode's first frame ends no leg
         if self.target is not None:
             # A tour records the state where it sees its target under the next target: it moves

@@ -62,6 +62,8 @@ class WindowTrainingConfig:
     hst: bool = True
     random_origin: bool = True
     """poses and goals relative to a random earlier frame of the episode (as a sliding agent sees them)"""
+    data_frames: int | None = None
+    """train on the first episodes of ``data``, whole, up to this many frames (None: all of it)"""
     val_data: str | None = None
     """dataset directory of validation trajectories (same tokenizer)"""
     val_every: int = 200
@@ -166,7 +168,7 @@ class Trainer:
         roots = [cfg.data, *cfg.extra_data]
         rgb = ENTLConfig.preset(cfg.preset, **cfg.model).reads_rgb  # a motion or pixel encoder
         self.data = WindowDataset.from_dirs(roots, [tokens, *extra], window=self.window_for(cfg), hst=cfg.hst,
-                                            random_origin=cfg.random_origin, rgb=rgb,
+                                            random_origin=cfg.random_origin, rgb=rgb, max_frames=cfg.data_frames,
                                             features=[load_tokens(d, cfg.tokenizer, "latents") for d in roots]
                                             if latents else None)
         self.val = None
@@ -326,7 +328,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
         out.mkdir(parents=True, exist_ok=True)
         resolved = {"train": dataclasses.asdict(cfg), "model": tr.model_config.to_dict(), "world_size": tr.world,
                     "threads": torch.get_num_threads(),
-                    "windows": len(tr.data), "params": tr.model.param_counts()["params"]}
+                    "windows": len(tr.data), "data_frames_used": tr.data.frames_used,
+                    "params": tr.model.param_counts()["params"]}
         (out / "config.json").write_text(json.dumps(resolved, indent=2))
         if resume:
             truncate_metrics(out / "metrics.jsonl", tr.step)
