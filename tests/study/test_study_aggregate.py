@@ -113,6 +113,17 @@ def test_sensitivity_separates_data_orders_from_model_seeds():
     assert s["both"]["metrics"]["localization_error"]["n"] == 1  # seeds 1 and 2 were not localized
 
 
+def test_a_study_across_machines_says_what_its_cells_did_not_share():
+    cells = [cell("entl", 0, 0, 0.5), cell("entl", 1, 1, 0.6)]
+    one = render_markdown(build_study(cells, rows=["entl"], seeds=2, notes={
+        "precisions": {"bf16": 2}, "code": ["a" * 40], "data_differs": []}))
+    assert "Precision:" not in one and "Code:" not in one and "Data:" not in one
+    md = render_markdown(build_study(cells, rows=["entl"], seeds=2, notes={
+        "precisions": {"bf16": 1, "fp32": 1}, "code": ["a" * 40, "b" * 40], "data_differs": [2]}))
+    assert "Precision: bf16 in 1 cell(s), fp32 in 1 cell(s)" in md
+    assert "the commits `aaaaaaa`, `bbbbbbb`" in md and "invocation(s) 2 differ" in md
+
+
 def test_markdown_shows_missing_cells_as_dashes(tmp_path):
     cells = [cell("entl", 0, 0, 0.25, loc=1.0, params=2_000_000), cell("entl", 1, 1, 0.75, loc=1.5, params=2_000_000)]
     study = build_study(cells, rows=["entl", "il-lstm"], seeds=2,

@@ -367,6 +367,7 @@ def render_markdown(study: dict, plots: bool = True) -> str:
     lines += ["", "## Wall time", "",
               f"Study: {MISSING if wall is None else f'{wall / 3600:.2f} h ({wall:.0f} s)'} over {runs}{at_once} "
               "(collection, tokenizer, training and evaluation).", ""]
+    lines += _provenance(notes)
     def timed(r, key="train_seconds"):  # a seed trained outside the study (the same argv, by hand) has no time
         t = res[r].get(key)
         return fmt(t, 1) + (f" (n = {t['n']})" if t and t["n"] < res[r]["n_seeds"] else "")
@@ -382,6 +383,22 @@ def render_markdown(study: dict, plots: bool = True) -> str:
                   "![Navigation success per row: each seed and the mean with its 95% interval]"
                   "(success_by_seed.png)", ""]
     return "\n".join(lines) + "\n"
+
+
+def _provenance(notes: dict) -> list[str]:
+    """Lines for a study that ran on several machines or commits: what differed between its cells."""
+    out = []
+    precisions = notes.get("precisions") or {}
+    if len(precisions) > 1:
+        out.append("Precision: " + ", ".join(f"{p} in {n} cell(s)" for p, n in sorted(precisions.items()))
+                   + " (a machine without native bf16 trains in fp32; each cell's `config.json` says which).")
+    if len(notes.get("code") or []) > 1:
+        out.append("Code: the invocations ran the commits " + ", ".join(f"`{c[:7]}`" for c in notes["code"])
+                   + " (`timings.json` says which ran when).")
+    if notes.get("data_differs"):
+        out.append("Data: the data collected again by invocation(s) " + ", ".join(map(str, notes["data_differs"]))
+                   + " differ from those the study's first cells trained on (`timings.json` names the shards).")
+    return [" ".join(out), ""] if out else []
 
 
 def _save(fig, path) -> Path:
@@ -530,6 +547,7 @@ def load_cell(row: str, cell_dir: Path) -> dict | None:
     info = _read_json(cell_dir / "cell.json") or {}
     return {"row": row, "model_seed": seeds[0], "data_seed": seeds[1], "frames": training_frames(config, ppo_frames),
             "params": config.get("params"), "data_frames": config.get("data_frames_used"),
+            "precision": config.get("train", {}).get("precision"),
             "train_seconds": info.get("train_seconds"),
             "step_seconds": step_seconds(log, config), "results": results}
 

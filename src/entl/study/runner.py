@@ -30,6 +30,7 @@ import os
 import shutil
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -470,6 +471,10 @@ def write_study(out) -> Path:
     if config.get("ppo_frames"):
         notes["ppo_frames"] = config["ppo_frames"]
     cells = load_cells(out)
+    # a study continued on other machines or code: what its cells did not share
+    notes["precisions"] = dict(Counter(c["precision"] for c in cells if c.get("precision")))
+    notes["code"] = list(dict.fromkeys(s["code"] for s in sessions if s.get("code")))
+    notes["data_differs"] = [i for i, s in enumerate(sessions, 1) if s.get("data_differs")]
     # a row an earlier invocation planned, that the latest one dropped before any of its cells ran, is
     # no part of the study
     planned = set(config.get("invocation_rows") or config["rows"]) | {c["row"] for c in cells}
