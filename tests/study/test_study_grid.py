@@ -209,6 +209,20 @@ def test_an_interrupted_training_still_counts_its_seconds(tiny_inputs, tmp_path,
     assert json.loads((out / "timings.json").read_text())["sessions"][0]["seconds"] >= 0.2
 
 
+def test_an_invocation_interrupted_while_preparing_its_data_counts_its_seconds(tiny_inputs, tmp_path, monkeypatch):
+    import time
+
+    def interrupted(argv):  # the tokenizer's encode, the first stage run here, is interrupted
+        time.sleep(0.2)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(entl.cli, "main", interrupted)
+    out = tmp_path / "study"
+    with pytest.raises(KeyboardInterrupt):
+        run_study(_config(tiny_inputs, out))
+    assert json.loads((out / "timings.json").read_text())["sessions"][0]["seconds"] >= 0.2
+
+
 def test_a_killed_parallel_study_records_its_cells_training_time(tiny_inputs, tmp_path):
     """SIGTERM to a --jobs 2 study: it stops its cells, each of which records its training
     seconds on the way out, and the invocation's timings are written."""

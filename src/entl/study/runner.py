@@ -369,23 +369,24 @@ class Study:
         self.session = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "seconds": 0.0, "trained": 0, "evaluated": 0,
                         "jobs": cfg.jobs, "code": code_commit()}
         self.sessions.append(self.session)
-        if any(ROWS[r].kind != "ppo" for r in cfg.rows):
-            self.prepare_data()
-            self._session_update()
         cells = plan_cells(cfg.rows, cfg.seeds, self.p.sensitivity)
         cores = os.cpu_count() or 1
         if cfg.jobs == 1 and self.p.threads == 1 and cores > 1 and len(cells) > 1:
             self._say(f"entl study: each cell uses one thread and this machine has {cores} cores; "
                       f"--jobs {min(cores, len(cells))} would run that many cells at a time")
         with _sigterm_exits():
-            try:
+            try:  # an interrupted invocation's time counts too, its collection and tokenizer included
+                if any(ROWS[r].kind != "ppo" for r in cfg.rows):
+                    self._session_update()
+                    self.prepare_data()
+                    self._session_update()
                 if cfg.jobs > 1 and len(cells) > 1:
                     self.run_parallel(cells)
                 else:
                     for i, (row, m, d) in enumerate(cells, 1):
                         self.run_cell(row, m, d, i, len(cells))
                         self._say(f"== {row} {cell_name(m, d)} done ({i}/{len(cells)}){self._time_left()} ==")
-            finally:  # an interrupted invocation's time counts too
+            finally:
                 self._session_update()
         path = write_study(self.out)
         if cfg.publish:
