@@ -115,3 +115,20 @@ def test_export_refuses_other_modes(tmp_path, capsys):
     assert "--export only copies" in capsys.readouterr().err
     assert main(["study", "--out", str(tmp_path / "none"), "--export", str(tmp_path / "r")]) == 2
     assert "holds no study" in capsys.readouterr().err
+
+
+def test_record_is_kept_up_to_date_after_each_cell(tiny_inputs, tmp_path, fake_eval, monkeypatch):
+    import entl.study.record
+
+    seen, real = [], entl.study.record.export_study
+
+    def spy(out, dest):
+        seen.append(len(real(out, dest)["cells"]))
+        return {}
+
+    monkeypatch.setattr(entl.study.record, "export_study", spy)
+    rec = tmp_path / "rec"
+    run_study(dataclasses.replace(_config(tiny_inputs, tmp_path / "study"), rows=("il-lstm",), record=str(rec)))
+    assert seen == [1, 2, 2]  # after each of the two cells, then with the tables
+    assert (rec / "study.md").exists() and len(json.loads((rec / "record.json").read_text())["cells"]) == 2
+

@@ -29,6 +29,8 @@ def add_parser(sub) -> None:
                    help="train and evaluate nothing: copy DIR's record (settings, tokenizer, finished cells' logs "
                         "and evaluations, no checkpoints or data; a few MB) to REC. Copy REC to a new DIR and re-run "
                         "the study there to continue it on another machine")
+    p.add_argument("--record", metavar="REC", help="keep the study's record (as --export writes it) in REC, "
+                                                   "brought up to date after each finished cell")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--jobs", type=positive_int, default=1,
                    help="cells trained and evaluated at once, each in its own process; with the cpu preset's "
@@ -77,6 +79,6 @@ def _study(args) -> int:
             raise FileNotFoundError(f"{flag} {path} does not exist")
     cfg = StudyConfig(preset=preset, out=args.out, seeds=args.seeds, rows=parse_rows(args.rows, preset),
                       data=args.data, val_data=args.val_data, tokenizer=args.tokenizer, quiet=args.quiet,
-                      publish=args.publish, jobs=args.jobs)
+                      publish=args.publish, jobs=args.jobs, record=args.record)
     run_study(cfg)
     return 0

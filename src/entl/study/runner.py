@@ -59,6 +59,8 @@ class StudyConfig:
     publish: str | None = None
     jobs: int = 1
     """cells trained and evaluated at once, each in its own process (e.g. one per core)"""
+    record: str | None = None
+    """a directory to keep the study's record in (``entl study --export``), updated after each cell"""
 
     def __post_init__(self):
         if self.seeds < 1:
@@ -330,6 +332,7 @@ class Study:
                     self._session_update(**counts)
                     done = len(cells) - len(queue) - len(running) - len(failed)
                     self._say(f"== {row} {cell_name(m, d)} done ({done}/{len(cells)}){self._time_left()} ==")
+                    self._keep_record()
                 self._session_update()
         except BaseException:  # Ctrl-C or a kill: stop the cells now; their checkpoints are on disk
             for proc, _, _ in running.values():
@@ -341,6 +344,17 @@ class Study:
         if failed:
             raise EntlError(f"{len(failed)} cell(s) failed: {', '.join(failed)}; see the messages above, fix the "
                             "cause and re-run the same `entl study` command (finished cells are kept)")
+
+    def _keep_record(self) -> None:
+        """``--record REC``: the study's record, brought up to date after each finished cell."""
+        if not self.cfg.record:
+            return
+        from entl.study.record import export_study
+
+        try:
+            export_study(self.out, self.cfg.record)
+        except (OSError, EntlError) as exc:  # a record that cannot be written must not stop the study
+            self._say(f"entl study: the record {self.cfg.record} was not updated ({exc})")
 
     def _time_left(self) -> str:
         """``; about 5.2 h left`` from ``entl study --status``'s estimate ("" if it has none)."""
@@ -386,11 +400,13 @@ class Study:
                     for i, (row, m, d) in enumerate(cells, 1):
                         self.run_cell(row, m, d, i, len(cells))
                         self._say(f"== {row} {cell_name(m, d)} done ({i}/{len(cells)}){self._time_left()} ==")
+                        self._keep_record()
             finally:
                 self._session_update()
         path = write_study(self.out)
         if cfg.publish:
             publish(path, cfg.publish)
+        self._keep_record()  # with the tables
         self._say(f"entl study: {len(cells)} cells; this invocation trained {self.session['trained']} and ran "
                   f"{self.session['evaluated']} evaluations in {self.session['seconds']} s; tables: {path}")
         return path
