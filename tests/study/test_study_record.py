@@ -108,6 +108,12 @@ def test_a_study_continues_from_its_record_without_redoing_finished_cells(tiny_i
         export_study(again, tmp_path / "notes")
     with pytest.raises(EntlError, match="inside the study"):
         export_study(again, again / "rec")
+    # the tokenizer the cells read cannot be found: no record, rather than one that cannot be continued
+    config = json.loads((again / "study_config.json").read_text())
+    (again / "study_config.json").write_text(json.dumps({**config, "tokenizer": str(tmp_path / "gone.pt")}))
+    with pytest.raises(EntlError, match="tokenizer"):
+        export_study(again, tmp_path / "rec2")
+    assert not (tmp_path / "rec2").exists() and not (tmp_path / "rec2.tmp").exists()
 
 
 def test_export_refuses_other_modes(tmp_path, capsys):

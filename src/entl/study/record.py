@@ -139,9 +139,15 @@ def export_study(out, dest) -> dict:
     for name in (*STUDY_FILES, *PLOTS):
         if (out / name).is_file():
             shutil.copy2(out / name, tmp / name)
-    tokenizer = Path(config.get("tokenizer") or out / "tokenizer.pt")
-    if tokenizer.is_file():
+    # the recorded path may be relative to where the study was started
+    tokenizer = next((t for t in (Path(config.get("tokenizer") or out / "tokenizer.pt"), out / "tokenizer.pt")
+                      if t.is_file()), None)
+    if tokenizer is not None:
         shutil.copy2(tokenizer, tmp / "tokenizer.pt")
+    elif done:  # its cells' tokens come from those weights: a record without them cannot be continued
+        shutil.rmtree(tmp)
+        raise EntlError(f"the study's tokenizer ({config.get('tokenizer')}) is not there; run --export from the "
+                        "directory the study was started in")
     for cell in done:
         to = tmp / cell.relative_to(out)
         (to / "eval").mkdir(parents=True)
