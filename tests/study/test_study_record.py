@@ -111,6 +111,7 @@ def test_a_study_continues_from_its_record_without_redoing_finished_cells(tiny_i
     # the tokenizer the cells read cannot be found: no record, rather than one that cannot be continued
     config = json.loads((again / "study_config.json").read_text())
     (again / "study_config.json").write_text(json.dumps({**config, "tokenizer": str(tmp_path / "gone.pt")}))
+    (again / "tokenizer.pt").unlink()  # the copy the record brought
     with pytest.raises(EntlError, match="tokenizer"):
         export_study(again, tmp_path / "rec2")
     assert not (tmp_path / "rec2").exists() and not (tmp_path / "rec2.tmp").exists()
