@@ -12,6 +12,7 @@ from entl.study.aggregate import (
     aggregate_rows,
     build_study,
     cell_name,
+    experience_frames,
     fmt,
     parse_cell_name,
     plot_success_by_seed,
@@ -283,6 +284,8 @@ def test_ppo_budget_is_also_stated_against_the_smaller_training_set_of_the_data_
     assert "and 60.0× the 500 frames `entl-data-20k` learns from" in md
     table1 = md.split("## Table 1")[1].split("## Table 2")[0]
     assert "| ENTL on the first 20,000 frames of the tours | 4,000 | 1 | 0.375 |" in table1
+    # frames of experience: the training set's distinct frames, PPO's env steps; unknown for older runs
+    assert [experience_frames(study["results"][r]) for r in ("entl-data-20k", "ppo", "entl")] == [500, 30_000, None]
 
 
 def test_the_navigation_variant_joins_tables_1_and_2_when_run():

@@ -414,30 +414,42 @@ def _save(fig, path) -> Path:
     return path
 
 
+def experience_frames(r: dict) -> float | None:
+    """The paper's yardstick, frames of experience: the distinct training-set frames a row learns
+    from (its ``data_frames``), or PPO's env steps."""
+    return r["frames"] if r.get("kind") == "ppo" else r.get("data_frames")
+
+
 def plot_success_vs_frames(study: dict, path) -> Path:
-    """PointNav (val) success against training frames, one point per row, 95% error bars."""
+    """PointNav (val) success, one point per row with its 95% error bar, against the frames each
+    row trained on (left: window frames seen, env steps for PPO) and against its frames of
+    experience (right: the training set's distinct frames, env steps for PPO)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    plotted = 0
-    for row, r in study["results"].items():
-        s = r["metrics"].get("pointnav_val_success")
-        if not s or not r["frames"]:
-            continue
-        ax.errorbar([r["frames"]], [s["mean"]], yerr=[[s["ci95"] or 0.0]], fmt="o", capsize=4, label=row)
-        plotted += 1
-    if plotted:
-        ax.set_xscale("log")
-        ax.legend(fontsize=8)
-    else:
-        ax.text(0.5, 0.5, "no finished cells yet", ha="center", va="center", transform=ax.transAxes)
-    ax.set_xlabel("training frames (window frames seen; env steps for PPO)")
-    ax.set_ylabel("PointNav success (val)")
-    ax.set_ylim(-0.05, 1.05)
-    ax.set_title(f"ENTL study `{study.get('preset', {}).get('name', '?')}`: mean ± 95% interval over seeds")
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    panels = ((lambda r: r["frames"], "training frames (window frames seen; env steps for PPO)"),
+              (experience_frames, "frames of experience (training-set frames; env steps for PPO)"))
+    for ax, (x_of, xlabel) in zip(axes, panels):
+        plotted = 0
+        for row, r in study["results"].items():
+            s, x = r["metrics"].get("pointnav_val_success"), x_of(r)
+            if not s or not x:
+                continue
+            ax.errorbar([x], [s["mean"]], yerr=[[s["ci95"] or 0.0]], fmt="o", capsize=4, label=row)
+            plotted += 1
+        if plotted:
+            ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # labels at the decades only
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "no finished cells yet", ha="center", va="center", transform=ax.transAxes)
+        ax.set_xlabel(xlabel)
+        ax.set_ylim(-0.05, 1.05)
+    axes[0].set_ylabel("PointNav success (val)")
+    fig.suptitle(f"ENTL study `{study.get('preset', {}).get('name', '?')}`: mean ± 95% interval over seeds")
     return _save(fig, path)
 
 
