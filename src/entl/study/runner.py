@@ -6,6 +6,7 @@ Layout of ``--out DIR``::
     timings.json          one entry per invocation: when it started, seconds, cells trained / evaluated
     data/train, data/val  expert tours (``entl collect``), unless --data / --val-data name others
     tokenizer.pt          the image tokenizer (``entl tokenizer train``), unless --tokenizer names one
+    data_fingerprint.json hashes of the data the first cells trained on; data collected again are checked against it
     runs/<row>/seed-<k>/  a training run (model seed k, data seed k) with eval/<task>-<split>.json
     runs/entl/model-<m>-data-<d>/   the sensitivity cells (one of the two seeds fixed at 0)
     study.json, study.md, success_vs_frames.png, success_by_seed.png
@@ -13,7 +14,9 @@ Layout of ``--out DIR``::
 Every stage re-uses what is on disk: collection and tokenizer training resume, a run whose
 ``metrics.jsonl`` reached the requested step is not trained again (a shorter one continues with
 ``--resume``), and an evaluation JSON written with the same episodes, eval seed and training
-length is not recomputed. Killing the study loses at most the unsaved part of one stage.
+length is not recomputed; a cell with all its evaluations done needs no checkpoint. Killing the
+study loses at most the unsaved part of one stage. Its record (``entl.study.record``: ``--export``,
+or ``--record REC`` after every cell) carries it to another machine.
 Training and evaluation run in this process through ``entl.cli.main`` and ``run_eval``; with
 ``jobs`` > 1 up to that many cells run at once, each in a spawned process of its own (no
 progress bars), while this process keeps the timings. Cells are independent, so the order in
