@@ -128,7 +128,7 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
                 warmup=2, episodes=2, rows=("entl", "il-lstm"), ppo_frames=128,
                 ppo_args=("--envs", "1", "--n-steps", "64", "--minibatches", "1", "--epochs", "1")),
     # the demo's recipe on every row: a day or more on a 2-core CPU machine with 3 seeds and --jobs 2
-    # (40 cells). Scaling is micro / tiny / small: entl-10m (7.7x tiny's FLOPs per frame, twice its
+    # (43 cells). Scaling is micro / tiny / small: entl-10m (7.7x tiny's FLOPs per frame, twice its
     # window) would take about 11 h per seed here. PPO gets only 3.4x ENTL's training frames, as many as
     # the windows ENTL trains on (about 75 min per seed at ~90 frames/s), and 20x those of entl-data-20k;
     # the gpu preset gives it 20x the full training set, RGB and RGB-D. The rows run in this order: the cheap
