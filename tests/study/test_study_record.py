@@ -83,6 +83,9 @@ def test_a_study_continues_from_its_record_without_redoing_finished_cells(tiny_i
     assert not [f for f in files if "tfevents" in f] and "data_fingerprint.json" in files
     assert "runs/entl/seed-0/eval/pointnav-val.json" in files and "runs/entl/seed-0/metrics.jsonl" in files
     assert not any(f.startswith("runs/il-lstm/seed-1") for f in files)
+    # the tables of the finished cells are written into the record: il-lstm has one seed there
+    tables = json.loads((rec / "study.json").read_text())["results"]
+    assert tables["il-lstm"]["n_seeds"] == 1 and tables["entl"]["n_seeds"] == 2 and "study.md" in files
     assert record["bytes"] < 2e6
 
     again = tmp_path / "again"

@@ -27,8 +27,8 @@ def add_parser(sub) -> None:
                    help="train and evaluate nothing: say what DIR's cells have done and how long the rest will take")
     p.add_argument("--export", metavar="REC",
                    help="train and evaluate nothing: copy DIR's record (settings, tokenizer, finished cells' logs "
-                        "and evaluations, no checkpoints or data; a few MB) to REC. Copy REC to a new DIR and re-run "
-                        "the study there to continue it on another machine")
+                        "and evaluations, and their tables; no checkpoints or data) to REC. Copy REC to a new DIR "
+                        "and re-run the study there to continue it on another machine")
     p.add_argument("--record", metavar="REC", help="keep the study's record (as --export writes it) in REC, "
                                                    "brought up to date after each finished cell")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -1,10 +1,11 @@
 """A study's record: what its finished cells leave once checkpoints and data are gone.
 
 A ``cpu`` study runs for most of a day, and the machine it began on may not last that long.
-``entl study --out DIR --export REC`` copies what the tables and a continuation need, a few
-megabytes: the study's settings and timings, its tokenizer, a fingerprint of its data, and per
-finished cell (every planned evaluation done) its resolved config, step log, ``cell.json`` and
-evaluations. Checkpoints, TensorBoard logs, the collected data and cells left part-way stay out.
+``entl study --out DIR --export REC`` copies what the tables and a continuation need: the
+study's settings and timings, its tokenizer, a fingerprint of its data, and per finished cell
+(every planned evaluation done) its resolved config, step log, ``cell.json`` and evaluations;
+then it writes the tables of those cells into REC. Checkpoints, TensorBoard logs, the collected
+data and cells left part-way stay out.
 
 To continue on another machine, copy REC to a new DIR and run the same ``entl study`` command:
 the data are collected again from the same seeds, the tokenizer is the recorded one, a finished
@@ -124,7 +125,7 @@ def export_study(out, dest) -> dict:
     """Write the record of the study at ``out`` to ``dest`` (replacing an earlier record there, never
     anything else); returns what it holds."""
     from entl.study.aggregate import PLOTS
-    from entl.study.runner import read_study_config
+    from entl.study.runner import read_study_config, write_study
 
     out, dest = Path(out), Path(dest)
     config = read_study_config(out)
@@ -161,6 +162,7 @@ def export_study(out, dest) -> dict:
               "left_out": [str(c.relative_to(out)) for c in partial],
               "bytes": sum(f.stat().st_size for f in tmp.rglob("*") if f.is_file())}
     atomic_write_json(tmp / RECORD, record)
+    write_study(tmp)  # the tables of the cells finished so far, readable where the record is kept
     if dest.exists():
         shutil.rmtree(dest)
     tmp.rename(dest)
