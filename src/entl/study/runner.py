@@ -231,7 +231,8 @@ class Study:
             self._entl(["tokenizer", "encode", "--tokenizer", str(self.tok), "--data", str(d), *latents,
                         *self.threads], f"tokenizing {d}")
         # a study continued from its record on another machine collects its data again: say whether
-        # they are the bytes its earlier cells trained on
+        # they are the bytes its earlier cells trained on (decoding them takes half a minute for 120k frames)
+        self._say(f"== data fingerprint ({FINGERPRINT}) ==")
         differ = check_data(self.out, {"train": self.train_dir, "val": self.val_dir})
         if differ:
             self.session["data_differs"] = differ
