@@ -288,12 +288,13 @@ def test_ppo_budget_is_also_stated_against_the_smaller_training_set_of_the_data_
     assert [experience_frames(study["results"][r]) for r in ("entl-data-20k", "ppo", "entl")] == [500, 30_000, None]
 
 
-def test_the_navigation_variant_joins_tables_1_and_2_when_run():
-    cells = [cell("entl", 0, 0, 0.5), cell("entl-pixels", 0, 0, 0.75)]
-    with_it = render_markdown(build_study(cells, rows=["entl", "entl-pixels"], seeds=1,
+def test_the_navigation_variants_join_tables_1_and_2_when_run():
+    cells = [cell("entl", 0, 0, 0.5), cell("entl-pixels", 0, 0, 0.75), cell("entl-motion", 0, 0, 0.625)]
+    with_it = render_markdown(build_study(cells, rows=["entl", "entl-pixels", "entl-motion"], seeds=1,
                                           preset={"name": "smoke", "model": "entl-tiny", "episodes": 2}))
     table1 = with_it.split("## Table 1: PointNav")[1].split("## Table 2")[0]
     assert "| ENTL + pixel encoder" in table1 and "0.750" in table1
+    assert "| ENTL + motion encoder" in table1 and "0.625" in table1
     without = render_markdown(build_study(cells[:1], rows=["entl"], seeds=1,
                                           preset={"name": "smoke", "model": "entl-tiny", "episodes": 2}))
     assert "| ENTL + pixel encoder" not in without.split("## Table 1: PointNav")[1].split("## Table 3")[0]

@@ -48,8 +48,9 @@ SENSITIVITY_METRICS = ("pointnav_val_success", "pointnav_val_spl", "objectnav_va
 METRIC_LABELS = {"pointnav_val_success": "PointNav val success", "pointnav_val_spl": "PointNav val SPL",
                  "objectnav_val_success": "ObjectNav val success", "objectnav_val_spl": "ObjectNav val SPL",
                  "localization_error": "localization error (m)", "ssim_1step": "SSIM 1 step"}
-# ENTL variants beside ENTL in Tables 1-2 when run: one built to navigate better, one on fewer frames (against PPO)
-NAV_VARIANTS = ("entl-pixels", DATA_ROW)
+# ENTL variants beside ENTL in Tables 1-2 when run: the two built to navigate and localize better (their
+# `shift` figures appear nowhere else), one on fewer frames (against PPO)
+NAV_VARIANTS = ("entl-motion", "entl-pixels", DATA_ROW)
 
 
 def _number(x) -> float | None:
