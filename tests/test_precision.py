@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from entl import precision
+from entl import machine, precision
 
 
 @pytest.mark.parametrize("flags, native", [("fpu avx2 fma", False), ("avx512f avx512_bf16", True),
@@ -11,8 +11,8 @@ from entl import precision
 def test_cpu_flags_decide_auto(monkeypatch, tmp_path, flags, native):
     info = tmp_path / "cpuinfo"
     info.write_text(f"processor\t: 0\nflags\t\t: {flags}\n")
-    real_path = precision.Path
-    monkeypatch.setattr(precision, "Path", lambda p: real_path(info) if p == "/proc/cpuinfo" else real_path(p))
+    real_path = machine.Path
+    monkeypatch.setattr(machine, "Path", lambda p: real_path(info) if p == "/proc/cpuinfo" else real_path(p))
     precision.cpu_has_native_bf16.cache_clear()
     try:
         assert precision.cpu_has_native_bf16() is native

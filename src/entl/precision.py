@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import functools
 import sys
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from entl.errors import check_choice
@@ -26,11 +25,9 @@ PRECISION_HELP = ("auto: bf16 where the device runs it natively (AMX / AVX512-BF
 @functools.cache
 def cpu_has_native_bf16() -> bool:
     """True where the CPU has bf16 matmul instructions (Linux ``/proc/cpuinfo`` flags)."""
-    try:
-        flags = Path("/proc/cpuinfo").read_text().split()
-    except OSError:  # not Linux: assume emulated bf16 rather than guess
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
+    from entl.machine import _cpuinfo, cpu_bf16
+
+    return cpu_bf16(_cpuinfo()[1]) is not None  # not Linux: no flags, so emulated rather than a guess
 
 
 def resolve_device(device: str | torch.device) -> torch.device:

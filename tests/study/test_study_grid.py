@@ -87,7 +87,9 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
     published = docs.read_text()
     assert "footer" in published and "no study yet" not in published and "### Table 1: PointNav" in published
     assert (tmp_path / "success_vs_frames.png").exists() and (tmp_path / "success_by_seed.png").exists()
-    assert json.loads((out / "timings.json").read_text())["sessions"][0]["trained"] == 6
+    session = json.loads((out / "timings.json").read_text())["sessions"][0]
+    assert session["trained"] == 6 and session["machine"]["cores"] >= 1
+    assert "Machine: " in text and "(invocation 1: " in text  # the wall time says where it was taken
 
     # a second invocation: everything is on disk, nothing is trained or evaluated
     calls.clear(), fake_eval.clear()

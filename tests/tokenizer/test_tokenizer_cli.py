@@ -55,6 +55,7 @@ def test_bench_runs_small(capsys):
     assert main(["bench", "tokenizer", "--json", "--presets", "quick", "--frames", "2", "--repeats", "1"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["quick_fp32_encode_fps"] > 0 and result["quick_bf16_decode_fps"] > 0
+    assert result["machine"]["cores"] >= 1  # every benchmark says where it ran
 
 
 def test_object_frames_one_per_category_alone_in_view():

@@ -48,6 +48,7 @@ def test_lr_schedule():
 def test_run_writes_config_metrics_tensorboard_checkpoints(straight):
     resolved = json.loads((straight / "config.json").read_text())
     assert resolved["model"]["d_model"] == 32 and resolved["train"]["seed"] == 0
+    assert resolved["machine"]["cores"] >= 1 and resolved["machine"]["torch"] == torch.__version__
     assert [s for s, *_ in losses(straight)] == list(range(1, 21))
     val = [json.loads(x) for x in (straight / "metrics.jsonl").read_text().splitlines() if '"val"' in x]
     assert [v["step"] for v in val] == [0, 10, 20] and {"pose", "action", "frame"} <= set(val[0])

@@ -38,6 +38,7 @@ import numpy as np
 from entl.baselines.ppo_env import OBS_KINDS, SUCCESS_BONUS, TIME_PENALTY, make_vec_env, policy_observation
 from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
+from entl.machine import describe
 
 KIND = "ppo"
 TASKS = ("pointnav", "objectnav")
@@ -235,7 +236,7 @@ def train(cfg: PPOTrainConfig, *, resume: bool = False) -> dict:
                     "observation": {k: list(s.shape) for k, s in vec.observation_space.spaces.items()},
                     "device": device, "threads": torch.get_num_threads(),
                     "params": sum(p.numel() for p in model.policy.parameters()),
-                    "stable_baselines3": stable_baselines3.__version__}
+                    "stable_baselines3": stable_baselines3.__version__, "machine": describe()}
         atomic_write_json(out / "config.json", resolved)
         metrics_path = out / "metrics.jsonl"
         if resume:

@@ -26,6 +26,7 @@ import torch
 from entl.baselines.models import KINDS, BaselineConfig, build_model, configure_optimizer
 from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
+from entl.machine import describe
 from entl.precision import autocast, resolve_device, warn_if_emulated
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
@@ -184,7 +185,7 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
     out.mkdir(parents=True, exist_ok=True)
     resolved = {"kind": cfg.kind, "train": dataclasses.asdict(cfg), "model": tr.model_config.to_dict(),
                 "threads": torch.get_num_threads(), "windows": len(tr.data), "data_frames_used": tr.data.frames_used,
-                "params": sum(p.numel() for p in tr.model.parameters())}
+                "params": sum(p.numel() for p in tr.model.parameters()), "machine": describe()}
     atomic_write_json(out / "config.json", resolved)
     metrics_path = out / "metrics.jsonl"
     if resume:

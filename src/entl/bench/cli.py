@@ -1,7 +1,8 @@
 """``entl bench NAME``: each benchmark lives beside the stage it measures.
 
 A benchmark module defines ``add_arguments(parser)`` and ``run(args) -> dict``; the dict is
-printed as JSON (``--json``) or as aligned ``key: value`` lines.
+printed as JSON (``--json``) or as aligned ``key: value`` lines, with ``machine`` (``entl.machine``)
+added: a rate means little without the CPU it was measured on.
 """
 
 from __future__ import annotations
@@ -35,11 +36,13 @@ def add_parser(sub) -> None:
 
 
 def _run(module, args) -> int:
-    result = module.run(args)
+    from entl.machine import describe, summary
+
+    result = {**module.run(args), "machine": describe()}
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         width = max(map(len, result), default=0)
         for k, v in result.items():
-            print(f"{k:<{width}}  {v}")
+            print(f"{k:<{width}}  {summary(v) if k == 'machine' else v}")
     return 0

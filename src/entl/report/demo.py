@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from entl.errors import EntlError
+from entl.machine import describe
 
 
 @dataclass
@@ -92,7 +93,8 @@ def run_demo(cfg: DemoConfig) -> Path:
                                                       "--episodes", str(cfg.episodes), "--seed", str(cfg.seed),
                                                       "--temperature", str(cfg.temperature)])))
     total = round(time.time() - started, 1)
-    (out / "demo_timings.json").write_text(json.dumps({"stages": log, "total_seconds": total}, indent=2))
+    (out / "demo_timings.json").write_text(json.dumps({"stages": log, "total_seconds": total,
+                                                       "machine": describe()}, indent=2))
     print(f"\nentl demo: done in {total} s; report: {rep / 'report.md'}")
     return rep / "report.md"
 

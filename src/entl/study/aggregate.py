@@ -26,6 +26,7 @@ import re
 import time
 from pathlib import Path
 
+from entl.machine import summary as machine_summary
 from entl.study.presets import ABLATION_ROWS, BASELINE_ROWS, DATA_ROW, ENCODER_ROWS, ROWS, SCALING_ROWS, has_ppo
 
 MISSING = "—"
@@ -386,9 +387,27 @@ def render_markdown(study: dict, plots: bool = True) -> str:
     return "\n".join(lines) + "\n"
 
 
+def machines_by_invocation(sessions: list[dict]) -> list[dict]:
+    """The machines a study's invocations ran on, in order of first use: ``{"machine": one-line
+    summary, "invocations": [1-based indices], "seconds": their wall time}`` (an invocation by code
+    that did not record its machine counts under ``not recorded``)."""
+    out: dict[str, dict] = {}
+    for i, s in enumerate(sessions, 1):
+        m = out.setdefault(machine_summary(s.get("machine")), {"invocations": [], "seconds": 0.0})
+        m["invocations"].append(i)
+        m["seconds"] = round(m["seconds"] + s.get("seconds", 0), 1)
+    return [{"machine": k, **v} for k, v in out.items()]
+
+
 def _provenance(notes: dict) -> list[str]:
     """Lines for a study that ran on several machines or commits: what differed between its cells."""
     out = []
+    machines = notes.get("machines") or []
+    if machines:
+        out.append(("Machine: " if len(machines) == 1 else "Machines: ") + "; ".join(
+            f"{m['machine']} (invocation{'s' if len(m['invocations']) > 1 else ''} "
+            f"{', '.join(map(str, m['invocations']))}: {m['seconds'] / 3600:.2f} h)" for m in machines)
+            + (". Cells that ran on different CPUs are not timed alike." if len(machines) > 1 else "."))
     precisions = notes.get("precisions") or {}
     if len(precisions) > 1:
         out.append("Precision: " + ", ".join(f"{p} in {n} cell(s)" for p, n in sorted(precisions.items()))

@@ -3,7 +3,8 @@
 Layout of ``--out DIR``::
 
     study_config.json     preset, rows, seeds and data paths of the study (a re-run must match the preset)
-    timings.json          one entry per invocation: when it started, seconds, cells trained / evaluated
+    timings.json          one entry per invocation: when it started, seconds, cells trained / evaluated,
+                          the commit and the machine (``entl.machine``) it ran on
     data/train, data/val  expert tours (``entl collect``), unless --data / --val-data name others
     tokenizer.pt          the image tokenizer (``entl tokenizer train``), unless --tokenizer names one
     data_fingerprint.json hashes of the data the first cells trained on; data collected again are checked against it
@@ -40,7 +41,8 @@ from pathlib import Path
 from entl.data.store import not_a_dataset
 from entl.errors import EntlError
 from entl.fileio import atomic_write_json
-from entl.study.aggregate import PLOTS, build_study, cell_name, load_cells, render_markdown
+from entl.machine import describe
+from entl.study.aggregate import PLOTS, build_study, cell_name, load_cells, machines_by_invocation, render_markdown
 from entl.study.presets import ROWS, StudyPreset, has_ppo, row_model
 from entl.study.record import FINGERPRINT, check_data, code_commit
 
@@ -385,7 +387,7 @@ class Study:
         self.sessions = json.loads(timings.read_text())["sessions"] if timings.exists() else []
         self.started = time.time()
         self.session = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "seconds": 0.0, "trained": 0, "evaluated": 0,
-                        "jobs": cfg.jobs, "code": code_commit()}
+                        "jobs": cfg.jobs, "code": code_commit(), "machine": describe()}
         self.sessions.append(self.session)
         cells = plan_cells(cfg.rows, cfg.seeds, self.p.sensitivity)
         cores = os.cpu_count() or 1
@@ -495,6 +497,7 @@ def write_study(out) -> Path:
     # a study continued on other machines or code: what its cells did not share
     notes["precisions"] = dict(Counter(c["precision"] for c in cells if c.get("precision")))
     notes["code"] = list(dict.fromkeys(s["code"] for s in sessions if s.get("code")))
+    notes["machines"] = machines_by_invocation(sessions)
     notes["data_differs"] = [i for i, s in enumerate(sessions, 1) if s.get("data_differs")]
     # a row an earlier invocation planned, that the latest one dropped before any of its cells ran, is
     # no part of the study

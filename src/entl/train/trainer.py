@@ -29,6 +29,7 @@ import torch
 import torch.distributed as dist
 
 from entl.errors import EntlError, check_choice
+from entl.machine import describe
 from entl.model import ENTL, ENTLConfig
 from entl.precision import autocast, resolve_device, resolve_precision, warn_if_emulated
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
@@ -329,7 +330,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
         resolved = {"train": dataclasses.asdict(cfg), "model": tr.model_config.to_dict(), "world_size": tr.world,
                     "threads": torch.get_num_threads(),
                     "windows": len(tr.data), "data_frames_used": tr.data.frames_used,
-                    "params": tr.model.param_counts()["params"]}
+                    "params": tr.model.param_counts()["params"], "machine": describe()}
         (out / "config.json").write_text(json.dumps(resolved, indent=2))
         if resume:
             truncate_metrics(out / "metrics.jsonl", tr.step)
