@@ -87,3 +87,24 @@ def test_localization_is_reported_with_the_pose_head_alone_beside_it(tmp_path, m
     assert [w for t, w in weights if t == "localization"] == [None, 1.0]  # the default, then the head alone
     md = rep.write_report(run, tmp_path / "rep", results).read_text()
     assert "| ENTL (ours) | 0.200 ± 0.100 |" in md and "| ENTL, pose head alone | 0.300 ± 0.100 |" in md
+
+
+def test_parallel_evaluations_match_the_sequential_ones_and_are_saved(tokenized, tmp_path):
+    """``workers=2``: every evaluation runs in a spawned process, is saved, and equals the one run here."""
+    from entl.eval.cli import run_eval
+    from entl.train.trainer import TrainConfig, train
+
+    run = tmp_path / "run"
+    train(TrainConfig(data=str(tokenized["data"]), val_data=str(tokenized["data"]), out=str(run),
+                      tokenizer=str(tokenized["tokenizer"]), model={"d_model": 32, "n_heads": 2}, window=4,
+                      steps=2, batch_size=2, warmup=1, quiet=True))
+    results = rep.evaluate_run(run, tmp_path / "rep", episodes=1, progress=False, temperature=0.5, workers=2)
+    assert set(results) == {"pointnav", "pointnav_greedy", "objectnav", "objectnav_greedy", "random_pointnav",
+                            "expert_pointnav", "expert_objectnav", "localization", "localization_head", "frames"}
+    assert all((tmp_path / "rep" / "eval" / f"{name}.json").exists() for name in results)
+    here = run_eval(str(run), "pointnav", episodes=1, split="val", seed=0, progress=False, temperature=0.5)
+    assert results["pointnav"]["per_episode"] == here["per_episode"]  # the same steps, in another process
+    assert results["frames"]["examples"] and results["frames"]["ssim_1step"] > 0
+    again = rep.evaluate_run(run, tmp_path / "rep", episodes=1, progress=False, temperature=0.5, workers=2)
+    assert {k: v["per_episode"] for k, v in again.items() if "per_episode" in v} == \
+        {k: v["per_episode"] for k, v in results.items() if "per_episode" in v}  # reused, not run again

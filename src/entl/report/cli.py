@@ -17,6 +17,8 @@ def add_parser(sub) -> None:
     r.add_argument("--temperature", type=non_negative_float, default=0.0,
                    help="sample the agent's navigation actions at this temperature (0 = greedy); "
                         "the greedy agent is then reported beside it")
+    r.add_argument("--workers", type=positive_int, default=None,
+                   help="evaluations run at a time, each in its own process (default: the CPU cores)")
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     r.set_defaults(func=_report)
 
@@ -45,8 +47,10 @@ def _report(args) -> int:
     if not Path(args.run).exists():
         raise FileNotFoundError(f"no training run at {args.run}; give the --out directory of `entl train` "
                                 "or `entl baseline train`")
+    from entl.machine import cores
+
     path = report(args.run, args.out, episodes=args.episodes, seed=args.seed, progress=not args.quiet,
-                  temperature=args.temperature)
+                  temperature=args.temperature, workers=args.workers or cores())
     print(f"report: {path}")
     return 0
 

@@ -26,6 +26,7 @@ class DemoConfig:
     it still falls at 1600 (and every head's validation loss ends lower)"""
     val_frames: int = 3000
     workers: int = 2
+    """collection processes, and evaluations the report runs at a time"""
     noise: str = "none"
     """motion noise of the collected tours (navigation is evaluated without; localization with)"""
     perturb: float = 0.2
@@ -91,7 +92,7 @@ def run_demo(cfg: DemoConfig) -> Path:
                                                    "--seed", str(cfg.seed), "--data-seed", str(cfg.seed), *resume])))
     _stage("evaluate + report", log, lambda: ok(entl(["report", str(run), "--out", str(rep),
                                                       "--episodes", str(cfg.episodes), "--seed", str(cfg.seed),
-                                                      "--temperature", str(cfg.temperature)])))
+                                                      "--temperature", str(cfg.temperature), "--workers", w])))
     total = round(time.time() - started, 1)
     (out / "demo_timings.json").write_text(json.dumps({"stages": log, "total_seconds": total,
                                                        "machine": describe()}, indent=2))

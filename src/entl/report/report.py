@@ -31,19 +31,25 @@ def code_version() -> str:
     return h.hexdigest()[:16]
 
 
-def _cached(out: Path, name: str, settings: dict, compute):
-    """A result saved by an earlier report with the same settings, or a fresh one (saved)."""
+def _load_cached(out: Path, name: str, settings: dict) -> dict | None:
+    """A result saved by an earlier report with the same settings, or None."""
     path, arrays = out / "eval" / f"{name}.json", out / "eval" / f"{name}_examples.npz"
-    if path.exists():
-        saved = json.loads(path.read_text())
-        if saved.get("_settings") == settings:
-            if arrays.exists():
-                z = np.load(arrays)
-                n = len({k.split("/")[0] for k in z.files})
-                saved["examples"] = [{k: z[f"{i}/{k}"] for k in ("context", "truth", "pred_reseed", "pred_noreseed")}
-                                     for i in range(n)]
-            return saved
-    result = compute()
+    if not path.exists():
+        return None
+    saved = json.loads(path.read_text())
+    if saved.get("_settings") != settings:
+        return None
+    if arrays.exists():
+        z = np.load(arrays)
+        n = len({k.split("/")[0] for k in z.files})
+        saved["examples"] = [{k: z[f"{i}/{k}"] for k in ("context", "truth", "pred_reseed", "pred_noreseed")}
+                             for i in range(n)]
+    return saved
+
+
+def _save_result(out: Path, name: str, settings: dict, result: dict) -> dict:
+    """Save ``result`` (its example arrays beside it) for a later report with the same settings to reuse."""
+    path, arrays = out / "eval" / f"{name}.json", out / "eval" / f"{name}_examples.npz"
     examples = result.pop("examples", None)
     result["_settings"] = settings
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -55,18 +61,24 @@ def _cached(out: Path, name: str, settings: dict, compute):
 
 
 def evaluate_run(run: Path, out: Path, episodes: int = 30, seed: int = 0, progress: bool = True,
-                 temperature: float = 0.0) -> dict:
+                 temperature: float = 0.0, workers: int = 1) -> dict:
     """All evaluations of the report, one entry per task (as ``entl eval`` writes them).
 
     ``temperature`` > 0: the agent's navigation actions are sampled (``pointnav``,
-    ``objectnav``), and the greedy agent is reported beside it (``*_greedy``)."""
+    ``objectnav``), and the greedy agent is reported beside it (``*_greedy``).
+    ``workers`` > 1: that many evaluations at a time, each in its own process at one torch
+    thread (an evaluation steps one env and one agent, so it keeps about one core busy). Each
+    result is saved when it is done, so an interruption loses only the evaluations running."""
     from entl.eval.cli import run_eval
 
     kw = {"split": "val", "seed": seed, "progress": progress}
     loc_eps = max(5, episodes // 2)
     nav = {"temperature": temperature} if temperature > 0 else {}
-    plan = {
+    greedy = {"pointnav_greedy": ("pointnav", str(run), episodes, {}),
+              "objectnav_greedy": ("objectnav", str(run), episodes, {})} if nav else {}
+    plan = {  # the longest first, so that parallel workers end together
         "pointnav": ("pointnav", str(run), episodes, nav),
+        **greedy,
         "objectnav": ("objectnav", str(run), episodes, nav),
         "random_pointnav": ("pointnav", "random", episodes, {}),
         "expert_pointnav": ("pointnav", "expert", episodes, {}),
@@ -75,17 +87,45 @@ def evaluate_run(run: Path, out: Path, episodes: int = 30, seed: int = 0, progre
         "localization_head": ("localization", str(run), loc_eps, {"noise": "stochastic", "head_weight": 1.0}),
         "frames": ("frames", str(run), loc_eps, {}),
     }
-    if nav:
-        plan["pointnav_greedy"] = ("pointnav", str(run), episodes, {})
-        plan["objectnav_greedy"] = ("objectnav", str(run), episodes, {})
     mtime = (run / "last.pt").stat().st_mtime if (run / "last.pt").exists() else 0
-    results = {}
+    results, todo = {}, {}
     for name, (task, agent, n, extra) in plan.items():
         settings = {"task": task, "agent": agent, "episodes": n, "seed": seed, "run_mtime": mtime,
                     "code": code_version(), **extra}
-        results[name] = _cached(out, name, settings,
-                                lambda task=task, agent=agent, n=n, extra=extra: run_eval(agent, task, episodes=n, **kw, **extra))
+        results[name] = _load_cached(out, name, settings)
+        if results[name] is None:
+            todo[name] = (settings, (agent, task), {"episodes": n, **kw, **extra})
+    if workers <= 1 or len(todo) <= 1:
+        for name, (settings, args, kwargs) in todo.items():
+            results[name] = _save_result(out, name, settings, run_eval(*args, **kwargs))
+    else:
+        _evaluate_parallel(out, todo, workers, results, progress)
     return results
+
+
+def _evaluate_parallel(out: Path, todo: dict, workers: int, results: dict, progress: bool) -> None:
+    """``todo``'s evaluations in ``workers`` processes; each result saved and put in ``results`` when done."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    from tqdm import tqdm
+
+    from entl.eval.cli import run_eval
+
+    n = min(workers, len(todo))
+    # spawn: the children build MiniWorld envs, and a process must never be forked with GL state in it
+    with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn")) as pool, \
+            tqdm(total=len(todo), desc=f"evaluate, {n} at a time", unit="task", disable=not progress,
+                 dynamic_ncols=True) as bar:
+        running = {pool.submit(run_eval, *args, **{**kwargs, "progress": False, "threads": 1}): name
+                   for name, (_, args, kwargs) in todo.items()}
+        while running:
+            done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+            for fut in done:
+                name = running.pop(fut)
+                results[name] = _save_result(out, name, todo[name][0], fut.result())
+                bar.set_postfix_str(f"{name} done")
+                bar.update(1)
 
 
 def _success(x: dict) -> str:
@@ -214,9 +254,10 @@ def rollout_media(run: Path, out: Path, seed: int = 0, temperature: float = 0.0)
 
 
 def report(run: str | Path, out: str | Path, episodes: int = 30, seed: int = 0, progress: bool = True,
-           temperature: float = 0.0) -> Path:
+           temperature: float = 0.0, workers: int = 1) -> Path:
     run, out = Path(run), Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    results = evaluate_run(run, out, episodes=episodes, seed=seed, progress=progress, temperature=temperature)
+    results = evaluate_run(run, out, episodes=episodes, seed=seed, progress=progress, temperature=temperature,
+                           workers=workers)
     media = rollout_media(run, out, seed=seed, temperature=temperature)
     return write_report(run, out, results, media, temperature=temperature)
