@@ -108,3 +108,14 @@ def test_parallel_evaluations_match_the_sequential_ones_and_are_saved(tokenized,
     again = rep.evaluate_run(run, tmp_path / "rep", episodes=1, progress=False, temperature=0.5, workers=2)
     assert {k: v["per_episode"] for k, v in again.items() if "per_episode" in v} == \
         {k: v["per_episode"] for k, v in results.items() if "per_episode" in v}  # reused, not run again
+
+
+def test_a_failed_parallel_evaluation_stops_the_rest(tmp_path):
+    import pytest
+
+    run = tmp_path / "not-a-run"
+    run.mkdir()
+    with pytest.raises(Exception, match="not-a-run"):
+        rep.evaluate_run(run, tmp_path / "rep", episodes=1, progress=False, workers=2)
+    saved = list((tmp_path / "rep" / "eval").glob("*.json")) if (tmp_path / "rep" / "eval").exists() else []
+    assert len(saved) < 8  # the waiting evaluations were not started

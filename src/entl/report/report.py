@@ -119,13 +119,18 @@ def _evaluate_parallel(out: Path, todo: dict, workers: int, results: dict, progr
                  dynamic_ncols=True) as bar:
         running = {pool.submit(run_eval, *args, **{**kwargs, "progress": False, "threads": 1}): name
                    for name, (_, args, kwargs) in todo.items()}
-        while running:
-            done, _ = wait(list(running), return_when=FIRST_COMPLETED)
-            for fut in done:
-                name = running.pop(fut)
-                results[name] = _save_result(out, name, todo[name][0], fut.result())
-                bar.set_postfix_str(f"{name} done")
-                bar.update(1)
+        try:
+            while running:
+                done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                for fut in done:
+                    name = running.pop(fut)
+                    results[name] = _save_result(out, name, todo[name][0], fut.result())
+                    bar.set_postfix_str(f"{name} done")
+                    bar.update(1)
+        except BaseException:  # a failed evaluation or Ctrl-C: start none of those still waiting
+            for fut in running:
+                fut.cancel()
+            raise
 
 
 def _success(x: dict) -> str:
