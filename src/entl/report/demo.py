@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from entl.errors import EntlError
-from entl.machine import describe
+from entl.machine import describe, summary
 
 
 @dataclass
@@ -94,9 +94,10 @@ def run_demo(cfg: DemoConfig) -> Path:
                                                       "--episodes", str(cfg.episodes), "--seed", str(cfg.seed),
                                                       "--temperature", str(cfg.temperature), "--workers", w])))
     total = round(time.time() - started, 1)
-    (out / "demo_timings.json").write_text(json.dumps({"stages": log, "total_seconds": total,
-                                                       "machine": describe()}, indent=2))
-    print(f"\nentl demo: done in {total} s; report: {rep / 'report.md'}")
+    machine = describe()
+    (out / "demo_timings.json").write_text(json.dumps({"stages": log, "total_seconds": total, "machine": machine},
+                                                      indent=2))
+    print(f"\nentl demo: done in {total} s on {summary(machine)}; report: {rep / 'report.md'}")
     return rep / "report.md"
 
 
