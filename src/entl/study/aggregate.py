@@ -44,6 +44,11 @@ METRICS: dict[str, tuple[str, str]] = {
 }
 # metric -> (numerator, denominator): per-cell ratios, summarised over seeds like the rest
 RATIOS = {"localization_ratio": ("localization_error", "dead_reckoning_error")}
+# metric -> (value, floor, ceiling): the share of the way from floor to ceiling a cell's value went
+# (1-step SSIM: from the tokenized repeat-last frame to the tokenizer's reconstruction of the truth)
+GAPS = {"ssim_gap_closed": ("ssim_1step", "repeat_last_tokenized_ssim", "tokenizer_ssim")}
+# metric -> (a, b): a - b within each cell
+DIFFERENCES = {"ssim_over_raw_repeat_last": ("ssim_1step", "repeat_last_ssim")}
 SENSITIVITY_METRICS = ("pointnav_val_success", "pointnav_val_spl", "objectnav_val_success", "objectnav_val_spl",
                        "localization_error", "ssim_1step")
 METRIC_LABELS = {"pointnav_val_success": "PointNav val success", "pointnav_val_spl": "PointNav val SPL",
@@ -99,6 +104,11 @@ def cell_metrics(results: dict) -> dict:
     out = {m: _number(results.get(key, {}).get(field)) for m, (key, field) in METRICS.items()}
     for m, (num, den) in RATIOS.items():
         out[m] = out[num] / out[den] if out[num] is not None and out[den] else None
+    for m, (value, floor, ceiling) in GAPS.items():
+        v, lo, hi = out[value], out[floor], out[ceiling]
+        out[m] = (v - lo) / (hi - lo) if None not in (v, lo, hi) and hi != lo else None
+    for m, (a, b) in DIFFERENCES.items():
+        out[m] = out[a] - out[b] if out[a] is not None and out[b] is not None else None
     from entl.eval.harness import pinned
 
     for m, (key, outcome) in OUTCOME_METRICS.items():
@@ -149,7 +159,8 @@ def aggregate_rows(cells: list[dict], rows) -> dict:
             "data_frames": data_frames["mean"] if data_frames else None,
             "train_seconds": summarize([c.get("train_seconds") for c in grid]),
             "step_seconds": summarize([c.get("step_seconds") for c in grid]),
-            "metrics": {m: summarize([s["metrics"][m] for s in per_seed]) for m in (*METRICS, *RATIOS, *OUTCOME_METRICS)},
+            "metrics": {m: summarize([s["metrics"][m] for s in per_seed])
+                        for m in (*METRICS, *RATIOS, *GAPS, *DIFFERENCES, *OUTCOME_METRICS)},
             "per_seed": per_seed,
         }
     return out
@@ -268,6 +279,9 @@ def render_markdown(study: dict, plots: bool = True) -> str:
              + "; training used the `train` houses. "
              "*frames* = frames each run trained on (steps × batch × window, the window frames seen; env steps for PPO)."
              + ppo_note, ""]
+    from entl.study.claims import render_claims
+
+    lines += render_claims(study)
     nav_rows = ("entl", *(r for r in NAV_VARIANTS if r in study["rows"]), *BASELINE_ROWS)
     for title, task in (("Table 1: PointNav", "pointnav"), ("Table 2: ObjectNav", "objectnav")):
         ms = [f"{task}_{s}_{f}" for s in ("val", "shift") for f in ("success", "spl")]

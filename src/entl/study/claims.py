@@ -1,0 +1,139 @@
+"""The paper's claims, restated as targets on this benchmark, and what a study says of each.
+
+Each claim is checked on the study's own figures (mean and 95% interval over seeds), and the
+verdict says how far the seeds go: a threshold is met by the interval (its whole interval on the
+right side), on the mean only, or not; a comparison of two rows is a paired difference, seed k of
+one minus seed k of the other (the same evaluation episodes, and for rows trained on data the same
+data order), so the verdict says whether the seeds resolve it. A claim whose rows have not run
+yet says so: it is never decided on missing cells.
+
+The targets:
+
+* PointNav on `val`: success >= 0.9 and SPL >= 0.8 (each ENTL row built to navigate);
+* ENTL at least as good as PPO given 20x its frames: `entl-data-20k` against `ppo`, PointNav;
+* ObjectNav above behaviour cloning and the Decision Transformer, on `val` and `shift`;
+* localization error <= 0.5x dead reckoning under the stochastic motion profile;
+* 1-step SSIM closing >= 50% of the gap from the tokenized repeat-last frame to the tokenizer's
+  ceiling, and above the raw repeat-last frame (the paper: with its `base`-sized tokenizer).
+"""
+
+from __future__ import annotations
+
+from entl.study.presets import DATA_ROW
+
+PPO_MULTIPLE = 20  # the frames PPO must be given, as a multiple of ENTL's, for the comparison to count
+NAV_ROWS = ("entl", "entl-motion", "entl-pixels")  # the ENTL rows built to navigate: the paper's ENTL and two variants
+
+
+def paired(results: dict, row: str, ref: str, metric: str):
+    """``row`` − ``ref`` on ``metric``, seed by seed, summarised over the seeds both have (None if none)."""
+    from entl.study.aggregate import summarize
+
+    mine = {s["seed"]: s["metrics"].get(metric) for s in results.get(row, {}).get("per_seed", [])}
+    theirs = {s["seed"]: s["metrics"].get(metric) for s in results.get(ref, {}).get("per_seed", [])}
+    seeds = [k for k in sorted(mine) if mine[k] is not None and theirs.get(k) is not None]
+    out = summarize([mine[k] - theirs[k] for k in seeds])
+    if out:
+        out["seeds"] = seeds
+    return out
+
+
+def threshold_verdict(summary: dict | None, threshold: float, at_most: bool = False) -> str:
+    """``yes`` (the interval clears ``threshold``), ``on the mean`` or ``no``; ``not run yet`` for None."""
+    if not summary:
+        return "not run yet"
+    mean, ci = summary["mean"], summary.get("ci95") or 0.0
+    edge = mean + ci if at_most else mean - ci
+    ok = (lambda v: v <= threshold) if at_most else (lambda v: v >= threshold)
+    if ok(mean):
+        return "yes" if ok(edge) and summary["n"] > 1 else "on the mean"
+    return "no"
+
+
+def difference_verdict(summary: dict | None, at_least: bool = False) -> str:
+    """A paired difference: ``yes`` (its interval excludes 0 on the good side), ``on the mean``,
+    ``no: a tie`` or ``no``; ``at_least``: a difference of exactly 0 meets the claim (``≥``)."""
+    if not summary:
+        return "not run yet"
+    mean, ci = summary["mean"], summary.get("ci95") or 0.0
+    if mean > 0:
+        return "yes" if mean - ci > 0 and summary["n"] > 1 else "on the mean"
+    if mean == 0:
+        return "yes: a tie" if at_least else "no: a tie"
+    return "no"
+
+
+def _run(results: dict, row: str) -> bool:
+    return bool(results.get(row, {}).get("n_seeds"))
+
+
+def claims(study: dict) -> list[dict]:
+    """One entry per (claim, rows compared): ``claim``, ``rows``, ``measured`` (text) and ``verdict``."""
+    from entl.study.aggregate import fmt
+
+    res, preset, notes = study["results"], study.get("preset", {}), study.get("notes", {})
+    m = lambda row, metric: (res.get(row) or {}).get("metrics", {}).get(metric)  # noqa: E731
+    out = []
+    nav = [r for r in NAV_ROWS if r in study["rows"]]
+    for r in nav:
+        s, p = m(r, "pointnav_val_success"), m(r, "pointnav_val_spl")
+        vs, vp = threshold_verdict(s, 0.9), threshold_verdict(p, 0.8)
+        verdict = vs if vs == vp else f"success: {vs}; SPL: {vp}"
+        out.append({"claim": "PointNav `val`: success ≥ 0.9 and SPL ≥ 0.8", "rows": [r],
+                    "measured": f"success {fmt(s)}, SPL {fmt(p)}", "verdict": verdict})
+    if DATA_ROW in study["rows"] and "ppo" in study["rows"]:
+        ppo, subset = notes.get("ppo_frames"), (res.get(DATA_ROW) or {}).get("data_frames")
+        multiple = ppo / subset if ppo and subset else None
+        diffs = {s: paired(res, DATA_ROW, "ppo", f"pointnav_{s}_success") for s in ("val", "shift")}
+        verdict = difference_verdict(diffs["val"], at_least=True)
+        if multiple is not None and multiple < PPO_MULTIPLE:
+            verdict += f" (but PPO had only {multiple:.1f}× the frames)"
+        out.append({"claim": f"ENTL ≥ PPO given ≥ {PPO_MULTIPLE}× its frames (PointNav success, paired "
+                             "difference)" + (f"; PPO had {multiple:.1f}× the frames" if multiple else ""),
+                    "rows": [DATA_ROW, "ppo"],
+                    "measured": f"val {fmt(diffs['val'])}, shift {fmt(diffs['shift'])}",
+                    "verdict": verdict if _run(res, DATA_ROW) and _run(res, "ppo") else "not run yet"})
+    for r in (x for x in nav if _run(res, x)):
+        for base in ("il-lstm", "decision-transformer"):
+            if base not in study["rows"]:
+                continue
+            diffs = {s: paired(res, r, base, f"objectnav_{s}_success") for s in ("val", "shift")}
+            verdicts = {s: difference_verdict(d) for s, d in diffs.items()}
+            out.append({"claim": "ObjectNav success above `il-lstm` and `decision-transformer` on `val` and "
+                                 "`shift` (paired differences)",
+                        "rows": [r, base], "measured": f"val {fmt(diffs['val'])}, shift {fmt(diffs['shift'])}",
+                        "verdict": verdicts["val"] if verdicts["val"] == verdicts["shift"]
+                        else f"val: {verdicts['val']}; shift: {verdicts['shift']}"})
+    for r in (x for x in nav if _run(res, x)):
+        ratio = m(r, "localization_ratio")
+        if ratio:
+            out.append({"claim": "localization error ≤ 0.5× dead reckoning (stochastic motion)", "rows": [r],
+                        "measured": f"{fmt(ratio)}× ({fmt(m(r, 'localization_error'))} m)",
+                        "verdict": threshold_verdict(ratio, 0.5, at_most=True)})
+    tok = preset.get("tokenizer_preset", "?")
+    for r in (x for x in nav if _run(res, x)):
+        gap, above = m(r, "ssim_gap_closed"), m(r, "ssim_over_raw_repeat_last")
+        if gap:
+            vg, va = threshold_verdict(gap, 0.5), difference_verdict(above)
+            out.append({"claim": f"1-step SSIM closes ≥ 50% of the gap (tokenized repeat-last → tokenizer ceiling) "
+                                 f"and beats the raw repeat-last, tokenizer `{tok}` (the paper's: `base`-sized)",
+                        "rows": [r], "measured": f"gap closed {fmt(gap)}; over raw repeat-last {fmt(above)}",
+                        "verdict": vg if vg == va else f"gap: {vg}; over raw: {va}"})
+    return out
+
+
+def render_claims(study: dict) -> list[str]:
+    """The section of ``study.md`` with the claims' table."""
+    from entl.study.aggregate import _table
+
+    rows = claims(study)
+    lines = ["## The paper's claims on this benchmark", "",
+             "Each target below is checked on this study's figures. A threshold is met by the 95% interval over "
+             "seeds (*yes*), on the mean only, or not; a comparison of two rows is their paired difference, seed by "
+             "seed on the same episodes (*yes*: the interval excludes 0). Missing cells decide nothing.", ""]
+    if not rows:
+        return lines + ["No claim can be checked yet: its rows have not run.", ""]
+    # a target's text once, on the first of its rows
+    shown = [[c["claim"] if i == 0 or rows[i - 1]["claim"] != c["claim"] else "",
+              ", ".join(f"`{r}`" for r in c["rows"]), c["measured"], c["verdict"]] for i, c in enumerate(rows)]
+    return lines + _table(["target", "rows", "measured (mean ± 95% interval)", "met"], shown) + [""]
