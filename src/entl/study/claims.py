@@ -72,7 +72,10 @@ def claims(study: dict) -> list[dict]:
     from entl.study.aggregate import fmt
 
     res, preset, notes = study["results"], study.get("preset", {}), study.get("notes", {})
-    m = lambda row, metric: (res.get(row) or {}).get("metrics", {}).get(metric)  # noqa: E731
+
+    def m(row, metric):  # a row's summary of a metric over its seeds, None if none
+        return (res.get(row) or {}).get("metrics", {}).get(metric)
+
     out = []
     nav = [r for r in NAV_ROWS if r in study["rows"]]
     for r in nav:
