@@ -239,4 +239,4 @@ def configure_optimizer(model: nn.Module, lr: float, weight_decay: float, betas=
     decay = [p for n, p in named if p.dim() >= 2 and not n.endswith(no_decay)]
     keep = [p for n, p in named if not (p.dim() >= 2 and not n.endswith(no_decay))]
     return torch.optim.AdamW([{"params": decay, "weight_decay": weight_decay},
-                              {"params": keep, "weight_decay": 0.0}], lr=lr, betas=betas)
+                              {"params": keep, "weight_decay": 0.0}], lr=lr, betas=betas, fused=True)

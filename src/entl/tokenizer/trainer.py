@@ -99,12 +99,13 @@ class Trainer:
 
         torch.manual_seed(seed)
         self.model = VQModel(cfg).to(self.device)
+        # fused: one pass over the parameters, not one small kernel per tensor and per op
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, betas=(0.9, 0.99),
-                                     weight_decay=cfg.weight_decay)
+                                     weight_decay=cfg.weight_decay, fused=True)
         self.disc = self.disc_opt = None
         if cfg.adv_weight > 0:
             self.disc = PatchDiscriminator(cfg.disc_channels).to(self.device)
-            self.disc_opt = torch.optim.AdamW(self.disc.parameters(), lr=cfg.lr, betas=(0.5, 0.9))
+            self.disc_opt = torch.optim.AdamW(self.disc.parameters(), lr=cfg.lr, betas=(0.5, 0.9), fused=True)
         self.gen = torch.Generator().manual_seed(seed)
         self.step = 0
         self._resume()
