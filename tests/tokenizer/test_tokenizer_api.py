@@ -28,6 +28,22 @@ def test_encode_is_deterministic_and_batch_independent(tok, frames):
     assert torch.equal(a, tok.encode(torch.from_numpy(frames), batch_size=5))
 
 
+def test_channels_last_inference_gives_the_tokens_of_the_plain_layout(tok, frames):
+    """The tokenizer infers in the frames' own NHWC layout (faster on CPU); tokens, single frames
+    (the agent's) or a batch (a view's), are those of the plain layout, and the hash does not change."""
+    conv = next(m for m in tok.model.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.weight.is_contiguous(memory_format=torch.channels_last)
+    fast, h = tok.encode(frames), tok.hash
+    singles = torch.cat([tok.encode(frames[i:i + 1]) for i in range(len(frames))])
+    tok.model.to(memory_format=torch.contiguous_format)
+    tok._hash = None
+    try:
+        assert torch.equal(fast, tok.encode(frames)) and torch.equal(singles, fast)
+        assert tok.hash == h
+    finally:
+        tok.model.to(memory_format=torch.channels_last)
+
+
 def test_hash_is_stable_across_save_and_load(tok, tmp_path):
     tok.save(tmp_path / "copy.pt")
     again = Tokenizer.load(tmp_path / "copy.pt")
