@@ -12,6 +12,7 @@ from entl.study.aggregate import (
     aggregate_rows,
     build_study,
     cell_name,
+    dodged,
     experience_frames,
     fmt,
     parse_cell_name,
@@ -320,3 +321,11 @@ def test_a_result_evaluated_without_its_rows_options_is_left_out(tmp_path):
     assert set(load_cell("entl-pixels", ev.parent)["results"]) == {"pointnav-val"}
     (ev / "objectnav-val.json").write_text(json.dumps({**result, "study": {"episodes": 20, "options": {"stop_gate": 0.5}}}))
     assert set(load_cell("entl-pixels", ev.parent)["results"]) == {"objectnav-val", "pointnav-val"}
+
+
+def test_points_that_share_a_frame_count_are_spread_evenly_in_log_space():
+    step = 10 ** 0.02  # DODGE_DECADES
+    out = dodged([1e5, 4e5, 1e5, 4e5, 4e5])
+    assert out[0] == pytest.approx(1e5 / step ** 0.5) and out[2] == pytest.approx(1e5 * step ** 0.5)
+    assert out[1] == pytest.approx(4e5 / step) and out[3] == 4e5 and out[4] == pytest.approx(4e5 * step)
+    assert dodged([7.0]) == [7.0] and dodged([]) == []

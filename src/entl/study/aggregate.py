@@ -435,11 +435,12 @@ def _provenance(notes: dict) -> list[str]:
     return [" ".join(out), ""] if out else []
 
 
-def _save(fig, path) -> Path:
-    """Write ``fig`` to ``path`` whole or not at all (a reader never sees half a PNG)."""
+def _save(fig, path, legend: bool = False) -> Path:
+    """Write ``fig`` to ``path`` whole or not at all (a reader never sees half a PNG). ``legend``:
+    keep a figure legend's room at the right."""
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 0.87, 1) if legend else None)
     path = Path(path)
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=120)
@@ -454,37 +455,65 @@ def experience_frames(r: dict) -> float | None:
     return r["frames"] if r.get("kind") == "ppo" else r.get("data_frames")
 
 
+DODGE_DECADES = 0.02  # sideways step between points that share a frame count, in decades of the log axis
+MARKERS = "osD^vP*Xhp<>8"  # beside the 10 colours: up to 13 rows, none drawn like another
+
+
+def dodged(xs: list) -> list:
+    """x positions on a log axis at which points that share an x stand side by side instead of on
+    top of each other: the k points at x go to x · 10^(DODGE_DECADES · (j − (k−1)/2)), j = 0..k−1."""
+    at: dict = {}
+    for i, x in enumerate(xs):
+        at.setdefault(x, []).append(i)
+    out = list(xs)
+    for x, idx in at.items():
+        for j, i in enumerate(idx):
+            out[i] = x * 10 ** (DODGE_DECADES * (j - (len(idx) - 1) / 2))
+    return out
+
+
 def plot_success_vs_frames(study: dict, path) -> Path:
     """PointNav (val) success, one point per row with its 95% error bar, against the frames each
     row trained on (left: window frames seen, env steps for PPO) and against its frames of
-    experience (right: the training set's distinct frames, env steps for PPO)."""
+    experience (right: the training set's distinct frames, env steps for PPO). Most rows train
+    on the same frames: points at one count are spread sideways (:func:`dodged`) so that each
+    stays visible, and each row has its own colour and marker, named once in a shared legend."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(12.5, 4.4), sharey=True)
     panels = ((lambda r: r["frames"], "training frames (window frames seen; env steps for PPO)"),
               (experience_frames, "frames of experience (training-set frames; env steps for PPO)"))
+    shown = [row for row, r in study["results"].items() if r["metrics"].get("pointnav_val_success")]
+    style = {row: dict(color=f"C{i % 10}", marker=MARKERS[i % len(MARKERS)]) for i, row in enumerate(shown)}
     for ax, (x_of, xlabel) in zip(axes, panels):
-        plotted = 0
-        for row, r in study["results"].items():
-            s, x = r["metrics"].get("pointnav_val_success"), x_of(r)
-            if not s or not x:
-                continue
-            ax.errorbar([x], [s["mean"]], yerr=[[s["ci95"] or 0.0]], fmt="o", capsize=4, label=row)
-            plotted += 1
-        if plotted:
+        points = [(row, s, x) for row, r in study["results"].items()
+                  if (s := r["metrics"].get("pointnav_val_success")) and (x := x_of(r))]
+        xs = dodged([x for _, _, x in points])
+        for (row, s, _), x in zip(points, xs):
+            ax.errorbar([x], [s["mean"]], yerr=[[s["ci95"] or 0.0]], fmt=style[row]["marker"],
+                        color=style[row]["color"], capsize=3, ms=6, label=row)
+        if points:
             ax.set_xscale("log")
+            # at least a decade wide: rows that all share one count would otherwise fill the panel
+            lo, hi = min(xs) / 10 ** 0.1, max(xs) * 10 ** 0.1
+            widen = max(1.0, math.sqrt(10 * lo / hi))
+            ax.set_xlim(lo / widen, hi * widen)
             ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # labels at the decades only
-            ax.legend(fontsize=7)
         else:
             ax.text(0.5, 0.5, "no finished cells yet", ha="center", va="center", transform=ax.transAxes)
         ax.set_xlabel(xlabel)
         ax.set_ylim(-0.05, 1.05)
+        ax.grid(axis="y", alpha=0.3)
     axes[0].set_ylabel("PointNav success (val)")
-    fig.suptitle(f"ENTL study `{study.get('preset', {}).get('name', '?')}`: mean ± 95% interval over seeds")
-    return _save(fig, path)
+    handles, labels = axes[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="center right", fontsize=8, frameon=False)
+    fig.suptitle(f"ENTL study `{study.get('preset', {}).get('name', '?')}`: mean ± 95% interval over seeds "
+                 "(rows at the same frame count drawn side by side)", fontsize=10)
+    return _save(fig, path, legend=bool(handles))
 
 
 NAV_PANELS = (("pointnav_val_success", "PointNav val"), ("pointnav_shift_success", "PointNav shift"),
