@@ -193,3 +193,47 @@ def test_rgbd_resume_and_eval(tmp_path, capsys):
     capsys.readouterr()
     assert main(["eval", "--agent", str(run), "--task", "objectnav", "--episodes", "1", "--quiet"]) == 0
     assert "ppo:rgbd" in capsys.readouterr().out
+
+
+def test_lstm_policy_trains_resumes_and_carries_its_state_between_steps(tmp_path, capsys):
+    from entl.baselines.ppo import PPOAgent
+    from entl.envs.tasks import episode_seed, make_env
+
+    run = tmp_path / "lstm"
+    args = ["baseline", "train", "--kind", "ppo", "--policy", "lstm", "--envs", "2", "--n-steps", "16",
+            "--threads", "1", "--out", str(run), "--quiet", "--save-every", "32"]
+    assert main(args + ["--frames", "32"]) == 0
+    assert main(args + ["--frames", "64", "--resume"]) == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["policy"] == "MultiInputLstmPolicy" and config["train"]["policy"] == "lstm" and config["sb3_contrib"]
+    assert [json.loads(ln)["frames"] for ln in (run / "metrics.jsonl").read_text().splitlines()] == [32, 64]
+    capsys.readouterr()
+    assert main(args[:4] + ["--policy", "cnn", "--out", str(run), "--frames", "96", "--resume", "--quiet"]) == 2
+    assert "--policy lstm" in capsys.readouterr().err
+
+    agent = make_agent(str(run), "pointnav", seed=0, temperature=0.0)
+    assert isinstance(agent, PPOAgent) and agent.recurrent
+    env = make_env("pointnav", split="val", seed=None)
+
+    def play():
+        obs, info = env.reset(seed=episode_seed("val", 0, 0))
+        agent.reset(env, obs, info)
+        state, start, actions = None, True, []
+        for _ in range(4):
+            a = agent.act(obs, info)
+            expected, state = agent.policy.predict(policy_observation(obs, "pointnav"), state=state,
+                                                   episode_start=np.array([start]), deterministic=True)
+            start = False
+            assert a == int(expected)
+            for mine, theirs in zip(agent._state, state):  # the state SB3-contrib carries, step by step
+                assert np.allclose(mine.numpy(), theirs, atol=1e-6)
+            actions.append(a)
+            obs, _, terminated, _, info = env.step(a)
+            if terminated:
+                break
+        return actions
+
+    try:
+        assert play() == play()  # reset() starts the state afresh: the same episode plays the same
+    finally:
+        env.close()

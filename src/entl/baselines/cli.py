@@ -15,8 +15,8 @@ from entl.precision import PRECISION_HELP, PRECISIONS
 KIND_NAMES = ("il-lstm", "decision-transformer")  # checked against models.KINDS in a test
 RL_KIND_NAMES = ("ppo",)  # entl.baselines.ppo.KIND: trained in the simulator, not on KIND_NAMES' windows
 # options only --kind ppo reads (default None, so giving one to another kind is caught)
-PPO_OPTIONS = ("task", "frames", "envs", "obs", "n_steps", "minibatches", "epochs", "noise", "resolution",
-               "house_episodes")
+PPO_OPTIONS = ("task", "frames", "envs", "obs", "policy", "n_steps", "minibatches", "epochs", "noise",
+               "resolution", "house_episodes")
 # options only the behaviour-cloning kinds read that name data (a ppo run given one would ignore it)
 DATA_OPTIONS = ("data", "tokenizer", "tokens", "val_data", "val_tokens")
 
@@ -69,6 +69,8 @@ def add_parser(sub) -> None:
     g.add_argument("--frames", type=int, help="total env steps over all workers (default 2000000)")
     g.add_argument("--envs", type=int, help="env worker processes (default 2)")
     g.add_argument("--obs", choices=("rgb", "rgbd"), help="rgb, or rgb plus a depth channel (default rgb)")
+    g.add_argument("--policy", choices=("cnn", "lstm"),
+                   help="cnn: feed-forward (default); lstm: recurrent, as DD-PPO's (sb3-contrib RecurrentPPO)")
     g.add_argument("--n-steps", type=int, help="rollout steps per worker (default 128)")
     g.add_argument("--minibatches", type=int, help="minibatches per epoch (default 2)")
     g.add_argument("--epochs", type=int, help="PPO epochs per rollout (default 4)")
@@ -137,8 +139,8 @@ def _train_ppo(args) -> int:
     opts = {o: getattr(args, o) for o in PPO_OPTIONS + ("lr", "save_every") if getattr(args, o) is not None}
     if args.resume and Path(args.out, "config.json").is_file():
         # a resumed run keeps its settings (as the BC kinds'); one given that differs would be ignored
-        saved = read_config(args.out).get("train", {})
-        for key in ("task", "obs", "envs", "n_steps", "minibatches", "epochs", "noise", "resolution", "lr",
+        saved = {"policy": "cnn", **read_config(args.out).get("train", {})}  # runs from before --policy: cnn
+        for key in ("task", "obs", "policy", "envs", "n_steps", "minibatches", "epochs", "noise", "resolution", "lr",
                     "house_episodes"):
             if key in opts and key in saved and opts[key] != saved[key]:
                 raise ValueError(f"{args.out} was trained with --{key.replace('_', '-')} {saved[key]}; "

@@ -8,9 +8,12 @@ lr 2.5e-4, clip 0.2, γ 0.99, GAE λ 0.95, entropy 0.01, gradient norm 0.2. A wo
 episodes in one house (``--house-episodes``), each from a new start to a new goal, before it
 builds the next: an untrained policy stops within a few steps, and building a house (~65 ms)
 would otherwise take most of the collection time. A run still meets thousands of houses.
-Unlike DD-PPO the policy is feed-forward (SB3's PPO has no recurrent policy; sb3-contrib's
-RecurrentPPO would add one), so it has no memory of where it has been — and, as the envs give
-no pose sensor, no way to track a PointNav goal once it has moved away from the start.
+The default policy (``--policy cnn``) is feed-forward, so it has no memory of where it has been
+— and, as the envs give no pose sensor, no way to track a PointNav goal once it has moved away
+from the start. ``--policy lstm`` is DD-PPO's recurrent form: sb3-contrib's ``RecurrentPPO``
+with the same features through an LSTM (256 units, actor and critic each), its state carried
+from step to step and cleared at each episode's start, in training and in evaluation alike; on a
+2-core CPU it trains at about half the cnn policy's frames/s (its update takes 5× as long).
 
 A run directory holds ``config.json`` (``"kind": "ppo"``, task, obs, frames, seed, the
 resolved settings and SB3 hyperparameters), ``metrics.jsonl`` (one line per rollout once it is
@@ -42,6 +45,8 @@ from entl.machine import describe
 
 KIND = "ppo"
 TASKS = ("pointnav", "objectnav")
+# --policy: SB3's policy class name per choice (lstm: sb3-contrib's RecurrentPPO)
+POLICIES = {"cnn": "MultiInputPolicy", "lstm": "MultiInputLstmPolicy"}
 # what a resumed run may change; everything else comes from its config.json
 RESUME_OVERRIDES = ("frames", "out", "quiet", "device", "save_every")
 
@@ -53,6 +58,8 @@ class PPOTrainConfig:
     task: str = "pointnav"
     obs: str = "rgb"
     """``rgb`` or ``rgbd`` (a depth channel, as DD-PPO's depth agents)"""
+    policy: str = "cnn"
+    """``cnn`` (feed-forward) or ``lstm`` (recurrent, as DD-PPO's)"""
     frames: int = 2_000_000
     """total env steps over all workers (a resumed run continues up to this)"""
     envs: int = 2
@@ -84,6 +91,7 @@ class PPOTrainConfig:
     def __post_init__(self):
         check_choice("task", self.task, TASKS)
         check_choice("--obs", self.obs, OBS_KINDS)
+        check_choice("--policy", self.policy, tuple(POLICIES))
         # entl.envs.world.NOISE_PROFILES, not imported: it loads MiniWorld, which only the workers need
         check_choice("noise profile", self.noise, ("none", "stochastic"))
         for name in ("frames", "envs", "n_steps", "minibatches", "epochs", "save_every", "house_episodes"):
@@ -103,6 +111,17 @@ class PPOTrainConfig:
     def env_kwargs(self) -> dict:
         return {"resolution": self.resolution, "noise": self.noise, "success_bonus": self.success_bonus,
                 "time_penalty": self.time_penalty, "house_episodes": self.house_episodes}
+
+
+def algorithm(policy: str):
+    """The SB3 algorithm class that trains and loads a ``--policy`` (imported when used)."""
+    if policy == "lstm":
+        from sb3_contrib import RecurrentPPO
+
+        return RecurrentPPO
+    from stable_baselines3 import PPO
+
+    return PPO
 
 
 def _atomic_save_model(model, path: Path) -> None:
@@ -195,7 +214,6 @@ def train(cfg: PPOTrainConfig, *, resume: bool = False) -> dict:
     last metrics line (empty when there was nothing left to train)."""
     import stable_baselines3
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.utils import set_random_seed
 
     out = Path(cfg.out)
@@ -212,11 +230,12 @@ def train(cfg: PPOTrainConfig, *, resume: bool = False) -> dict:
                               "or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     device = cfg.device if cfg.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu")
+    algo = algorithm(cfg.policy)
 
     model = None
     if resume:
         try:
-            model = PPO.load(last, device=device)
+            model = algo.load(last, device=device)
         except Exception as exc:
             raise EntlError(f"{last} is not a readable SB3 model ({type(exc).__name__}: "
                             f"{str(exc).splitlines()[0][:160] if str(exc) else ''}); start a new run") from exc
@@ -228,15 +247,19 @@ def train(cfg: PPOTrainConfig, *, resume: bool = False) -> dict:
     try:
         if model is None:
             # seed=None: SB3 would reseed the workers as seed + index, over ppo_env.env_seed's streams
-            model = PPO("MultiInputPolicy", vec, seed=None, verbose=0, device=device, **cfg.sb3_kwargs())
+            model = algo(POLICIES[cfg.policy], vec, seed=None, verbose=0, device=device, **cfg.sb3_kwargs())
         else:
             model.set_env(vec, force_reset=True)
         resolved = {"kind": KIND, "task": cfg.task, "obs": cfg.obs, "frames": cfg.frames, "seed": cfg.seed,
-                    "train": dataclasses.asdict(cfg), "ppo": cfg.sb3_kwargs(), "policy": "MultiInputPolicy",
+                    "train": dataclasses.asdict(cfg), "ppo": cfg.sb3_kwargs(), "policy": POLICIES[cfg.policy],
                     "observation": {k: list(s.shape) for k, s in vec.observation_space.spaces.items()},
                     "device": device, "threads": torch.get_num_threads(),
                     "params": sum(p.numel() for p in model.policy.parameters()),
                     "stable_baselines3": stable_baselines3.__version__, "machine": describe()}
+        if cfg.policy == "lstm":
+            import sb3_contrib
+
+            resolved["sb3_contrib"] = sb3_contrib.__version__
         atomic_write_json(out / "config.json", resolved)
         metrics_path = out / "metrics.jsonl"
         if resume:
@@ -269,7 +292,9 @@ class PPOAgent:
     Builds the training observation from ``obs`` (``rgb``, ``goal``). An ``rgbd`` policy was also
     given depth, a sensor the envs' obs do not carry: it reads ``obs["depth"]`` (metres, H×W)
     when present, else renders it from the env handed to ``reset`` — the camera's own depth
-    buffer at the current pose, nothing privileged. Greedy unless a temperature is given.
+    buffer at the current pose, nothing privileged. Greedy unless a temperature is given. A
+    recurrent (``lstm``) policy carries its LSTM state from one ``act`` to the next; ``reset``
+    starts it afresh, as an episode's first step did in training.
     """
 
     def __init__(self, policy, task: str, obs_kind: str, resolution: int, name: str,
@@ -282,6 +307,8 @@ class PPOAgent:
         self.rng = torch.Generator().manual_seed(seed)
         self._world = None
         self.last: dict = {}
+        self.recurrent = hasattr(policy, "lstm_actor")  # sb3-contrib's RecurrentActorCriticPolicy
+        self._state = None
 
     def reset(self, env, obs, info=None) -> None:
         shape = np.shape(obs["rgb"])
@@ -289,6 +316,7 @@ class PPOAgent:
             raise EntlError(f"{self.name} was trained on {self.resolution}×{self.resolution} frames but the env "
                             f"renders {shape[0]}×{shape[1]}; evaluate with --resolution {self.resolution}")
         self._world = None
+        self._state = None
         if self.obs_kind == "rgbd" and "depth" not in obs:
             if env is None:
                 raise EntlError(f"{self.name} is an rgbd policy: give it the env in reset() (or obs['depth'])")
@@ -306,7 +334,16 @@ class PPOAgent:
 
         x, _ = self.policy.obs_to_tensor(self.observation(obs))
         with torch.no_grad():
-            logits = self.policy.get_distribution(x).distribution.logits[0].float().cpu()
+            if self.recurrent:
+                start = self._state is None
+                if start:  # zeros, as SB3-contrib's predict() starts a state
+                    zeros = torch.zeros(self.policy.lstm_hidden_state_shape, device=self.policy.device)
+                    self._state = (zeros, zeros.clone())
+                starts = torch.tensor([float(start)], device=self.policy.device)
+                dist, self._state = self.policy.get_distribution(x, self._state, starts)
+            else:
+                dist = self.policy.get_distribution(x)
+            logits = dist.distribution.logits[0].float().cpu()
         self.last["action_logits"] = logits
         if self.temperature <= 0:
             return int(logits.argmax())
@@ -330,10 +367,8 @@ def load_ppo(run: str | Path, task: str, *, seed: int = 0, pose_sensor: str = "n
     if not path.exists():
         raise EntlError(f"no trained baseline at {run} (expected {path}); train one with "
                         f"`entl baseline train --kind ppo --task {task} --out {run_dir}`")
-    from stable_baselines3 import PPO
-
     try:
-        model = PPO.load(path, device="cpu")
+        model = algorithm(config.get("train", {}).get("policy", "cnn")).load(path, device="cpu")
     except Exception as exc:
         raise EntlError(f"{path} is not a readable SB3 PPO model ({type(exc).__name__}: "
                         f"{str(exc).splitlines()[0][:160] if str(exc) else ''}); retrain it") from exc
