@@ -107,3 +107,15 @@ def test_the_ppo_claim_names_a_budget_below_twenty_times():
     (c,) = claims(study)
     assert c["verdict"] == "yes: a tie (but PPO had only 5.0× the frames)"
     assert c["measured"].startswith("val 0.000 ± 0.000")
+
+
+def test_entl_is_set_against_each_ppo_row_the_study_runs():
+    cells = [*(cell("entl-data-20k", k, pn=0.3, data_frames=20_000) for k in range(2)),
+             cell("ppo", 0, pn=0.1), cell("ppo", 1, pn=0.2), cell("ppo-lstm", 0, pn=0.4), cell("ppo-lstm", 1, pn=0.6)]
+    study = build_study(cells, rows=["entl-data-20k", "ppo", "ppo-lstm", "ppo-rgbd"], seeds=2,
+                        notes={"ppo_frames": 400_000})
+    got = {tuple(c["rows"]): c for c in claims(study)}
+    assert got[("entl-data-20k", "ppo")]["measured"].startswith("val 0.150 ± ")  # 0.3 − 0.1, 0.3 − 0.2
+    assert got[("entl-data-20k", "ppo-lstm")]["measured"].startswith("val -0.200 ± ")  # 0.3 − 0.4, 0.3 − 0.6
+    assert got[("entl-data-20k", "ppo-rgbd")]["verdict"] == "not run yet"
+    assert "PPO had 20.0× the frames" in got[("entl-data-20k", "ppo-lstm")]["claim"]

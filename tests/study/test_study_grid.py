@@ -316,6 +316,7 @@ def test_every_row_trains_with_a_valid_command(preset, tmp_path):
         if spec.kind == "ppo":
             assert args.kind == "ppo" and args.frames == ppo_frames(p) and args.task == "pointnav"
             assert args.obs == ("rgbd" if row == "ppo-rgbd" else None)  # None: the PPO default, rgb
+            assert args.policy == ("lstm" if row == "ppo-lstm" else None)  # None: the PPO default, cnn
             continue
         assert args.data_seed == 2 and args.steps == p.steps and args.batch_size == p.batch_size
         if spec.kind == "entl":
@@ -330,12 +331,12 @@ def test_every_row_trains_with_a_valid_command(preset, tmp_path):
 
 
 def test_gpu_preset_gives_ppo_twenty_times_entls_frames():
-    """The design's comparison: ENTL against PPO (RGB and RGB-D) on at least 20x its frames of experience
-    (the training set's frames, as the paper counts them)."""
+    """The design's comparison: ENTL against PPO (RGB, RGB-D, recurrent) on at least 20x its frames of
+    experience (the training set's frames, as the paper counts them)."""
     from entl.study.runner import ppo_frames
 
     p = get_preset("gpu")
-    assert {"ppo", "ppo-rgbd"} <= set(p.rows)
+    assert {"ppo", "ppo-rgbd", "ppo-lstm"} <= set(p.rows)
     assert ppo_frames(p) >= 20 * p.train_frames
 
 

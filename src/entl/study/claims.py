@@ -10,7 +10,8 @@ yet says so: it is never decided on missing cells.
 The targets:
 
 * PointNav on `val`: success >= 0.9 and SPL >= 0.8 (each ENTL row built to navigate);
-* ENTL at least as good as PPO given 20x its frames: `entl-data-20k` against `ppo`, PointNav;
+* ENTL at least as good as PPO given 20x its frames: `entl-data-20k` against each PPO row the
+  study runs (`ppo`, `ppo-rgbd`, `ppo-lstm`), PointNav;
 * ObjectNav above behaviour cloning and the Decision Transformer, on `val` and `shift`;
 * localization error <= 0.5x dead reckoning under the stochastic motion profile;
 * 1-step SSIM closing >= 50% of the gap from the tokenized repeat-last frame to the tokenizer's
@@ -19,9 +20,10 @@ The targets:
 
 from __future__ import annotations
 
-from entl.study.presets import DATA_ROW
+from entl.study.presets import DATA_ROW, ROWS
 
 PPO_MULTIPLE = 20  # the frames PPO must be given, as a multiple of ENTL's, for the comparison to count
+PPO_ROWS = tuple(r for r, row in ROWS.items() if row.kind == "ppo")
 NAV_ROWS = ("entl", "entl-motion", "entl-pixels")  # the ENTL rows built to navigate: the paper's ENTL and two variants
 
 
@@ -84,18 +86,19 @@ def claims(study: dict) -> list[dict]:
         verdict = vs if vs == vp else f"success: {vs}; SPL: {vp}"
         out.append({"claim": "PointNav `val`: success ≥ 0.9 and SPL ≥ 0.8", "rows": [r],
                     "measured": f"success {fmt(s)}, SPL {fmt(p)}", "verdict": verdict})
-    if DATA_ROW in study["rows"] and "ppo" in study["rows"]:
+    ppo_rows = [r for r in PPO_ROWS if r in study["rows"]]
+    for ref in ppo_rows if DATA_ROW in study["rows"] else ():
         ppo, subset = notes.get("ppo_frames"), (res.get(DATA_ROW) or {}).get("data_frames")
         multiple = ppo / subset if ppo and subset else None
-        diffs = {s: paired(res, DATA_ROW, "ppo", f"pointnav_{s}_success") for s in ("val", "shift")}
+        diffs = {s: paired(res, DATA_ROW, ref, f"pointnav_{s}_success") for s in ("val", "shift")}
         verdict = difference_verdict(diffs["val"], at_least=True)
         if multiple is not None and multiple < PPO_MULTIPLE:
             verdict += f" (but PPO had only {multiple:.1f}× the frames)"
         out.append({"claim": f"ENTL ≥ PPO given ≥ {PPO_MULTIPLE}× its frames (PointNav success, paired "
                              "difference)" + (f"; PPO had {multiple:.1f}× the frames" if multiple else ""),
-                    "rows": [DATA_ROW, "ppo"],
+                    "rows": [DATA_ROW, ref],
                     "measured": f"val {fmt(diffs['val'])}, shift {fmt(diffs['shift'])}",
-                    "verdict": verdict if _run(res, DATA_ROW) and _run(res, "ppo") else "not run yet"})
+                    "verdict": verdict if _run(res, DATA_ROW) and _run(res, ref) else "not run yet"})
     for r in (x for x in nav if _run(res, x)):
         for base in ("il-lstm", "decision-transformer"):
             if base not in study["rows"]:

@@ -68,9 +68,11 @@ ROWS: dict[str, Row] = {r.name: r for r in (
     Row("ppo", "ppo", "PPO (simulator, reward; PointNav only)"),
     # DD-PPO's depth agents: the same PPO with a depth channel beside the RGB
     Row("ppo-rgbd", "ppo", "PPO RGB-D (simulator, reward, a depth channel; PointNav only)", ("--obs", "rgbd")),
+    # DD-PPO's recurrent policy: the same features through an LSTM, so it can remember where it has been
+    Row("ppo-lstm", "ppo", "PPO + LSTM (simulator, reward, a recurrent policy; PointNav only)", ("--policy", "lstm")),
 )}
 ABLATION_ROWS = ("entl-no-frame-loss", "entl-no-pose-loss", "entl-no-hst")
-BASELINE_ROWS = ("il-lstm", "decision-transformer", "ppo", "ppo-rgbd")
+BASELINE_ROWS = ("il-lstm", "decision-transformer", "ppo", "ppo-rgbd", "ppo-lstm")
 ENCODER_ROWS = ("entl-latents", "entl-motion", "entl-pixels")
 
 
@@ -131,7 +133,7 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
     # (43 cells). Scaling is micro / tiny / small: entl-10m (7.7x tiny's FLOPs per frame, twice its
     # window) would take about 11 h per seed here. PPO gets only 3.4x ENTL's training frames, as many as
     # the windows ENTL trains on (about 75 min per seed at ~90 frames/s), and 20x those of entl-data-20k;
-    # the gpu preset gives it 20x the full training set, RGB and RGB-D. The rows run in this order: the cheap
+    # the gpu preset gives it 20x the full training set, RGB, RGB-D and with an LSTM. The rows run in this order: the cheap
     # baselines early, so that the tables' comparisons fill in first.
     StudyPreset("cpu", train_frames=120000, val_frames=3000, workers=2, tokenizer_steps=1000, steps=1600,
                 batch_size=16, lr=1e-3, episodes=20, temperature=0.5,  # the demo's (`entl demo --help`)
@@ -141,7 +143,7 @@ PRESETS: dict[str, StudyPreset] = {p.name: p for p in (
     StudyPreset("gpu", train_frames=200000, val_frames=20000, workers=8, tokenizer_steps=4000, model="entl-10m",
                 steps=20000, batch_size=64, lr=3e-4, warmup=500, episodes=100,
                 rows=("entl", *ABLATION_ROWS, *ENCODER_ROWS, "entl-tiny", "entl-50m", "il-lstm", "decision-transformer",
-                      "ppo", "ppo-rgbd"),
+                      "ppo", "ppo-rgbd", "ppo-lstm"),
                 ppo_frames=4_000_000, ppo_args=("--envs", "8"),  # the design's bar: 20x ENTL's 200k frames
                 row_args={"entl-tiny": ("--lr", "1e-3"), "entl-50m": ("--lr", "1e-4")}, threads=None),
 )}
