@@ -29,6 +29,18 @@ def test_help_lists_stages():
     assert r.returncode == 0 and "collect" in r.stdout and "eval" in r.stdout
 
 
+def test_parsing_the_command_line_imports_no_heavy_library():
+    """`entl --help` and argument errors answer at once: torch, SciPy, zarr and MiniWorld are
+    imported by the commands that use them, not by the parser (a benchmark's own options too)."""
+    code = ("import sys; from entl.cli import build_parser; p = build_parser(); "
+            "p.parse_args(['collect', '--split', 'train', '--frames', '5', '--out', 'x']); "
+            "print(sorted(m for m in ('torch', 'scipy', 'zarr', 'miniworld', 'pyglet') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stderr
+    r = run("bench", "train", "--help")  # a benchmark's options are still there when asked for
+    assert r.returncode == 0 and "--preset" in r.stdout and "--joint-window" in r.stdout
+
+
 def test_demo_options_cover_its_config(monkeypatch):
     """Every DemoConfig field is a `entl demo` option, and the options reach the config."""
     from entl.cli import main

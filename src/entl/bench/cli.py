@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import json
+from functools import partial
 
 BENCHMARKS = {
     "sim": ("entl.envs.bench", "simulator, env and collection frames/s"),
@@ -20,19 +21,40 @@ BENCHMARKS = {
 
 def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="run a benchmark and print JSON")
-    bench_sub = p.add_subparsers(dest="bench", metavar="NAME", parser_class=type(p))
+    bench_sub = p.add_subparsers(dest="bench", metavar="NAME", parser_class=_lazy_parser(type(p)))
     bench_sub.required = True
     for name, (module_name, help_text) in BENCHMARKS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name and exc.name.startswith("entl"):
-                continue  # stage not built yet
-            raise
-        bp = bench_sub.add_parser(name, help=help_text)
-        bp.add_argument("--json", action="store_true", help="print one JSON object")
-        module.add_arguments(bp)
-        bp.set_defaults(func=lambda args, m=module: _run(m, args))
+        bench_sub.add_parser(name, help=help_text).setup = partial(_add_arguments, module_name)
+
+
+def _lazy_parser(base):
+    """``base`` whose arguments are added when it is first used (to parse, or for ``--help``): a
+    benchmark module imports torch or MiniWorld, seconds that ``entl --help`` should not pay."""
+
+    class LazyParser(base):
+        setup = None
+
+        def _set_up(self):
+            if self.setup is not None:
+                setup, self.setup = self.setup, None
+                setup(self)
+
+        def parse_known_args(self, args=None, namespace=None):
+            self._set_up()
+            return super().parse_known_args(args, namespace)
+
+        def format_help(self):
+            self._set_up()
+            return super().format_help()
+
+    return LazyParser
+
+
+def _add_arguments(module_name: str, parser) -> None:
+    module = importlib.import_module(module_name)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    module.add_arguments(parser)
+    parser.set_defaults(func=lambda args: _run(module, args))
 
 
 def _run(module, args) -> int:

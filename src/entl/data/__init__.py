@@ -8,6 +8,9 @@ Layout of a dataset directory::
     DIR/tokens-<hash>/         tokenized views, one per tokenizer (see ``entl.tokenizer``)
 """
 
-from entl.data.store import Dataset, EpisodeBuffer, publish_shard, read_shard
+from entl.lazy import lazy_exports
+
+__getattr__ = lazy_exports(__name__, dict.fromkeys(("Dataset", "EpisodeBuffer", "publish_shard", "read_shard"),
+                                                  "store"))  # zarr
 
 __all__ = ["Dataset", "EpisodeBuffer", "publish_shard", "read_shard"]

@@ -28,8 +28,11 @@ World poses become tokens with ``tk.pose_tokens(poses, origin)`` and back with
 ``tk.tokens_to_pose`` / ``tk.to_world``.
 """
 
+from entl.lazy import lazy_exports
 from entl.model import tokens
 from entl.model.config import PRESETS, ENTLConfig
-from entl.model.model import ENTL, ENTLOutput, KVCache, Layout
+
+# the model itself needs torch: imported when first used (``entl --help`` reads only the presets)
+__getattr__ = lazy_exports(__name__, dict.fromkeys(("ENTL", "ENTLOutput", "KVCache", "Layout"), "model"))
 
 __all__ = ["ENTL", "ENTLConfig", "ENTLOutput", "KVCache", "Layout", "PRESETS", "tokens"]
