@@ -244,6 +244,11 @@ def test_failure_shares_per_row_from_each_episode_and_older_results():
     assert m["pointnav_val_pinned"]["values"] == [0.25, 0.0]
     table = render_markdown(build_study(cells, rows=["entl"], seeds=2)).split("## How the episodes fail")[1]
     assert re.search(r"\| ENTL .*\| 0\.25 / 0\.38 \(0\.12\) \| — \|", table)
+    # one seed's results from before blocked moves were counted: the pinned share says it covers one seed
+    for ep in cells[1]["results"]["pointnav-val"]["per_episode"]:
+        del ep["blocked_moves"]
+    table = render_markdown(build_study(cells, rows=["entl"], seeds=2)).split("## How the episodes fail")[1]
+    assert re.search(r"\| ENTL .*\| 0\.25 / 0\.38 \(0\.25, n = 1\) \| — \|", table)
 
 
 def test_paired_differences_are_seed_by_seed():

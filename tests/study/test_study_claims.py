@@ -48,6 +48,26 @@ def test_difference_verdicts():
     assert difference_verdict(None) == "not run yet"
 
 
+def test_verdicts_on_the_line_survive_float_rounding():
+    # 0.85 and 0.95 average to 0.8999999999999999: on the threshold, not below it
+    assert summarize([0.85, 0.95])["mean"] < 0.9
+    assert threshold_verdict(summarize([0.85, 0.95]), 0.9) == "on the mean"
+    assert threshold_verdict(summarize([0.9, 0.9]), 0.9) == "yes"
+    tie = summarize([0.6 - 0.65, 0.7 - 0.65])  # 0 on paper, -5.6e-17 in floats
+    assert tie["mean"] != 0
+    assert difference_verdict(tie) == "no: a tie"
+    assert difference_verdict(summarize([0.65 - 0.6, 0.65 - 0.7])) == "no: a tie"
+
+
+def test_a_tie_meets_a_claim_of_at_least_only_as_far_as_the_seeds_go():
+    assert difference_verdict(summarize([0.05, -0.05]), at_least=True) == "on the mean: a tie"  # ± 0.64
+    assert difference_verdict(summarize([0.0]), at_least=True) == "on the mean: a tie"  # one seed, no interval
+    assert difference_verdict(summarize([0.0, 0.0, 0.0]), at_least=True) == "yes: a tie"
+    # ≥: an interval that reaches down to 0 but not below it meets the claim; > needs it above 0
+    assert difference_verdict(summarize([0.0, 0.1, 0.0, 0.1]), at_least=True) == "on the mean"  # 0.05 ± 0.092
+    assert difference_verdict(summarize([0.1, 0.1, 0.1]), at_least=True) == "yes"
+
+
 def test_a_difference_of_0_2_with_interval_0_248_is_resolved_only_on_the_mean():
     s = summarize([0.1, 0.2, 0.3])
     assert s["ci95"] == pytest.approx(T975_2 * 0.1 / 3 ** 0.5)  # 0.248 > 0.2
@@ -68,6 +88,9 @@ def test_gap_closed_and_margin_over_raw_repeat_last_per_cell():
     assert m["ssim_gap_closed"] == pytest.approx(0.5)  # (0.75 - 0.7) / (0.8 - 0.7)
     assert m["ssim_over_raw_repeat_last"] == pytest.approx(0.15)
     assert cell_metrics({})["ssim_gap_closed"] is None
+    inverted = cell("entl", 0, ssim=0.75)["results"]
+    inverted["frames-val"]["tokenizer_ssim"] = 0.65  # a ceiling below the tokenized repeat-last: no gap to close
+    assert cell_metrics(inverted)["ssim_gap_closed"] is None
 
 
 def test_claims_on_a_small_study():

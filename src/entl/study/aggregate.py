@@ -106,7 +106,8 @@ def cell_metrics(results: dict) -> dict:
         out[m] = out[num] / out[den] if out[num] is not None and out[den] else None
     for m, (value, floor, ceiling) in GAPS.items():
         v, lo, hi = out[value], out[floor], out[ceiling]
-        out[m] = (v - lo) / (hi - lo) if None not in (v, lo, hi) and hi != lo else None
+        # no gap to close (a ceiling at or below the floor): no share of it, rather than a sign flip
+        out[m] = (v - lo) / (hi - lo) if None not in (v, lo, hi) and hi - lo > 1e-9 else None
     for m, (a, b) in DIFFERENCES.items():
         out[m] = out[a] - out[b] if out[a] is not None and out[b] is not None else None
     from entl.eval.harness import pinned
@@ -300,7 +301,10 @@ def render_markdown(study: dict, plots: bool = True) -> str:
         ms = [r["metrics"].get(f"{task}_{split}_{o}") if r else None for o in ("stopped", "timeout", "pinned")]
         if None in ms[:2]:
             return MISSING
-        return f"{ms[0]['mean']:.2f} / {ms[1]['mean']:.2f}" + (f" ({ms[2]['mean']:.2f})" if ms[2] else "")
+        text = f"{ms[0]['mean']:.2f} / {ms[1]['mean']:.2f}"
+        if ms[2]:  # cells evaluated before blocked moves were counted have no pinned share: say over how many
+            text += f" ({ms[2]['mean']:.2f}" + (f", n = {ms[2]['n']})" if ms[2]["n"] < ms[1]["n"] else ")")
+        return text + (f" (n = {ms[1]['n']})" if ms[1]["n"] < r["n_seeds"] else "")
 
     lines += _table(["method", "PointNav val", "PointNav shift", "ObjectNav val", "ObjectNav shift"],
                     [[label(r), *[failures(r, t, s) for t in ("pointnav", "objectnav") for s in ("val", "shift")]]

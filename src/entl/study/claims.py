@@ -40,28 +40,38 @@ def paired(results: dict, row: str, ref: str, metric: str):
     return out
 
 
+# Means of success rates are sums of 1/20ths over seeds: 0.85 and 0.95 average to 0.8999999999999999,
+# and a difference that is 0 on paper can come out as ±6e-17. Within this much, a figure is on the line.
+TOLERANCE = 1e-9
+
+
 def threshold_verdict(summary: dict | None, threshold: float, at_most: bool = False) -> str:
     """``yes`` (the interval clears ``threshold``), ``on the mean`` or ``no``; ``not run yet`` for None."""
     if not summary:
         return "not run yet"
     mean, ci = summary["mean"], summary.get("ci95") or 0.0
     edge = mean + ci if at_most else mean - ci
-    ok = (lambda v: v <= threshold) if at_most else (lambda v: v >= threshold)
+    ok = (lambda v: v <= threshold + TOLERANCE) if at_most else (lambda v: v >= threshold - TOLERANCE)
     if ok(mean):
         return "yes" if ok(edge) and summary["n"] > 1 else "on the mean"
     return "no"
 
 
 def difference_verdict(summary: dict | None, at_least: bool = False) -> str:
-    """A paired difference: ``yes`` (its interval excludes 0 on the good side), ``on the mean``,
-    ``no: a tie`` or ``no``; ``at_least``: a difference of exactly 0 meets the claim (``≥``)."""
+    """A paired difference d: ``yes`` (its interval lies above 0; with ``at_least``, a claim of
+    ``≥``, at or above 0), ``on the mean``, ``no: a tie`` (d = 0 for a claim of ``>``) or ``no``.
+    A *yes* needs two seeds or more: one seed has no interval."""
     if not summary:
         return "not run yet"
-    mean, ci = summary["mean"], summary.get("ci95") or 0.0
+    mean, ci, n = summary["mean"], summary.get("ci95") or 0.0, summary["n"]
+    low = mean - ci
+    if abs(mean) <= TOLERANCE:  # a tie: it meets a claim of ≥ (on every seed, or on the mean), never one of >
+        if not at_least:
+            return "no: a tie"
+        return "yes: a tie" if n > 1 and ci <= TOLERANCE else "on the mean: a tie"
     if mean > 0:
-        return "yes" if mean - ci > 0 and summary["n"] > 1 else "on the mean"
-    if mean == 0:
-        return "yes: a tie" if at_least else "no: a tie"
+        resolved = low >= -TOLERANCE if at_least else low > TOLERANCE
+        return "yes" if resolved and n > 1 else "on the mean"
     return "no"
 
 
@@ -136,7 +146,8 @@ def render_claims(study: dict) -> list[str]:
     lines = ["## The paper's claims on this benchmark", "",
              "Each target below is checked on this study's figures. A threshold is met by the 95% interval over "
              "seeds (*yes*), on the mean only, or not; a comparison of two rows is their paired difference, seed by "
-             "seed on the same episodes (*yes*: the interval excludes 0). Missing cells decide nothing.", ""]
+             "seed on the same episodes (*yes*: the interval lies above 0, or for a claim of ≥ at or above it). "
+             "Missing cells decide nothing.", ""]
     if not rows:
         return lines + ["No claim can be checked yet: its rows have not run.", ""]
     # a target's text once, on the first of its rows
