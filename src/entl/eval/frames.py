@@ -11,7 +11,10 @@ frames, then predicts the next frame's tokens for the action taken:
 Beside them, on the same frames: ``repeat_last_ssim`` (the last true frame, raw, as the paper
 reports), ``repeat_last_tokenized_ssim`` (decode(encode(last frame)): what copying scores
 after the tokenizer, the fair baseline), ``tokenizer_ssim`` (decode(encode(true next frame)):
-the ceiling), and token accuracy of the prediction vs copying the last frame's tokens.
+the ceiling), and token accuracy of the prediction vs copying the last frame's tokens. Over 5
+steps each copy baseline comes twice, as each rollout has it (:func:`repeat_last_ssim_steps`):
+``..._5step`` copies the last context frame to all five (open loop), ``..._5step_reseed`` copies
+at each step the true frame the reseeded model was just given.
 """
 
 from __future__ import annotations
@@ -21,6 +24,15 @@ import numpy as np
 from entl.tokenizer.metrics import ssim_per_image
 
 HORIZON = 5
+
+
+def repeat_last_ssim_steps(frames: np.ndarray, c: int, horizon: int = HORIZON) -> tuple[np.ndarray, np.ndarray]:
+    """SSIM per step of copying a frame forward, against ``frames[c+1 .. c+horizon]``: open loop
+    (``frames[c]`` for every step, all an open-loop model has) and reseeded (``frames[c+k]`` for
+    step k+1, the frame a reseeded model has just been given)."""
+    target = frames[c + 1:c + 1 + horizon]
+    open_loop = ssim_per_image(np.repeat(frames[c][None], horizon, 0), target)
+    return open_loop, ssim_per_image(frames[c:c + horizon], target)
 
 
 def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0, context: int = 8,
@@ -34,7 +46,7 @@ def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0
     tok = agent.tokenizer
     policy = agent.policy
     rows = {k: [] for k in ("pred1", "rep1", "rep1_tok", "ceil1", "acc1", "copy_acc1",
-                            "reseed", "noreseed", "rep5", "rep5_tok", "ceil5")}
+                            "reseed", "noreseed", "rep5", "rep5_tok", "rep5_reseed", "rep5_tok_reseed", "ceil5")}
     examples = []
     trajs = expert_trajectories("frames", split, episodes, context + HORIZON, seed=seed)
     for traj in tqdm(trajs, total=episodes, desc=f"eval frames/{split}", unit="traj", disable=not progress):
@@ -68,18 +80,20 @@ def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0
         dec_reseed = tok.decode(np.stack([p.numpy() for p in pred_reseed]).reshape(HORIZON, *grid))
         dec_open = tok.decode(np.stack([p.numpy() for p in pred_open]).reshape(HORIZON, *grid))
         target = rgb[c + 1:c + 1 + HORIZON]
-        last = np.repeat(rgb[c][None], HORIZON, 0)
-        last_tok = np.repeat(recon[c][None], HORIZON, 0)
         s_re = ssim_per_image(dec_reseed, target)
         rows["pred1"].append(s_re[0])
         rows["reseed"].append(s_re.mean())
         rows["noreseed"].append(ssim_per_image(dec_open, target).mean())
-        rep = ssim_per_image(last, target)
-        rep_tok = ssim_per_image(last_tok, target)
+        rep, rep_reseed = repeat_last_ssim_steps(rgb, c)
+        # tokenized: decode(encode(·)) of the copied frame against the raw truth
+        rep_tok, rep_tok_reseed = (ssim_per_image(np.repeat(recon[c][None], HORIZON, 0), target),
+                                   ssim_per_image(recon[c:c + HORIZON], target))
         ceil = ssim_per_image(recon[c + 1:c + 1 + HORIZON], target)
         for one, five, per_step in (("rep1", "rep5", rep), ("rep1_tok", "rep5_tok", rep_tok), ("ceil1", "ceil5", ceil)):
             rows[one].append(per_step[0])            # 1 step
             rows[five].append(per_step.mean())       # the mean over the 5 steps
+        rows["rep5_reseed"].append(rep_reseed.mean())
+        rows["rep5_tok_reseed"].append(rep_tok_reseed.mean())
         rows["acc1"].append(float((pred_reseed[0] == true_tokens[c + 1]).float().mean()))
         rows["copy_acc1"].append(float((true_tokens[c] == true_tokens[c + 1]).float().mean()))
         if len(examples) < keep_examples:
@@ -89,6 +103,7 @@ def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0
     names = {"pred1": "ssim_1step", "reseed": "ssim_5step_reseed", "noreseed": "ssim_5step_noreseed",
              "rep1": "repeat_last_ssim", "rep1_tok": "repeat_last_tokenized_ssim", "ceil1": "tokenizer_ssim",
              "rep5": "repeat_last_ssim_5step", "rep5_tok": "repeat_last_tokenized_ssim_5step",
+             "rep5_reseed": "repeat_last_ssim_5step_reseed", "rep5_tok_reseed": "repeat_last_tokenized_ssim_5step_reseed",
              "ceil5": "tokenizer_ssim_5step", "acc1": "token_accuracy_1step", "copy_acc1": "copy_last_token_accuracy"}
     for k, name in names.items():
         m, ci = mean_ci(rows[k])

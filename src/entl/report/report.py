@@ -202,20 +202,23 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
     if "frames" in r:
         x = r["frames"]
 
-        def row(label, one, five):  # one = (key of the 1-step mean, key of its interval); five likewise or a key
-            five = _f(x[five[0]], x[five[1]]) if isinstance(five, tuple) else _f(x[five])
-            return f"| {label} | {_f(x[one[0]], x[one[1]])} | {five} |"
+        def cell(key):  # a mean with its interval where there is one; "–" for a key older results lack
+            return _f(x.get(key), x.get(key + "_ci95"))
+
+        def row(label, one, reseeded, open_loop):
+            return f"| {label} | {cell(one)} | {cell(reseeded)} | {cell(open_loop)} |"
 
         lines += ["", f"## Future-frame prediction (SSIM, {x['episodes']} trajectories, context {x['context']} frames)", "",
-                  "| prediction | 1 step | 5 steps (mean) |", "|---|---|---|",
-                  row("ENTL, reseeded with true frames", ("ssim_1step", "ssim_1step_ci95"),
-                      ("ssim_5step_reseed", "ssim_5step_reseed_ci95")),
-                  row("ENTL, open loop (no reseeding)", ("ssim_1step", "ssim_1step_ci95"),
-                      ("ssim_5step_noreseed", "ssim_5step_noreseed_ci95")),
-                  row("repeat last frame (raw)", ("repeat_last_ssim", "repeat_last_ssim_ci95"), "repeat_last_ssim_5step"),
-                  row("repeat last frame, tokenized (fair baseline)",
-                      ("repeat_last_tokenized_ssim", "repeat_last_tokenized_ssim_ci95"), "repeat_last_tokenized_ssim_5step"),
-                  row("tokenizer reconstruction of the true frame (ceiling)", ("tokenizer_ssim", "tokenizer_ssim_ci95"),
+                  "Over 5 steps the model is reseeded with the true frame at each step, or runs open loop on its own "
+                  "predictions; each copy baseline is shown as each rollout has it: the frame just given (reseeded), "
+                  "or the last context frame for all five (open loop).", "",
+                  "| prediction | 1 step | 5 steps, reseeded (mean) | 5 steps, open loop (mean) |", "|---|---|---|---|",
+                  row("ENTL", "ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed"),
+                  row("repeat last frame (raw)", "repeat_last_ssim", "repeat_last_ssim_5step_reseed",
+                      "repeat_last_ssim_5step"),
+                  row("repeat last frame, tokenized (fair baseline)", "repeat_last_tokenized_ssim",
+                      "repeat_last_tokenized_ssim_5step_reseed", "repeat_last_tokenized_ssim_5step"),
+                  row("tokenizer reconstruction of the true frame (ceiling)", "tokenizer_ssim", "tokenizer_ssim_5step",
                       "tokenizer_ssim_5step"),
                   "", f"Token accuracy, 1 step: ENTL {_f(x['token_accuracy_1step'])} vs copying the last frame's tokens "
                   f"{_f(x['copy_last_token_accuracy'])}."]

@@ -348,7 +348,7 @@ def render_markdown(study: dict, plots: bool = True) -> str:
     fm = ["ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim", "repeat_last_tokenized_ssim",
           "tokenizer_ssim"]
     lines += _table(["variant", "seeds", "ENTL 1 step", "ENTL 5 steps reseeded", "ENTL 5 steps open loop",
-                     "repeat last (raw)", "repeat last (tokenized)", "tokenizer ceiling"],
+                     "repeat last, 1 step (raw)", "repeat last, 1 step (tokenized)", "tokenizer ceiling, 1 step"],
                     [[label(r), head(r)[2], *cells(r, fm)] for r in entl_rows])
     lines += ["", "## Paired differences from the `entl` row", ""]
     paired = {r: d for r, d in (study.get("paired") or {}).items() if r in study["rows"]}
