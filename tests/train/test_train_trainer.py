@@ -87,6 +87,16 @@ def test_a_checkpoint_older_than_a_config_field_resumes_and_a_real_change_is_ref
         train(cfg(tiny_data, out, steps=4), resume=True, tokens=tiny_data["tokens"])
 
 
+def test_resuming_on_other_data_is_refused(tiny_data, tmp_path):
+    out = tmp_path / "run"
+    train(cfg(tiny_data, out, steps=2), tokens=tiny_data["tokens"])
+    assert load_checkpoint(out / "last.pt")["data_windows"] > 0
+    other = cfg(tiny_data, out, steps=4, data=str(tiny_data["val_data"]))  # another collection, other windows
+    with pytest.raises(EntlError, match="windows, but --data now gives"):
+        train(other, resume=True, tokens=tiny_data["val_tokens"])
+    assert load_checkpoint(out / "last.pt")["step"] == 2  # untouched
+
+
 def test_same_seeds_same_curve_other_data_seed_other_order(tiny_data, straight, tmp_path):
     train(cfg(tiny_data, tmp_path / "again", steps=5), tokens=tiny_data["tokens"])
     train(cfg(tiny_data, tmp_path / "other", steps=5, data_seed=1), tokens=tiny_data["tokens"])

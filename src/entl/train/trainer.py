@@ -134,13 +134,18 @@ def _distributed() -> tuple[int, int]:
 
 
 def _rng_state() -> dict:
-    return {"torch": torch.get_rng_state(), "python": list(random.getstate()[1]),
-            "python_version": random.getstate()[0], "python_gauss": random.getstate()[2]}
+    s = {"torch": torch.get_rng_state(), "python": list(random.getstate()[1]),
+         "python_version": random.getstate()[0], "python_gauss": random.getstate()[2]}
+    if torch.cuda.is_available():  # dropout on a GPU draws from the CUDA generators
+        s["cuda"] = torch.cuda.get_rng_state_all()
+    return s
 
 
 def _set_rng_state(s: dict) -> None:
     torch.set_rng_state(s["torch"])
     random.setstate((s["python_version"], tuple(s["python"]), s["python_gauss"]))
+    if "cuda" in s and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(s["cuda"])
 
 
 class Trainer:
@@ -224,7 +229,8 @@ class Trainer:
         return {"model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
                 "scheduler": self.sched.state_dict(), "step": self.step,
                 "config": self.model_config.to_dict(), "train_config": dataclasses.asdict(self.cfg),
-                "rng": _rng_state(), "data_position": self.step * self.cfg.batch_size}
+                "rng": _rng_state(), "data_position": self.step * self.cfg.batch_size,
+                "data_windows": len(self.data)}
 
     def load_state(self, s: dict) -> None:
         # fields the checkpoint predates take their defaults, as they do when the model is loaded
@@ -232,6 +238,11 @@ class Trainer:
         if saved != now:
             diff = {k: (v, now.get(k)) for k, v in saved.items() if now.get(k) != v}
             raise EntlError(f"checkpoint model config differs from this run's (checkpoint, now): {diff}")
+        # the data order is a function of the window count: other data would continue another stream
+        if "data_windows" in s and int(s["data_windows"]) != len(self.data):
+            raise EntlError(f"the checkpoint was trained on {int(s['data_windows'])} windows, but --data now gives "
+                            f"{len(self.data)} (the data or its tokenized view changed); resume with the run's "
+                            "own data, or start a new --out")
         self.model.load_state_dict(s["model"])
         self.opt.load_state_dict(s["optimizer"])
         self.sched.load_state_dict(s["scheduler"])
