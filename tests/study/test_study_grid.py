@@ -356,3 +356,57 @@ def test_every_rows_evaluation_options_are_run_eval_keywords():
     p = get_preset("cpu")
     assert eval_settings(p, "entl-pixels", "objectnav", "shift", p.steps)["options"] == {"stop_gate": 0.5}
     assert "options" not in eval_settings(p, "entl-pixels", "pointnav", "val", p.steps)
+
+
+def test_a_run_counts_trained_by_its_checkpoint_not_by_its_log(tmp_path):
+    """The trainers log the last step before its validation and save: a kill between them leaves
+    the log ahead of the checkpoint, and the cell must then be resumed, not evaluated."""
+    import torch
+
+    from entl.study.runner import trained
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text("".join(json.dumps({"step": s, "split": "train"}) + "\n" for s in (1500, 1600)))
+    assert not trained(run, "entl", 1600)  # no checkpoint
+    torch.save({"step": 1500}, run / "last.pt")
+    assert not trained(run, "entl", 1600) and trained(run, "entl", 1500)
+    torch.save({"step": 1600}, run / "last.pt")
+    assert trained(run, "il-lstm", 1600)
+    (run / "last.pt").write_bytes(b"torn")
+    assert not trained(run, "entl", 1600)  # unreadable: resuming it says what is wrong
+
+
+def test_a_ppo_run_counts_trained_by_the_frames_its_saved_model_has(tmp_path):
+    import zipfile
+
+    from entl.study.runner import trained
+
+    run = tmp_path / "ppo"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text(json.dumps({"frames": 4096}) + "\n")
+    with zipfile.ZipFile(run / "last.zip", "w") as z:  # SB3's layout: the attributes as JSON under "data"
+        z.writestr("data", json.dumps({"num_timesteps": 3840}))
+    assert not trained(run, "ppo", 4096) and trained(run, "ppo", 3840)
+    (run / "last.zip").write_bytes(b"not a zip")
+    assert not trained(run, "ppo", 10)
+
+
+def test_a_study_continued_with_another_tokenizer_is_refused(tiny_inputs, tmp_path, fake_eval):
+    import torch
+
+    from entl.tokenizer import Tokenizer
+
+    out = tmp_path / "study"
+    config = dataclasses.replace(_config(tiny_inputs, out, steps=1), rows=("il-lstm",))
+    run_study(config)
+    recorded = json.loads((out / "study_config.json").read_text())["tokenizer_hash"]
+    assert recorded == Tokenizer.load(tiny_inputs["tokenizer"]).hash
+    other = Tokenizer.load(tiny_inputs["tokenizer"])
+    with torch.no_grad():
+        next(other.model.parameters()).mul_(1.01)
+    other._hash = None
+    other.save(tmp_path / "other.pt")
+    with pytest.raises(EntlError, match="not the tokenizer this study's cells were trained on"):
+        run_study(dataclasses.replace(config, tokenizer=str(tmp_path / "other.pt")))
+    assert json.loads((out / "study_config.json").read_text())["tokenizer_hash"] == recorded

@@ -105,6 +105,11 @@ def test_a_study_continues_from_its_record_without_redoing_finished_cells(tiny_i
 
     # an export replaces an earlier record, and nothing else
     assert export_study(again, rec)["left_out"] == []
+    assert not (tmp_path / "rec.old").exists() and not (tmp_path / "rec.tmp").exists()
+    # an export killed between its two renames left the earlier record aside: the next one finds it
+    rec.rename(tmp_path / "rec.old")
+    assert export_study(again, rec)["left_out"] == [] and (rec / "record.json").exists()
+    assert not (tmp_path / "rec.old").exists()
     (tmp_path / "notes").mkdir()
     (tmp_path / "notes" / "x.txt").write_text("mine")
     with pytest.raises(EntlError, match="not a study record"):

@@ -28,6 +28,15 @@ def test_view_is_written_aligned_and_reused(ds_copy, tok):
     assert not list(ds_copy.glob("*.tmp"))
 
 
+def test_a_view_is_never_encoded_in_bf16(ds_copy, trained):
+    # views are named by the tokenizer's weights alone: their tokens must be the fp32 ones everywhere
+    bf16 = Tokenizer.load(trained, precision="bf16")
+    assert bf16.encode_precision == "bf16" and bf16.hash == Tokenizer.load(trained).hash
+    with pytest.raises(ValueError, match="encoded in fp32"):
+        write_view(ds_copy, bf16)
+    assert not view_dir(ds_copy, bf16.hash).exists()
+
+
 def test_view_of_another_tokenizer_is_never_read(ds_copy, tok, tmp_path):
     write_view(ds_copy, tok)
     tok.save(tmp_path / "other.pt")

@@ -134,6 +134,18 @@ def _atomic_save_model(model, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def saved_frames(path: Path) -> int | None:
+    """The env steps a saved SB3 model (``last.zip``) has trained for, None where there is no
+    readable one: read from the zip's ``data`` entry, without loading the policy."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            return int(json.loads(z.read("data"))["num_timesteps"])
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return None
+
+
 def _truncate_ppo_metrics(path: Path, frames: int) -> None:
     """Drop log lines past ``frames`` (written after the checkpoint a killed run resumes from)."""
     if path.exists():

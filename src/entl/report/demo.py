@@ -102,8 +102,9 @@ def run_demo(cfg: DemoConfig) -> Path:
 
 
 def _finished(run: Path, steps: int) -> bool:
-    log = run / "metrics.jsonl"
-    if not (run / "last.pt").exists() or not log.exists():
-        return False
-    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
-    return any(r.get("step", 0) >= steps for r in rows)
+    """Whether ``run``'s checkpoint has reached ``steps``: its own step, not the log's, which holds the
+    last step's line before the final validation and save (a kill between them leaves it ahead)."""
+    from entl.train.checkpoint import checkpoint_step
+
+    step = checkpoint_step(run / "last.pt")
+    return step is not None and step >= steps

@@ -131,6 +131,9 @@ def export_study(out, dest) -> dict:
     config = read_study_config(out)
     if dest.resolve() == out.resolve() or out.resolve() in dest.resolve().parents:
         raise EntlError(f"--export {dest} is inside the study {out}; give a directory elsewhere")
+    previous = dest.with_name(dest.name + ".old")
+    if not dest.exists() and (previous / RECORD).exists():  # an export killed between its two renames
+        previous.rename(dest)
     if dest.exists() and any(dest.iterdir()) and not (dest / RECORD).exists():
         raise EntlError(f"--export {dest} exists and is not a study record; give a new or empty directory")
     done, partial = finished_cells(out)
@@ -163,9 +166,12 @@ def export_study(out, dest) -> dict:
               "bytes": sum(f.stat().st_size for f in tmp.rglob("*") if f.is_file())}
     atomic_write_json(tmp / RECORD, record)
     write_study(tmp)  # the tables of the cells finished so far, readable where the record is kept
+    # two renames, so that a kill at any point leaves a whole record at dest, or at dest.old
+    shutil.rmtree(previous, ignore_errors=True)
     if dest.exists():
-        shutil.rmtree(dest)
+        dest.rename(previous)
     tmp.rename(dest)
+    shutil.rmtree(previous, ignore_errors=True)
     return record
 
 

@@ -142,18 +142,14 @@ def ppo_frames(preset: StudyPreset) -> int:
     return preset.ppo_frames
 
 
-def _logged_max(run: Path, key: str) -> int:
-    log = run / "metrics.jsonl"
-    if not log.exists():
-        return 0
-    vals = [json.loads(ln).get(key, 0) for ln in log.read_text().splitlines() if ln.strip()]
-    return max(vals, default=0)
-
-
 def trained(run: Path, kind: str, target: int) -> bool:
-    """Whether ``run`` already reached ``target`` steps (frames for PPO) with its checkpoint on disk."""
+    """Whether ``run``'s checkpoint on disk has reached ``target`` steps (frames for PPO): the
+    checkpoint's own count, as the log's last line is written before the final save."""
     if kind == "ppo":
-        return (run / "last.zip").exists() and _logged_max(run, "frames") >= target
+        from entl.baselines.ppo import saved_frames
+
+        frames = saved_frames(run / "last.zip")
+        return frames is not None and frames >= target
     from entl.report.demo import _finished
 
     return _finished(run, target)
@@ -199,7 +195,22 @@ class Study:
                                  "invocation_rows": list(self.cfg.rows), "seeds": seeds,
                                  "ppo_frames": ppo_frames(self.p) if has_ppo(rows) else None,
                                  "data": str(self.train_dir), "val_data": str(self.val_dir),
-                                 "tokenizer": str(self.tok)})
+                                 "tokenizer": str(self.tok),
+                                 "tokenizer_hash": (old or {}).get("tokenizer_hash")})
+
+    def _check_tokenizer(self) -> None:
+        """The study's cells all read one tokenizer's tokens: the first invocation records its hash,
+        a later one (another machine, another --tokenizer) must bring the same tokenizer."""
+        from entl.tokenizer import Tokenizer
+
+        path = self.out / "study_config.json"
+        config = json.loads(path.read_text())
+        now = Tokenizer.load(self.tok).hash
+        if config.get("tokenizer_hash") not in (None, now):
+            raise EntlError(f"{self.tok} is not the tokenizer this study's cells were trained on (hash "
+                            f"{now[:12]}, recorded {config['tokenizer_hash'][:12]}); continue with the study's own "
+                            f"tokenizer (its record's tokenizer.pt), or start a new --out")
+        atomic_write_json(path, {**config, "tokenizer_hash": now})
 
     def _session_update(self, **counts) -> None:
         for k, v in counts.items():
@@ -228,6 +239,7 @@ class Study:
             self._entl(["tokenizer", "train", "--data", str(self.train_dir), "--out", str(self.tok), "--preset",
                         p.tokenizer_preset, "--steps", str(p.tokenizer_steps), "--seed", "0", *self.threads,
                         *(["--no-progress"] if self.cfg.quiet else [])], "tokenizer training")
+        self._check_tokenizer()
         latents = ["--latents"] if any("latents" in ROWS[r].args for r in self.cfg.rows) else []
         for d in (self.train_dir, self.val_dir):  # a no-op when the view exists
             self._entl(["tokenizer", "encode", "--tokenizer", str(self.tok), "--data", str(d), *latents,

@@ -78,8 +78,8 @@ def _device_args(p) -> None:
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
     p.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's; 1 on a busy machine)")
     p.add_argument("--precision", default="auto", choices=PRECISIONS,
-                   help=PRECISION_HELP + ", for training and decoding; encoding stays fp32 so tokens do not "
-                        "depend on the machine")
+                   help=PRECISION_HELP + ", for training and decoding; `auto` encodes in fp32 so that tokens do "
+                        "not depend on the machine (bf16 encodes in bf16 too, which `encode` refuses for a view)")
 
 
 def _tok_data_args(p) -> None:

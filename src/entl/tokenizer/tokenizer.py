@@ -14,7 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 
 import numpy as np
 import torch
@@ -33,6 +33,19 @@ def weights_hash(cfg: TokenizerConfig, model: torch.nn.Module) -> str:
         h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
         h.update(t.view(torch.uint8).numpy().tobytes())
     return h.hexdigest()
+
+
+@contextmanager
+def _ieee_fp32():
+    """fp32 on a GPU as on a CPU: cuDNN convolutions default to TF32, 10-bit mantissas, which would
+    give a GPU's tokens other near-ties than a CPU's under the same tokenizer hash."""
+    conv, mm = torch.backends.cudnn.conv, torch.backends.cuda.matmul
+    saved = conv.fp32_precision, mm.fp32_precision
+    conv.fp32_precision = mm.fp32_precision = "ieee"
+    try:
+        yield
+    finally:
+        conv.fp32_precision, mm.fp32_precision = saved
 
 
 class Tokenizer:
@@ -166,7 +179,9 @@ class Tokenizer:
         return self.decode(self.encode(frames, batch_size), batch_size)
 
     def _autocast(self, precision: str):
-        return autocast(self.device, precision) if precision == "bf16" else nullcontext()
+        if precision == "bf16":
+            return autocast(self.device, precision)
+        return _ieee_fp32() if self.device.type == "cuda" else nullcontext()
 
     # -- files ------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike, meta: dict | None = None) -> None:

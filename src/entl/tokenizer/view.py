@@ -121,6 +121,12 @@ def write_views(dataset_dir: str | os.PathLike, tokenizer, kinds=KINDS, batch_si
 
     finals = [view_dir(dataset_dir, tokenizer.hash, kind) for kind in kinds]  # checks the kinds
     todo = [k for k in dict.fromkeys(kinds) if view_problem(dataset_dir, tokenizer.hash, k) is not None]
+    if todo and tokenizer.encode_precision != "fp32":
+        # a view is named by the tokenizer's weights alone, so its tokens must not depend on how they
+        # were computed: bf16 encoding flips about 1% of them at near-ties
+        raise ValueError(f"tokenized views are encoded in fp32, this tokenizer encodes in "
+                         f"{tokenizer.encode_precision}; load it with precision 'auto' or 'fp32' "
+                         "(`entl tokenizer encode` without --precision bf16)")
     if not todo:
         return finals
     ds = Dataset(dataset_dir)

@@ -22,6 +22,16 @@ def save_checkpoint(state: dict, path: str | os.PathLike) -> None:
     atomic_torch_save(state, path)
 
 
+def checkpoint_step(path: str | os.PathLike) -> int | None:
+    """The step a checkpoint was saved at, None where there is no readable one. Memory-mapped: a
+    large model's weights are not read to learn it."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        return int(state["step"])
+    except Exception:  # missing, torn or damaged: not a finished step (resuming it says what is wrong)
+        return None
+
+
 def load_checkpoint(path: str | os.PathLike, resume: bool = True) -> dict:
     """Read a checkpoint written by :func:`save_checkpoint`, or raise a clear ``EntlError``.
 
