@@ -195,3 +195,24 @@ def test_a_tour_whose_only_reachable_target_is_in_view_ends(monkeypatch):
     finally:
         signal.alarm(0)
     world.close()
+
+
+def test_a_tour_stops_only_where_its_last_target_is_in_view():
+    # a tour cut short by max_steps ends on the way to a target: a Stop there would label a state
+    # that is no goal (and name as target one seen long before)
+    from entl.envs.house import generate_house
+    from entl.envs.world import STOP, HouseWorld
+    from entl.expert.tour import run_tour
+
+    world = HouseWorld(64)
+    try:
+        world.load(generate_house("train", 3))
+        cut = next(ep for seed in range(10)
+                   if (ep := run_tour(world, np.random.default_rng(seed), min_steps=1, max_steps=25)) is not None)
+        assert len(cut["action"]) == 25 and (cut["action"] != STOP).all()
+        full = run_tour(world, np.random.default_rng(0), min_steps=1)  # every target toured
+        assert full["action"][-1] == STOP and (full["action"][:-1] != STOP).all()
+        assert full["visible"][-1].any() and full["target_instance"][-1] == full["target_order"][-1]
+        assert full["target_instance"][-1] == full["target_instance"][-2]  # the leg it ends
+    finally:
+        world.close()

@@ -83,6 +83,7 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
     queue = [int(i) for i in rng.permutation(n)]
     target_steps = 0
     steps_at_refill = -1
+    in_view = False  # whether the agent now stands where the last target was just seen
     while len(frames["action"]) < max_steps:
         if not queue:
             if len(frames["action"]) >= min_steps or not order:
@@ -106,6 +107,7 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
         if seen[target] or target_steps >= MAX_STEPS_PER_TARGET:
             if seen[target]:
                 order.append(target)
+            in_view = bool(seen[target])
             queue.pop(0)
             goals.pop(target)
             continue
@@ -121,8 +123,11 @@ def run_tour(world, rng: np.random.Generator, noise: str = "none", min_steps: in
         if not world.apply(action, noise, noise_rng):
             perturbation.blocked()
         target_steps += 1
+        in_view = False
     if not order:
         return None
+    if not in_view:  # out of steps on the way to a target, or the last one given up: no goal here, no Stop
+        return episode_arrays(frames) | {"target_order": order}
     # the final state, where the last target is in view: Stop
     frames["rgb"].append(world.render_rgb())
     frames["action"].append(STOP)
