@@ -174,3 +174,34 @@ def test_randomized_appearance_keeps_the_tours_and_changes_the_pixels(reference,
         assert np.abs(a["rgb"].astype(int) - b["rgb"].astype(int)).mean() > 5
     with pytest.raises(EntlError, match="randomize_appearance"):
         collect(tmp_path, frames=10, **KW)  # resuming needs the same setting
+
+
+def test_a_republished_shard_replaces_the_old_one_whole(tmp_path, monkeypatch, make_dataset):
+    import shutil
+
+    from entl.data.store import EpisodeBuffer, publish_shard, read_shard_entry
+
+    root, _ = make_dataset(tmp_path / "ds", episodes=2, length=12)
+    first = read_shard_entry(root, 0)
+    n = 7
+    buf = EpisodeBuffer()
+    buf.add_episode({"rgb": np.zeros((n, 4, 4, 3), np.uint8), "action": np.full(n, 6, np.int8),
+                     "expert_action": np.full(n, 6, np.int8), "pose": np.zeros((n, 4), np.float32),
+                     "visible": np.zeros((n, 3), bool), "target": np.zeros(n, np.int16)},
+                    scene_seed=9, episode_seed=9, target_order=[0])
+    # killed while the old shard is being deleted: by then it has been moved aside whole
+    real_rmtree, seen = shutil.rmtree, []
+
+    def killed(path, *args, **kwargs):
+        seen.append(str(path))
+        if str(path).endswith(".stale") and Path(path).exists():
+            raise KeyboardInterrupt
+        return real_rmtree(path, *args, **kwargs)
+
+    monkeypatch.setattr(shutil, "rmtree", killed)
+    with pytest.raises(KeyboardInterrupt):
+        publish_shard(root, 0, buf, {"split": "train"})
+    monkeypatch.undo()
+    entry = read_shard_entry(root, 0)
+    assert entry["frames"] == n and entry["checksum"] != first["checksum"]  # the new shard, published whole
+    assert (root / "shard-00000.zarr.stale").is_dir()  # the old one, aside; the next collect run removes it

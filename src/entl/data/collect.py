@@ -233,7 +233,8 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     root.mkdir(parents=True, exist_ok=True)
     check_settings(root, settings)
     atomic_write_json(root / SETTINGS, settings)
-    for tmp in root.glob("*.tmp"):  # left by a killed run: never published, so never read
+    # left by a killed run: never published (.tmp) or already replaced (.stale), so never read
+    for tmp in (*root.glob("*.tmp"), *root.glob("*.stale")):
         shutil.rmtree(tmp) if tmp.is_dir() else tmp.unlink()
 
     entries: dict[int, dict] = {}

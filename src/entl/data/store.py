@@ -129,9 +129,14 @@ def publish_shard(root: str | os.PathLike, index: int, buf: EpisodeBuffer, attrs
         **(extra or {}),
     }
     (tmp / "entl-shard.json").write_text(json.dumps(entry))  # lets resume trust a published shard
-    if final.exists():
-        shutil.rmtree(final)
-    os.rename(tmp, final)
+    if final.exists():  # moved aside whole before it is deleted: a kill never leaves half a shard at final
+        stale = final.with_name(final.name + ".stale")
+        shutil.rmtree(stale, ignore_errors=True)
+        os.rename(final, stale)
+        os.rename(tmp, final)
+        shutil.rmtree(stale)
+    else:
+        os.rename(tmp, final)
     return entry
 
 
