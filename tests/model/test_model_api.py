@@ -86,8 +86,9 @@ def test_training_flops_count_the_pixel_encoders_convolutions():
              + 2 * 8 * 8 * 64 * 32 * 9     # 2C -> 4C, stride 2: 8 × 8
              + 2 * 8 * 8 * 64 * 64 * 9     # 4C -> 4C at 8 × 8
              + 2 * 4 * 4 * 128 * 64)       # pooled to the 4 × 4 grid, 1 × 1 to d
-    assert pixels.rgb_encoder_flops(64) == 3 * convs
-    assert pixels.flops_per_frame(16) - plain.flops_per_frame(16) == 3 * convs
+    first = 2 * 32 * 32 * 16 * 3 * 9  # reads the pixels: no input gradient, so 2 x its forward
+    assert pixels.rgb_encoder_flops(64) == 3 * convs - first
+    assert pixels.flops_per_frame(16) - plain.flops_per_frame(16) == 3 * convs - first
     assert pixels.rgb_encoder_flops(128) == 4 * pixels.rgb_encoder_flops(64) - 3 * 3 * 2 * 4 * 4 * 128 * 64
     motion = ENTL(ENTLConfig.preset("entl-tiny", motion_encoder=8))
     assert motion.flops_per_frame(16) > plain.flops_per_frame(16)

@@ -58,3 +58,24 @@ def test_interleaved_steps_take_turns():
     # one warm-up each, a peak window, then rounds of one step each, a window after every round
     assert order == ["bf16", "fp32", "peak", "bf16", "fp32", "peak", "bf16", "fp32", "peak"]
     assert set(times) == {"bf16", "fp32"} and all(t >= 0 for t in times.values())
+
+
+def test_joint_attention_lets_through_what_divided_attention_does():
+    """The comparison's joint model has the divided model's information flow: the pose head never
+    sees a goal, whichever frame it was given at."""
+    import torch
+
+    from entl.model import ENTL, ENTLConfig
+    from entl.train.bench import joint_encode
+
+    torch.manual_seed(0)
+    model = ENTL(ENTLConfig.preset("entl-micro")).eval()
+    for p in model.parameters():  # temporal outputs start at zero: give every layer weight
+        torch.nn.init.normal_(p, std=0.2)
+    batch = ENTL.example_batch(model.config, 1, 4)
+    other = {**batch, "goal": batch["goal"].clone()}
+    other["goal"][:, 0] = (other["goal"][:, 0] + 1) % 2  # another goal at t = 0
+    with torch.no_grad():
+        a, b = (model.heads(joint_encode(model, model.embed(x))) for x in (batch, other))
+    assert torch.equal(a["pose"], b["pose"])  # the pose head reads no goal, at any step
+    assert not torch.equal(a["action"][:, 1:], b["action"][:, 1:])  # the action head reads earlier goals

@@ -701,20 +701,25 @@ class ENTL(nn.Module):
         return self._transformer_flops(T) + self.rgb_encoder_flops(resolution)
 
     def rgb_encoder_flops(self, resolution: int = 64) -> float:
-        """Training FLOPs per frame of the motion and pixel encoders (3 × their forward's
-        convolutions and matmuls, as torch's FlopCounterMode counts them on one frame); 0
-        for a model that reads no RGB."""
+        """Training FLOPs per frame of the motion and pixel encoders: their convolutions and
+        matmuls forward and backward, as torch's FlopCounterMode counts them on one frame (not
+        3 × forward: the first layers read pixels, which need no gradient); 0 for a model that
+        reads no RGB."""
         if not self.config.reads_rgb:
             return 0.0
         from torch.utils.flop_counter import FlopCounterMode
 
         rgb = torch.zeros(1, 1, resolution, resolution, 3, dtype=torch.uint8, device=self.slot_embed.device)
-        with FlopCounterMode(display=False) as counter, torch.no_grad():
+        encoders = [m for m in (getattr(self, "pixel_encoder", None), getattr(self, "motion_encoder", None)) if m]
+        with FlopCounterMode(display=False) as counter, torch.enable_grad():
+            out = 0
             if self.config.pixel_encoder:
-                self.pixel_encoder(rgb)
+                out = self.pixel_encoder(rgb).sum()
             if self.config.motion_encoder:
-                self.motion_encoder(rgb, rgb, torch.zeros(1, 1, dtype=torch.long, device=rgb.device))
-        return 3.0 * counter.get_total_flops()
+                out = out + self.motion_encoder(rgb, rgb, torch.zeros(1, 1, dtype=torch.long, device=rgb.device)).sum()
+            # torch.autograd.grad, not backward(): the model's .grad stay as they were
+            torch.autograd.grad(out, [p for m in encoders for p in m.parameters() if p.requires_grad])
+        return float(counter.get_total_flops())
 
     def _transformer_flops(self, T: int) -> float:
         c, L = self.config, self.layout

@@ -24,7 +24,7 @@
   ``mfu_eager``, ``compile_speedup`` (eager / compiled step time) and ``compile_s``.
 * ``joint_over_divided_time`` / ``_memory``: one training step at ``--joint-window``
   frames, in the same precision, with every encoder layer attending jointly over all T·N
-  tokens of the window (a block-causal mask, rotary time positions) vs the divided model, each
+  tokens of the window (block-causal, the group mask across frames, rotary time positions) vs the divided model, each
   measured in a fresh child process: median step time, and peak resident memory above the
   resident set before the timed steps (after a first step has allocated optimizer state).
 
@@ -86,11 +86,13 @@ def matmul_window(precision: str = "bf16", n: int = 2048, seconds: float = 0.5) 
 
 
 def joint_encode(model: ENTL, x: torch.Tensor) -> torch.Tensor:
-    """Every encoder layer attends over all T·N tokens: frame t sees frames < t fully and its
-    own frame under the spatial group mask. The same weights as the divided encoder."""
+    """Every encoder layer attends over all T·N tokens of frames ≤ t, under the spatial group
+    mask across frames as within one: a token reads the groups its own may read, as in the
+    divided model (where no slot but the goal's ever sees a goal). The same weights as the
+    divided encoder, and as dense a masked matmul as attending to everything."""
     B, T, N, D = x.shape
     t = torch.arange(T, device=x.device).repeat_interleave(N)  # (T·N,) frame of each token
-    mask = (t[:, None] > t[None, :]) | ((t[:, None] == t[None, :]) & model.spatial_mask.repeat(T, T))
+    mask = (t[:, None] >= t[None, :]) & model.spatial_mask.repeat(T, T)
     h = x.reshape(B, T * N, D)
     for block in model.encoder:
         if block.temporal:
