@@ -54,6 +54,18 @@ def test_different_houses_are_refused():
         compare(result([1, 0]), result([1, 1], houses=[0, 7]))
 
 
+def test_other_starts_or_goals_in_the_same_houses_are_refused():
+    a, b = result([1, 0]), result([1, 1])
+    for ep, length in zip(a["per_episode"], (4.0, 6.5)):
+        ep["shortest_path_length"] = length
+    for ep, length in zip(b["per_episode"], (4.0, 5.0)):
+        ep["shortest_path_length"] = length
+    with pytest.raises(ValueError, match="episode 1 has a shortest path of 6.500 m in one result and 5.000"):
+        compare(a, b)
+    b["per_episode"][1]["shortest_path_length"] = 6.5
+    assert compare(a, b)["episodes"] == 2
+
+
 def test_cli_reads_two_files(tmp_path, capsys):
     fa, fb, out = tmp_path / "a.json", tmp_path / "b.json", tmp_path / "c" / "cmp.json"
     fa.write_text(json.dumps(result([0, 0, 1, 1], agent="demo")))

@@ -66,6 +66,12 @@ def check_same_set(a: dict, b: dict) -> None:
             raise ValueError(f"episode {ea.get('episode')} ran in house {ea.get('house')} in one result and "
                              f"{eb.get('house')} in the other: written by different versions of the episode "
                              "sampler; evaluate both again with this version")
+        # the start and goal too: their geodesic distance does not depend on the agent
+        la, lb = ea.get("shortest_path_length"), eb.get("shortest_path_length")
+        if la is not None and lb is not None and abs(la - lb) > 1e-6 * max(1.0, abs(la)):
+            raise ValueError(f"episode {ea.get('episode')} has a shortest path of {la:.3f} m in one result and "
+                             f"{lb:.3f} m in the other: another start or goal in the same house (different "
+                             "versions of the episode sampler); evaluate both again with this version")
 
 
 def _paired(x, y) -> dict:
