@@ -87,6 +87,23 @@ def test_a_checkpoint_older_than_a_config_field_resumes_and_a_real_change_is_ref
         train(cfg(tiny_data, out, steps=4), resume=True, tokens=tiny_data["tokens"])
 
 
+def test_frames_per_s_counts_the_steps_alone(tiny_data, tmp_path, monkeypatch):
+    """Validation and checkpoints between log lines are not training time (a step here takes
+    milliseconds; each validation is made to take a second)."""
+    import time
+
+    from entl.train import trainer
+
+    real = trainer.Trainer.validate
+    monkeypatch.setattr(trainer.Trainer, "validate", lambda self: (time.sleep(1.0), real(self))[1])
+    out = tmp_path / "timed"
+    train(cfg(tiny_data, out, steps=6, log_every=2, val_every=2, val_data=str(tiny_data["val_data"])),
+          tokens=tiny_data["tokens"], val_tokens=tiny_data["val_tokens"])
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    seconds = [2 * 4 * 6 / m["frames_per_s"] for m in lines if m["split"] == "train"]  # 2 steps of 4 × 6 frames
+    assert len(seconds) == 3 and max(seconds) < 0.9, seconds
+
+
 def test_resuming_on_other_data_is_refused(tiny_data, tmp_path):
     out = tmp_path / "run"
     train(cfg(tiny_data, out, steps=2), tokens=tiny_data["tokens"])

@@ -197,11 +197,12 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
     bar = tqdm(total=cfg.steps, initial=tr.step, disable=cfg.quiet, desc=f"train {cfg.kind}", unit="step",
                dynamic_ncols=True)
     end = min(cfg.steps, cfg.stop_at or cfg.steps)
-    metrics, frames, t0 = {}, 0, time.perf_counter()
+    metrics, frames = {}, 0
     log = open(metrics_path, "a")
     try:
         if tr.val is not None and tr.step == 0:  # the start of the validation curve
             _log(log, {"step": 0, "split": "val", **tr.validate()})
+        t0 = time.perf_counter()  # frames_per_s: the steps' own time, validation and saving left out
         while tr.step < end:
             m = tr.train_step()
             frames += cfg.batch_size * cfg.window
@@ -212,10 +213,12 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
                 metrics["frames_per_s"] = frames / (time.perf_counter() - t0)
                 frames, t0 = 0, time.perf_counter()
                 _log(log, metrics)
+            paused = time.perf_counter()
             if tr.val is not None and (tr.step % cfg.val_every == 0 or tr.step == end):
                 _log(log, {"step": tr.step, "split": "val", **tr.validate()})
             if tr.step % cfg.save_every == 0 or tr.step == end:
                 save_checkpoint(tr.state(), last)
+            t0 += time.perf_counter() - paused
     finally:
         bar.close()
         log.close()

@@ -355,11 +355,12 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
 
     bar = tqdm(total=cfg.steps, initial=tr.step, disable=not rank0 or cfg.quiet, desc="train", unit="step",
                dynamic_ncols=True)
-    metrics, frames, t0 = {}, 0, time.perf_counter()
+    metrics, frames = {}, 0
     log = open(out / "metrics.jsonl", "a") if rank0 else None
     try:
         if tr.val is not None and tr.step == 0 and rank0:  # the start of every validation curve
             _log(log, writer, {"step": 0, "split": "val", **tr.validate()})
+        t0 = time.perf_counter()  # frames_per_s: the steps' own time, validation and saving left out
         while tr.step < end:
             m = tr.train_step()
             frames += cfg.batch_size * tr.data.window
@@ -370,6 +371,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
                 metrics["frames_per_s"] = frames / (time.perf_counter() - t0)
                 frames, t0 = 0, time.perf_counter()
                 _log(log, writer, metrics)
+            paused = time.perf_counter()
             if tr.val is not None and (tr.step % cfg.val_every == 0 or tr.step == end):
                 if rank0:
                     _log(log, writer, {"step": tr.step, "split": "val", **tr.validate()})
@@ -377,6 +379,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
                     dist.barrier()
             if tr.step % cfg.save_every == 0 or tr.step == end:
                 tr.save()
+            t0 += time.perf_counter() - paused
     finally:
         bar.close()
         if log:
