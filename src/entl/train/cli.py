@@ -47,7 +47,8 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="model initialisation seed")
     p.add_argument("--data-seed", type=int, default=0, help="data order and HST seed")
     p.add_argument("--data-frames", type=positive_int, metavar="N",
-                   help="train on the first episodes of --data, whole, up to N frames (a smaller training set)")
+                   help="train on the first episodes, whole, up to N frames (a smaller training set): those of --data, "
+                        "then of each --extra-data in turn, so an N below --data's frames leaves the extra data out")
     p.add_argument("--precision", default="auto", choices=PRECISIONS, help=PRECISION_HELP)
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--warmup", type=int, default=100, help="linear warmup steps before the cosine decay")

@@ -64,7 +64,8 @@ class WindowTrainingConfig:
     random_origin: bool = True
     """poses and goals relative to a random earlier frame of the episode (as a sliding agent sees them)"""
     data_frames: int | None = None
-    """train on the first episodes of ``data``, whole, up to this many frames (None: all of it)"""
+    """train on the first episodes, whole, up to this many frames (None: all of it): those of ``data``,
+    then of each ``extra_data`` in turn"""
     val_data: str | None = None
     """dataset directory of validation trajectories (same tokenizer)"""
     val_every: int = 200
