@@ -39,11 +39,19 @@ def test_the_probe_reads_a_category_only_where_the_input_carries_it(informative)
     ytr, yva = rng.integers(0, C + 1, 600), rng.integers(0, C + 1, 300)
     r = fit_and_score("tokens", _tokens(ytr, C, informative, rng), ytr, _tokens(yva, C, informative, rng), yva, C,
                       vocab=16, epochs=15)
-    assert r["category_chance"] == 0.25 and r["val_object_frames"] == int((yva < C).sum())
+    majority = np.bincount(yva[yva < C]).max() / (yva < C).sum()  # always naming the commonest category
+    assert r["category_chance"] == pytest.approx(majority) and r["val_object_frames"] == int((yva < C).sum())
     if informative:
         assert r["category_accuracy"] > 0.95 and r["object_vs_none_accuracy"] > 0.95
     else:  # random tokens: chance, within sampling error (240 object frames)
         assert r["category_accuracy"] < 0.4 and r["object_vs_none_accuracy"] < 0.9
+
+
+def test_category_chance_is_the_commonest_categorys_share_not_one_over_c():
+    rng = np.random.default_rng(2)
+    yva = np.array([0, 0, 0, 1, 4, 4])  # 4 object frames of C = 4 categories, 3 of them category 0
+    r = fit_and_score("tokens", _tokens(yva, 4, False, rng), yva, _tokens(yva, 4, False, rng), yva, 4, vocab=16, epochs=1)
+    assert r["category_chance"] == pytest.approx(0.75)
 
 
 def test_pixels_and_latents_classifiers_take_their_inputs():

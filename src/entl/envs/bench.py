@@ -4,12 +4,16 @@
   houses the collection measurement tours — the ceiling for anything built on it. Rendering
   cost grows with a house's rooms and objects, so both run over the same houses, after one
   warm-up load of each (textures and meshes load once per process).
-* ``env_fps``: PointNav env steps/s with random non-Stop actions (pose, visibility, geodesic).
+* ``env_fps``: PointNav env steps/s with random non-Stop actions (pose, visibility, geodesic),
+  the house builds of its episode resets (one every 500 steps, at the step limit) included.
 * ``collect_fps``: one worker's collection frames/s: expert planning, visibility, recording and
   zstd storage of whole shards.
+* ``collect_ratio``: ``collect_fps`` / ``raw_fps`` (what expert, recording and storage leave of
+  MiniWorld's own rate).
 * ``collect_fps_2workers``: two spawned workers collecting the same shards concurrently, frames
   over the span from the first shard's start to the last shard's end (process start-up
-  excluded, first texture loads included).
+  excluded, first texture loads included; each shard's end taken before its zstd write, so
+  the span leaves out the last shard's storage, a percent or two).
 * ``first_env_s``: a fresh Python process's first env, ready after its first reset: imports,
   the GL context and the first house's textures and meshes, paid by every ``entl eval`` and
   every collection worker.
@@ -79,7 +83,7 @@ def run(args) -> dict:
         collect_fps = frames / (time.perf_counter() - t)
     with tempfile.TemporaryDirectory() as tmp:
         # the same shards (same houses) again, on two workers; their first loads are included
-        m = collect(tmp, frames=10**9, workers=2, seed=123, progress=False, max_shards=args.shards)
+        m = collect(tmp, frames=10**9, workers=2, seed=123, progress=False, max_shards=args.shards, resolution=res)
         span = max(s["started"] + s["seconds"] for s in m["shards"]) - min(s["started"] for s in m["shards"])
         collect_fps_2 = m["frames"] / span
     return {

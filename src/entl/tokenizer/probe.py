@@ -12,7 +12,9 @@ goal state, ``visible``) from "nothing in view", and scores it on another datase
 
 The classifier is trained for a fixed number of epochs and scored once at the end: nothing is
 chosen on the scored frames. "Nothing in view" frames are drawn (seeded) to match the object
-frames in number, so object-vs-none chance is 0.5 and category chance 1 / categories.
+frames in number, so object-vs-none chance is 0.5; the categories are not balanced against each
+other, so category chance is the share of the most common category among the scored object
+frames (what always naming it would score), not 1 / categories.
 """
 
 from __future__ import annotations
@@ -104,7 +106,9 @@ def fit_and_score(kind: str, x_train: torch.Tensor, y_train: np.ndarray, x_val: 
             "val_object_frames": int(obj.sum()),
             "object_vs_none_accuracy": float(((pred < categories) == obj).float().mean()),
             "category_accuracy": float((pred[obj] == y_val[obj]).float().mean()) if obj.any() else float("nan"),
-            "category_chance": 1.0 / categories}
+            # always naming the most common category: the categories are as the tours met them, not balanced
+            "category_chance": float(torch.bincount(y_val[obj], minlength=categories).max() / obj.sum())
+            if obj.any() else float("nan")}
 
 
 def probe_inputs(tok, ds: Dataset, idx: np.ndarray, kind: str) -> torch.Tensor:
