@@ -46,11 +46,15 @@ def atomic_torch_save(obj, path: str | os.PathLike) -> None:
     os.replace(tmp, path)
 
 
-def atomic_write_json(path: str | os.PathLike, obj) -> None:
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w") as f:
-        f.write(json.dumps(obj, indent=2))
+        f.write(text)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def atomic_write_json(path: str | os.PathLike, obj) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2))

@@ -57,3 +57,21 @@ def test_seeds_fix_the_run_and_resume_is_exact(token_data, tmp_path):
         train(cfg(token_data, tmp_path / "a", "il-lstm", **short), tokens=token_data["tokens"])
     with pytest.raises(EntlError, match="without --resume"):
         train(cfg(token_data, tmp_path / "d", "il-lstm", **short), resume=True, tokens=token_data["tokens"])
+
+
+def test_cli_resume_without_steps_ends_where_the_uninterrupted_run_ends(token_data, tmp_path):
+    """A resumed `entl baseline train` keeps the checkpoint's --steps where the command leaves it out."""
+    import numpy as np
+
+    from entl.cli import main
+
+    np.save(tmp_path / "tokens.npy", token_data["tokens"])
+    args = ["baseline", "train", "--kind", "il-lstm", "--data", str(token_data["data"]), "--tokens",
+            str(tmp_path / "tokens.npy"), "--batch-size", "4", "--window", "8", "--lr", "3e-3", "--warmup", "2",
+            "--d-model", "32", "--log-every", "1", "--precision", "fp32", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "a"), "--steps", "6"]) == 0
+    assert main([*args, "--out", str(tmp_path / "r"), "--steps", "6", "--stop-at", "3", "--save-every", "3"]) == 0
+    assert main([*args, "--out", str(tmp_path / "r"), "--resume"]) == 0
+    assert [m["lr"] for m in lines(tmp_path / "r")] == [m["lr"] for m in lines(tmp_path / "a")]
+    wa, wr = (torch.load(tmp_path / r / "last.pt", weights_only=True)["model"] for r in "ar")
+    assert all(torch.equal(wa[k], wr[k]) for k in wa)

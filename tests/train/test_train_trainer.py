@@ -197,3 +197,76 @@ def test_a_pixel_reading_encoder_trains_on_the_datasets_frames(make_dataset, tmp
     assert not torch.equal(first[f"{encoder}.net.0.weight"], a[f"{encoder}.net.0.weight"])  # it learns
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert any(json.loads(x)["split"] == "val" for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines())
+
+
+def cli_args(tiny_data, out, *extra):
+    args = ["train", "--data", str(tiny_data["data"]), "--tokens", str(tiny_data["tokens_npy"]), "--out", str(out),
+            "--batch-size", "4", "--window", "6", "--warmup", "3", "--lr", "3e-3", "--precision", "fp32", "--quiet",
+            "--log-every", "1", *extra]
+    for k, v in TINY_MODEL.items():
+        args += ["--set", f"{k}={v}"]
+    return args
+
+
+def lrs(run):
+    return [m["lr"] for m in map(json.loads, (run / "metrics.jsonl").read_text().splitlines()) if m["split"] == "train"]
+
+
+def test_cli_resume_without_steps_keeps_the_runs_own_schedule(tiny_data, tmp_path):
+    """Options left out of a resumed command keep the checkpoint's values, not the parser's defaults
+    (--steps 1000 would re-plan the cosine and end elsewhere)."""
+    assert main(cli_args(tiny_data, tmp_path / "a", "--steps", "8")) == 0
+    assert main(cli_args(tiny_data, tmp_path / "b", "--steps", "8", "--stop-at", "4", "--save-every", "2")) == 0
+    assert main([*cli_args(tiny_data, tmp_path / "b"), "--resume"]) == 0
+    a, b = weights(tmp_path / "a"), weights(tmp_path / "b")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert lrs(tmp_path / "b") == lrs(tmp_path / "a") and len(lrs(tmp_path / "a")) == 8
+    resolved = json.loads((tmp_path / "b" / "config.json").read_text())["train"]
+    assert resolved["steps"] == 8 and resolved["save_every"] == 2
+
+
+def test_resume_with_more_steps_replans_the_schedule_from_the_first_resumed_step(tiny_data, tmp_path, capsys):
+    c = cfg(tiny_data, tmp_path / "r", steps=8, warmup=2, save_every=4)
+    train(TrainConfig(**{**c.__dict__, "stop_at": 4}), tokens=tiny_data["tokens"])
+    train(TrainConfig(**{**c.__dict__, "steps": 12}), resume=True, tokens=tiny_data["tokens"])
+    assert "re-planned" in capsys.readouterr().err
+    got = lrs(tmp_path / "r")
+    assert got[4:] == pytest.approx([3e-3 * lr_factor(s, 2, 12, 0.1) for s in range(4, 12)])  # step 5 uses the new plan
+    assert got[:4] == pytest.approx([3e-3 * lr_factor(s, 2, 8, 0.1) for s in range(4)])
+
+
+def test_kept_checkpoints_need_not_fall_on_saves(tiny_data, tmp_path):
+    train(cfg(tiny_data, tmp_path / "r", steps=7, save_every=2, keep_every=3), tokens=tiny_data["tokens"])
+    kept = sorted(p.name for p in (tmp_path / "r").glob("ckpt-*.pt"))
+    assert kept == ["ckpt-0000003.pt", "ckpt-0000006.pt", "ckpt-0000007.pt"]
+    assert load_checkpoint(tmp_path / "r" / "ckpt-0000003.pt")["step"] == 3
+
+
+def test_resume_keeps_the_checkpoint_steps_tensorboard_points_and_mends_a_torn_log(tiny_data, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    c = cfg(tiny_data, tmp_path / "r", steps=6, save_every=4)
+    train(TrainConfig(**{**c.__dict__, "stop_at": 5}), tokens=tiny_data["tokens"])  # steps 1-5 logged, saved at 4
+    with open(tmp_path / "r" / "metrics.jsonl", "a") as f:
+        f.write('{"step": 6, "split": "tra')  # a kill mid-line
+    train(c, resume=True, tokens=tiny_data["tokens"])
+    assert [s for s, *_ in losses(tmp_path / "r")] == [1, 2, 3, 4, 5, 6]
+    ev = EventAccumulator(str(tmp_path / "r" / "tb"))
+    ev.Reload()
+    assert [e.step for e in ev.Scalars("train/loss")] == [1, 2, 3, 4, 5, 6]
+
+
+def test_resuming_on_other_tokens_of_the_same_length_is_refused(tiny_data, tmp_path):
+    out = tmp_path / "run"
+    train(cfg(tiny_data, out, steps=2), tokens=tiny_data["tokens"])
+    other = (tiny_data["tokens"] + 1) % TINY_MODEL["vocab_size"]  # another tokenizer's view: as many windows
+    with pytest.raises(EntlError, match="other image tokens"):
+        train(cfg(tiny_data, out, steps=4), resume=True, tokens=other)
+    assert load_checkpoint(out / "last.pt")["step"] == 2
+
+
+def test_bad_stop_at_and_missing_val_tokens_are_clear_errors(tiny_data, tmp_path):
+    with pytest.raises(ValueError, match="--stop-at 0"):
+        cfg(tiny_data, tmp_path / "r", stop_at=0)
+    with pytest.raises(ValueError, match="needs val_tokens"):
+        train(cfg(tiny_data, tmp_path / "r", steps=2, val_data=str(tiny_data["val_data"])), tokens=tiny_data["tokens"])

@@ -33,8 +33,9 @@ def add_parser(sub) -> None:
     t.add_argument("--val-data", help="validation dataset directory (same tokenizer)")
     t.add_argument("--val-tokens", help="validation tokens .npy (with --tokens)")
     t.add_argument("--out", required=True, help="run directory")
-    t.add_argument("--steps", type=int, default=1000, help="total steps (a resumed run continues up to this)")
-    t.add_argument("--stop-at", type=int, help="stop after this step; the schedule still spans --steps")
+    t.add_argument("--steps", type=positive_int,
+                   help="total steps (default 1000; a resumed run continues up to its own, or up to this)")
+    t.add_argument("--stop-at", type=positive_int, help="stop after this step; the schedule still spans --steps")
     t.add_argument("--batch-size", type=positive_int, default=8)
     t.add_argument("--window", type=positive_int, default=16, help="frames per window (entl-tiny's by default)")
     t.add_argument("--lr", type=float, help="learning rate (default 1e-4; ppo 2.5e-4)")
@@ -53,9 +54,9 @@ def add_parser(sub) -> None:
     t.add_argument("--no-hst", dest="hst", action="store_false", help="no hindsight relabelling")
     t.add_argument("--no-random-origin", dest="random_origin", action="store_false",
                    help="PointNav goals relative to each window's first frame (default: a random earlier frame)")
-    t.add_argument("--val-every", type=positive_int, default=200)
-    t.add_argument("--val-windows", type=positive_int, default=64)
-    t.add_argument("--log-every", type=positive_int, default=10)
+    t.add_argument("--val-every", type=positive_int, help="steps between validations (default 200)")
+    t.add_argument("--val-windows", type=positive_int, help="validation windows (default 64)")
+    t.add_argument("--log-every", type=positive_int, help="steps between metrics lines (default 10)")
     t.add_argument("--save-every", type=positive_int,
                    help="steps between writes of RUN/last.pt (default 100); ppo: frames between writes of "
                         "RUN/last.zip (default 50000)")
@@ -110,19 +111,20 @@ def _train_bc(args) -> int:
 
     model = {k: v for k, v in (("d_model", args.d_model), ("n_layers", args.layers),
                                ("next_frame_loss_weight", args.next_frame_loss_weight)) if v is not None}
+    # left out, these take the config's defaults on a new run and the checkpoint's on a resumed one
+    given = {k: getattr(args, k) for k in ("steps", "val_every", "val_windows", "log_every", "save_every")
+             if getattr(args, k) is not None}
     cfg = BaselineTrainConfig(
         kind=args.kind, data=absolute(args.data), out=args.out, tokenizer=absolute(args.tokenizer), model=model,
-        steps=args.steps, stop_at=args.stop_at, batch_size=args.batch_size, window=args.window, seed=args.seed,
+        stop_at=args.stop_at, batch_size=args.batch_size, window=args.window, seed=args.seed,
         data_seed=args.data_seed, precision=args.precision, lr=1e-4 if args.lr is None else args.lr, warmup=args.warmup,
         weight_decay=args.weight_decay, grad_clip=args.grad_clip, hst=args.hst, random_origin=args.random_origin,
-        data_frames=args.data_frames, val_data=absolute(args.val_data), val_every=args.val_every, val_windows=args.val_windows,
-        log_every=args.log_every, save_every=100 if args.save_every is None else args.save_every, device=args.device,
-        quiet=args.quiet)
+        data_frames=args.data_frames, val_data=absolute(args.val_data), device=args.device, quiet=args.quiet, **given)
     tokens = np.load(args.tokens) if args.tokens else None
     val_tokens = np.load(args.val_tokens) if args.val_tokens else None
     if args.val_data and tokens is not None and val_tokens is None:
         raise ValueError("--val-data with --tokens needs --val-tokens")
-    m = train(cfg, resume=args.resume, tokens=tokens, val_tokens=val_tokens)
+    m = train(cfg, resume=args.resume, tokens=tokens, val_tokens=val_tokens, given=set(given))
     if m:
         print(f"entl baseline train: {args.kind} step {m['step']}, loss {m['loss']:.3f}, "
               f"action accuracy {m['action_acc']:.3f}; run in {args.out}")

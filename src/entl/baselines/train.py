@@ -30,7 +30,15 @@ from entl.machine import describe
 from entl.precision import autocast, resolve_device, warn_if_emulated
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
-from entl.train.trainer import WindowTrainingConfig, lr_factor, truncate_metrics
+from entl.train.trainer import (
+    WindowTrainingConfig,
+    check_same_data,
+    data_identity,
+    lr_factor,
+    replan_lr,
+    resumed_config,
+    truncate_metrics,
+)
 
 
 @dataclass
@@ -110,15 +118,17 @@ class BaselineTrainer:
         return {"kind": self.cfg.kind, "model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
                 "scheduler": self.sched.state_dict(), "step": self.step, "config": self.model_config.to_dict(),
                 "train_config": dataclasses.asdict(self.cfg), "rng": {"torch": torch.get_rng_state()},
-                "data_position": self.step * self.cfg.batch_size}
+                "data_position": self.step * self.cfg.batch_size, **data_identity(self.data)}
 
     def load_state(self, s: dict) -> None:
         if s["config"] != self.model_config.to_dict():
             raise EntlError(f"checkpoint model config {s['config']} differs from this run's "
                             f"{self.model_config.to_dict()}; resume with the settings it was started with")
+        check_same_data(s, self.data)
         self.model.load_state_dict(s["model"])
         self.opt.load_state_dict(s["optimizer"])
         self.sched.load_state_dict(s["scheduler"])
+        replan_lr(self.opt, self.sched)
         self.step = int(s["step"])
         torch.set_rng_state(s["rng"]["torch"])
 
@@ -156,10 +166,11 @@ class BaselineTrainer:
 
 
 def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray | None = None,
-          val_tokens: np.ndarray | None = None) -> dict:
+          val_tokens: np.ndarray | None = None, given: set[str] | None = None) -> dict:
     """Train (or with ``resume`` continue ``cfg.out/last.pt``) up to ``cfg.steps``; return the last metrics.
 
-    ``tokens``/``val_tokens`` give image tokens (N, S) directly instead of a tokenizer's view.
+    ``tokens``/``val_tokens`` give image tokens (N, S) directly instead of a tokenizer's view;
+    ``given``: on resume, the settings the user set (``entl.train.trainer.resumed_config``).
     """
     out = Path(cfg.out)
     last = out / "last.pt"
@@ -171,11 +182,7 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
         if state.get("kind") != cfg.kind:
             raise EntlError(f"{last} is a {state.get('kind') or 'ENTL'} run, not {cfg.kind}; "
                             "resume it with its own command")
-        saved = BaselineTrainConfig(**state["train_config"])
-        # the run's settings come from the checkpoint; only the length and I/O may change
-        keep = {"steps", "stop_at", "out", "device", "quiet", "val_every", "log_every", "save_every", "data",
-                "val_data", "tokenizer", "val_windows"}
-        cfg = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in keep})
+        cfg = resumed_config(BaselineTrainConfig(**state["train_config"]), cfg, given)
     elif last.exists():
         raise FileExistsError(f"{out} already holds a run ({last}); pass --resume to continue it "
                               "or choose another --out")
@@ -196,7 +203,7 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
 
     bar = tqdm(total=cfg.steps, initial=tr.step, disable=cfg.quiet, desc=f"train {cfg.kind}", unit="step",
                dynamic_ncols=True)
-    end = min(cfg.steps, cfg.stop_at or cfg.steps)
+    end = cfg.end
     metrics, frames = {}, 0
     log = open(metrics_path, "a")
     try:

@@ -40,8 +40,9 @@ def add_parser(sub) -> None:
     p.add_argument("--set", action="append", default=[], type=_kv, metavar="KEY=VALUE",
                    help="override an ENTLConfig field, e.g. --set d_model=64 (repeatable)")
     p.add_argument("--out", required=True, help="run directory")
-    p.add_argument("--steps", type=int, default=1000, help="total steps (a resumed run continues up to this)")
-    p.add_argument("--stop-at", type=int, help="stop after this step; the schedule still spans --steps")
+    p.add_argument("--steps", type=positive_int,
+                   help="total steps (default 1000; a resumed run continues up to its own, or up to this)")
+    p.add_argument("--stop-at", type=positive_int, help="stop after this step; the schedule still spans --steps")
     p.add_argument("--batch-size", type=positive_int, default=8, help="global batch size (split across ranks)")
     p.add_argument("--window", type=positive_int, help="frames per window (default: the preset's)")
     p.add_argument("--seed", type=int, default=0, help="model initialisation seed")
@@ -61,19 +62,24 @@ def add_parser(sub) -> None:
     p.add_argument("--frame-loss-weight", type=float, default=1.0)
     p.add_argument("--pose-loss-weight", type=float, default=1.0)
     p.add_argument("--action-loss-weight", type=float, default=1.0)
-    p.add_argument("--val-every", type=positive_int, default=200)
-    p.add_argument("--val-windows", type=positive_int, default=64)
-    p.add_argument("--log-every", type=positive_int, default=10)
-    p.add_argument("--save-every", type=positive_int, default=100, help="steps between writes of RUN/last.pt")
-    p.add_argument("--keep-every", type=positive_int, default=1000, help="steps between kept RUN/ckpt-STEP.pt")
+    p.add_argument("--val-every", type=positive_int, help="steps between validations (default 200)")
+    p.add_argument("--val-windows", type=positive_int, help="validation windows (default 64)")
+    p.add_argument("--log-every", type=positive_int, help="steps between metrics lines (default 10)")
+    p.add_argument("--save-every", type=positive_int, help="steps between writes of RUN/last.pt (default 100)")
+    p.add_argument("--keep-every", type=positive_int, help="steps between kept RUN/ckpt-STEP.pt (default 1000)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=positive_int, help="torch CPU threads (on a shared machine 1 avoids spin-waiting)")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the training step (after minutes of compiling: 1.1-1.3x faster steps on one "
                         "2-core CPU, 0.93x for entl-50m on another; measure with `entl bench train --compile`)")
-    p.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --steps")
+    p.add_argument("--resume", action="store_true",
+                   help="continue RUN/last.pt up to --steps, with the run's own settings (of those above only "
+                        "the paths, --steps, --stop-at and the logging and saving intervals may be given anew)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+RESUME_OPTIONAL = ("steps", "val_every", "val_windows", "log_every", "save_every", "keep_every")
 
 
 def run(args) -> int:
@@ -87,21 +93,21 @@ def run(args) -> int:
     def absolute(path):  # a run must find its data and tokenizer from any working directory
         return str(Path(path).resolve()) if path else None
 
+    # left out, these take TrainConfig's defaults on a new run and the checkpoint's on a resumed one
+    given = {k: getattr(args, k) for k in RESUME_OPTIONAL if getattr(args, k) is not None}
     cfg = TrainConfig(
         data=absolute(args.data), out=args.out, tokenizer=absolute(args.tokenizer), preset=args.preset, model=dict(args.set),
         extra_data=[absolute(d) for d in args.extra_data], frame_input=args.frame_input,
-        steps=args.steps, stop_at=args.stop_at, batch_size=args.batch_size, window=args.window,
+        stop_at=args.stop_at, batch_size=args.batch_size, window=args.window,
         seed=args.seed, data_seed=args.data_seed, precision=args.precision, lr=args.lr,
         min_lr_ratio=args.min_lr_ratio, warmup=args.warmup, weight_decay=args.weight_decay,
         grad_clip=args.grad_clip, hst=args.hst, random_origin=args.random_origin, data_frames=args.data_frames,
         frame_loss_weight=args.frame_loss_weight,
         pose_loss_weight=args.pose_loss_weight, action_loss_weight=args.action_loss_weight,
-        val_data=absolute(args.val_data), val_every=args.val_every, val_windows=args.val_windows,
-        log_every=args.log_every, save_every=args.save_every, keep_every=args.keep_every,
-        device=args.device, compile=args.compile, quiet=args.quiet)
+        val_data=absolute(args.val_data), device=args.device, compile=args.compile, quiet=args.quiet, **given)
     tokens = np.load(args.tokens) if args.tokens else None
     val_tokens = np.load(args.val_tokens) if args.val_tokens else None
     if args.val_data and tokens is not None and val_tokens is None:
         raise ValueError("--val-data with --tokens needs --val-tokens")
-    train(cfg, resume=args.resume, tokens=tokens, val_tokens=val_tokens)
+    train(cfg, resume=args.resume, tokens=tokens, val_tokens=val_tokens, given=set(given))
     return 0

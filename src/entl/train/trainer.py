@@ -29,6 +29,7 @@ import torch
 import torch.distributed as dist
 
 from entl.errors import EntlError, check_choice
+from entl.fileio import atomic_write_text
 from entl.machine import describe
 from entl.model import ENTL, ENTLConfig
 from entl.precision import autocast, resolve_device, resolve_precision, warn_if_emulated
@@ -80,6 +81,72 @@ class WindowTrainingConfig:
         self.precision = resolve_precision(self.precision, self.device)
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("--steps and --batch-size must be ≥ 1")
+        if self.stop_at is not None and self.stop_at < 1:
+            raise ValueError(f"--stop-at {self.stop_at}: give a step ≥ 1 (leave it out to train to --steps)")
+
+    @property
+    def end(self) -> int:
+        """The step this invocation stops at."""
+        return self.steps if self.stop_at is None else min(self.steps, self.stop_at)
+
+
+# What a resumed run takes from its command rather than its checkpoint: where it reads and
+# writes, how long it runs, and how often it logs. Seeds, schedule shape, model and data order
+# come from the checkpoint. ALWAYS_FROM_COMMAND are taken even where the command left them at
+# their defaults (paths may move; --stop-at belongs to one invocation).
+RESUMABLE = frozenset({"steps", "stop_at", "out", "device", "quiet", "val_every", "log_every", "save_every",
+                       "keep_every", "data", "val_data", "tokenizer", "val_windows"})
+ALWAYS_FROM_COMMAND = frozenset({"stop_at", "out", "device", "quiet", "data", "val_data", "tokenizer"})
+
+
+def resumed_config(saved, cfg, given=None):
+    """The checkpoint's settings ``saved`` with ``cfg``'s :data:`RESUMABLE` ones.
+
+    :param given: the names the user set (the CLI's explicit options), so that an option left
+        out keeps the checkpoint's value rather than the parser's default; None: all of ``cfg``'s.
+    """
+    names = RESUMABLE if given is None else RESUMABLE & (set(given) | ALWAYS_FROM_COMMAND)
+    names = {k for k in names if hasattr(saved, k)}
+    out = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in names})
+    if out.steps != saved.steps:
+        import sys
+
+        print(f"entl: resuming a run planned for {saved.steps} steps up to --steps {out.steps}: the learning-rate "
+              "schedule is re-planned from the checkpoint's step", file=sys.stderr)
+    return out
+
+
+def replan_lr(opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LambdaLR) -> None:
+    """Set each group's rate for the step a resumed run takes next from *this* run's schedule.
+
+    The optimizer's state holds the rate the checkpoint's schedule set, and a LambdaLR's state
+    does not hold its lambda: with --steps changed, the first resumed step would use the old
+    plan's rate. Unchanged, this recomputes the same value.
+    """
+    for g, base, f in zip(opt.param_groups, sched.base_lrs, sched.lr_lambdas):
+        g["lr"] = base * f(sched.last_epoch)
+
+
+def data_identity(data: WindowDataset) -> dict:
+    """What a checkpoint records of its training data, for :func:`check_same_data`: the window
+    count (the data order is a function of it) and a digest of the image tokens (another
+    tokenizer with the same grid and vocabulary gives as many windows, but other inputs)."""
+    import hashlib
+
+    digest = hashlib.blake2b(np.ascontiguousarray(data.tokens).tobytes(), digest_size=16).hexdigest()
+    return {"data_windows": len(data), "data_tokens": digest}
+
+
+def check_same_data(state: dict, data: WindowDataset) -> None:
+    """Refuse to resume ``state`` on other data than it was trained on (checks what it records)."""
+    now = data_identity(data)
+    if "data_windows" in state and int(state["data_windows"]) != now["data_windows"]:
+        raise EntlError(f"the checkpoint was trained on {int(state['data_windows'])} windows, but --data now gives "
+                        f"{now['data_windows']} (the data changed); resume with the run's own data, or start a "
+                        "new --out")
+    if "data_tokens" in state and state["data_tokens"] != now["data_tokens"]:
+        raise EntlError("the checkpoint was trained on other image tokens than --data's tokenized view gives now "
+                        "(another --tokenizer or --tokens); resume with the run's own tokenizer, or start a new --out")
 
 
 @dataclass
@@ -181,6 +248,9 @@ class Trainer:
         self.val = None
         if cfg.val_data:
             if val_tokens is None:
+                if not cfg.tokenizer:
+                    raise ValueError("val_data with image tokens given directly needs val_tokens (the CLI: "
+                                     "--val-data with --tokens needs --val-tokens)")
                 val_tokens = load_tokens(cfg.val_data, cfg.tokenizer)
             self.val = WindowDataset.from_dirs([cfg.val_data], [val_tokens], window=self.window_for(cfg), hst=cfg.hst,
                                                random_origin=cfg.random_origin, rgb=rgb,
@@ -231,7 +301,7 @@ class Trainer:
                 "scheduler": self.sched.state_dict(), "step": self.step,
                 "config": self.model_config.to_dict(), "train_config": dataclasses.asdict(self.cfg),
                 "rng": _rng_state(), "data_position": self.step * self.cfg.batch_size,
-                "data_windows": len(self.data)}
+                **data_identity(self.data)}
 
     def load_state(self, s: dict) -> None:
         # fields the checkpoint predates take their defaults, as they do when the model is loaded
@@ -239,21 +309,21 @@ class Trainer:
         if saved != now:
             diff = {k: (v, now.get(k)) for k, v in saved.items() if now.get(k) != v}
             raise EntlError(f"checkpoint model config differs from this run's (checkpoint, now): {diff}")
-        # the data order is a function of the window count: other data would continue another stream
-        if "data_windows" in s and int(s["data_windows"]) != len(self.data):
-            raise EntlError(f"the checkpoint was trained on {int(s['data_windows'])} windows, but --data now gives "
-                            f"{len(self.data)} (the data or its tokenized view changed); resume with the run's "
-                            "own data, or start a new --out")
+        check_same_data(s, self.data)
         self.model.load_state_dict(s["model"])
         self.opt.load_state_dict(s["optimizer"])
         self.sched.load_state_dict(s["scheduler"])
+        replan_lr(self.opt, self.sched)
         self.step = int(s["step"])
         _set_rng_state(s["rng"])
+
+    def kept_step(self) -> bool:
+        return self.step % self.cfg.keep_every == 0 or self.step == self.cfg.steps
 
     def save(self) -> None:
         if self.rank == 0:
             save_checkpoint(self.state(), self.out / "last.pt")
-            if self.step % self.cfg.keep_every == 0 or self.step == self.cfg.steps:
+            if self.kept_step():
                 save_checkpoint(self.state(), self.out / f"ckpt-{self.step:07d}.pt")
 
     # ---- loop -----------------------------------------------------------------------------
@@ -311,27 +381,31 @@ def _prepare_run_dir(cfg: TrainConfig, resume: bool) -> Path:
 
 
 def truncate_metrics(path: Path, step: int) -> None:
-    """Drop log lines past ``step`` (written after the checkpoint a killed run resumes from)."""
+    """Drop log lines past ``step`` (written after the checkpoint a killed run resumes from), and
+    a line a kill left half-written."""
     if path.exists():
-        keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
-        path.write_text("".join(ln + "\n" for ln in keep))
+        keep = []
+        for ln in path.read_text().splitlines():
+            try:
+                if json.loads(ln)["step"] <= step:
+                    keep.append(ln)
+            except (json.JSONDecodeError, KeyError, TypeError):
+                pass
+        atomic_write_text(path, "".join(ln + "\n" for ln in keep))
 
 
 def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None = None,
-          val_tokens: np.ndarray | None = None) -> dict:
+          val_tokens: np.ndarray | None = None, given: set[str] | None = None) -> dict:
     """Train (or with ``resume`` continue ``cfg.out/last.pt``) up to ``cfg.steps``; return the last metrics.
 
-    ``tokens``/``val_tokens`` give image tokens (N, S) directly instead of a tokenizer's view.
+    ``tokens``/``val_tokens`` give image tokens (N, S) directly instead of a tokenizer's view;
+    ``given``: on resume, the settings the user set (:func:`resumed_config`).
     """
     out = _prepare_run_dir(cfg, resume)
     state = None
     if resume:
         state = load_checkpoint(out / "last.pt")  # raises on damage, before anything is written
-        saved = TrainConfig(**state["train_config"])
-        # the run's settings come from the checkpoint; only the length and I/O may change
-        keep = {"steps", "stop_at", "out", "device", "quiet", "val_every", "log_every", "save_every",
-                "keep_every", "data", "val_data", "tokenizer", "val_windows"}
-        cfg = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in keep})
+        cfg = resumed_config(TrainConfig(**state["train_config"]), cfg, given)
     tr = Trainer(cfg, tokens, val_tokens)
     if state is not None:
         tr.load_state(state)
@@ -343,15 +417,16 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
                     "threads": torch.get_num_threads(),
                     "windows": len(tr.data), "data_frames_used": tr.data.frames_used,
                     "params": tr.model.param_counts()["params"], "machine": describe()}
-        (out / "config.json").write_text(json.dumps(resolved, indent=2))
+        atomic_write_text(out / "config.json", json.dumps(resolved, indent=2))
         if resume:
             truncate_metrics(out / "metrics.jsonl", tr.step)
         else:  # a fresh run in a directory left by a run that never reached a checkpoint
             (out / "metrics.jsonl").unlink(missing_ok=True)
         from torch.utils.tensorboard import SummaryWriter
 
-        writer = SummaryWriter(str(out / "tb"), purge_step=tr.step)  # hides events past the checkpoint
-    end = min(cfg.steps, cfg.stop_at or cfg.steps)
+        # hides the events a killed run logged past its checkpoint (purge_step: those at or after it)
+        writer = SummaryWriter(str(out / "tb"), purge_step=tr.step + 1 if resume else None)
+    end = cfg.end
     from tqdm import tqdm
 
     bar = tqdm(total=cfg.steps, initial=tr.step, disable=not rank0 or cfg.quiet, desc="train", unit="step",
@@ -378,7 +453,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
                     _log(log, writer, {"step": tr.step, "split": "val", **tr.validate()})
                 if tr.world > 1:
                     dist.barrier()
-            if tr.step % cfg.save_every == 0 or tr.step == end:
+            if tr.step % cfg.save_every == 0 or tr.kept_step() or tr.step == end:
                 tr.save()
             t0 += time.perf_counter() - paused
     finally:
