@@ -48,3 +48,14 @@ def test_emulated_bf16_is_reported(monkeypatch, capsys):
     assert not precision.warn_if_emulated("fp32", "cpu") and capsys.readouterr().err == ""
     monkeypatch.setattr(precision, "native_bf16", lambda device: True)
     assert not precision.warn_if_emulated("bf16", "cpu")
+
+
+@pytest.mark.parametrize("major, native", [(7, False), (8, True), (9, True)])
+def test_auto_takes_bf16_on_gpus_that_run_it_natively_only(monkeypatch, major, native):
+    """A V100 or T4 (compute capability 7) emulates bf16, though torch's is_bf16_supported says yes."""
+    import types
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "get_device_properties", lambda device: types.SimpleNamespace(major=major))
+    assert precision.native_bf16("cuda") is native
+    assert precision.resolve_precision("auto", "cuda") == ("bf16" if native else "fp32")

@@ -52,8 +52,8 @@ def native_bf16(device: str | torch.device) -> bool:
     import torch
 
     device = resolve_device(device)
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
+    if device.type == "cuda":  # Ampere (8.x) and later; older cards emulate it (is_bf16_supported says True)
+        return torch.cuda.get_device_properties(device).major >= 8
     return device.type == "cpu" and cpu_has_native_bf16()
 
 

@@ -228,6 +228,25 @@ def test_head_weight_must_be_a_weight():
         StreamingPolicy(random_model(), head_weight=1.5)
 
 
+def test_a_two_frame_window_streams_exactly_and_bad_settings_are_refused_up_front():
+    from entl.model.stream import FrameStream
+
+    policy = StreamingPolicy(random_model(window=2))
+    policy.reset(tk.pointnav_goal(np.array([1.0, 0.5])))
+    rng = np.random.default_rng(1)
+    for _ in range(6):
+        policy.step(rng.integers(0, 64, 16))
+        assert torch.allclose(policy.recompute()["action"], policy.last["action_logits"], atol=1e-4)
+    assert policy.stream.frames == 1
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        FrameStream(random_model(), 1)  # would keep every frame: [-(1 - 1):] is the whole cache
+    with pytest.raises(ValueError, match="precision"):
+        StreamingPolicy(random_model(), precision="auto")
+    policy = StreamingPolicy(random_model(num_categories=4))
+    with pytest.raises(ValueError, match="out of range"):
+        policy.reset(tk.objectnav_goal(4))
+
+
 def _stopping_model(in_view: bool, category: int = 2):
     """A model whose action head always prefers Stop (then MoveAhead) and whose object head says the
     goal's category is in view (or that nothing is)."""

@@ -207,6 +207,38 @@ def test_streaming_steps_match_full_forward(make_model):
         model.step({k: v[:, :1] for k, v in batch.items()}, cache)
 
 
+def test_step_refuses_incomplete_frames_and_unknown_categories(make_model):
+    """A motion model's later frame needs prev_rgb (zeros would be read as I_{t-1}); a trimmed cache
+    holding no frame still is past the first; an ObjectNav category without embedding is refused."""
+    model = make_model(motion_encoder=4)
+    batch = ENTL.example_batch(model.config, B=1, T=2, seed=1, resolution=16)
+    cache = KVCache()
+    model.step({k: v[:, :1] for k, v in batch.items()}, cache)
+    later = {k: v[:, 1:2] for k, v in batch.items()}
+    later.update(prev_pose=batch["pose"][:, :1], prev_action=batch["action"][:, :1], prev_image=batch["image"][:, :1])
+    with pytest.raises(ValueError, match="prev_rgb"):
+        model.step(later, cache)
+    model.step({**later, "prev_rgb": batch["rgb"][:, :1]}, cache)
+    plain = make_model()
+    b = ENTL.example_batch(plain.config, B=1, T=2, seed=1)
+    c = KVCache()
+    plain.step({k: v[:, :1] for k, v in b.items()}, c, max_context=1)
+    assert c.frames == 0 and c.next_pos == 1  # trimmed to nothing, but past the first frame
+    with pytest.raises(ValueError, match="prev_pose"):
+        plain.step({k: v[:, 1:2] for k, v in b.items()}, c, max_context=1)
+    goal = torch.tensor([[[tk.TASK_OBJECTNAV, plain.config.num_categories, 0]]])
+    with pytest.raises(ValueError, match="out of range"):
+        plain.step({**{k: v[:, :1] for k, v in b.items()}, "goal": goal}, KVCache())
+
+
+def test_model_counts_and_configs(make_model):
+    counts = make_model(object_loss_weight=1.0).param_counts()
+    assert counts["object_head"] == (32 + 1) * (5 + 1)  # d_model × (categories + none), and its bias
+    assert counts["embeddings"] == make_model().param_counts()["embeddings"]
+    with pytest.raises(ValueError, match="n_heads must be ≥ 1"):
+        ENTLConfig(n_heads=0)
+
+
 def test_backward_reaches_every_parameter(make_model):
     model = make_model()
     model.train()

@@ -23,3 +23,10 @@ def test_model_info_overrides(capsys):
     assert main(["model", "info", "--preset", "entl-100m", "--image-tokens", "16", "--vocab-size", "1024", "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["config"]["image_tokens"] == 16 and info["tokens_per_frame"] == 27
+
+
+def test_model_info_of_a_pixel_reading_model_counts_its_encoder():
+    from entl.model.cli import info
+
+    plain, motion = info("entl-tiny"), info("entl-tiny", motion_encoder=8)  # built on the meta device
+    assert motion["params"] > plain["params"] and motion["train_flops_per_frame"] > plain["train_flops_per_frame"]

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from entl.errors import EntlError
+from entl.errors import EntlError, check_choice
 from entl.model import ENTL, ENTLConfig
 from entl.model import tokens as tk
 from entl.model.model import NO_TOKEN
@@ -69,10 +69,11 @@ class StreamingPolicy:
         self.model = model.eval().requires_grad_(False)
         self.token_features = token_features
         self.window = int(window or model.config.window)
-        if self.window < 3:
-            raise ValueError("streaming needs a window of at least 3 frames")
+        if self.window < 2:
+            raise ValueError(f"streaming needs a window of at least 2 frames, got {self.window}")
         self.temperature = float(temperature)
         self.rng = torch.Generator().manual_seed(seed)
+        check_choice("precision", precision, ("bf16", "fp32"))
         self.precision = precision
         self.integrate_pose = integrate_pose
         self.head_weight = HEAD_WEIGHT if head_weight is None else float(head_weight)
@@ -95,6 +96,7 @@ class StreamingPolicy:
         the Stop gate (``stop_gate``) checks."""
         self.goal = torch.as_tensor(np.asarray(goal_tokens), dtype=torch.long).view(1, 1, tk.GOAL_LEN)
         self.category = category
+        self.model.check_goal(self.goal)
         with torch.inference_mode():
             self.goal_embedding = self.model.embed_goal(self.goal)  # the same every step
         self.stream = FrameStream(self.model, self.window)

@@ -22,7 +22,8 @@ Streaming (one frame per step, temporal keys/values cached)::
     action_logits = model.step(frame, cache, commit=False)["action"]      # a_t
     frame["action"] = chosen_action
     next_frame_logits = model.step(frame, cache)["frame"]   # I_{t+1} given a_t; frame now cached
-    cache.trim(model.config.window)                         # optional sliding window
+    # a sliding window of W frames, as trained: pass max_context=model.config.window to each step
+    # (or cache.trim(W - 1) after it: W - 1 cached frames and the new one)
 
 World poses become tokens with ``tk.pose_tokens(poses, origin)`` and back with
 ``tk.tokens_to_pose`` / ``tk.to_world``.

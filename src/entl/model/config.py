@@ -55,6 +55,8 @@ class ENTLConfig:
     ObjectNav goal, or none (the data's ``visible``), read linearly from its image slots"""
 
     def __post_init__(self):
+        if self.n_heads < 1 or self.d_model < 1:
+            raise ValueError(f"d_model and n_heads must be ≥ 1, got d_model={self.d_model}, n_heads={self.n_heads}")
         if self.d_model % self.n_heads:
             raise ValueError(f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
         if (self.d_model // self.n_heads) % 2:

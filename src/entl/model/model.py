@@ -70,12 +70,10 @@ class Layout:
                                 [1, 1, 1, 0],   # G → C, P, G
                                 [1, 1, 0, 1]],  # A → C, P, A
                                dtype=torch.bool)
-        self.group = group
         self.spatial_mask = allowed[group[:, None], group[None, :]]  # (N, N) True = may attend
-        self.pose_inputs = torch.arange(0, self.pose)  # C
-        self.action_inputs = torch.arange(0, self.action)  # C, P, G
+        # the heads read slots [0, pose) (C: the pose head) and [0, action) (C, P, G: the action head)
         self.frame_inputs = torch.cat([torch.arange(0, self.goal), torch.tensor([self.action])])  # C, P, A
-        self.action_readout = self.goal  # the task slot, inside action_inputs
+        self.action_readout = self.goal  # the task slot, among the action head's inputs
 
 
 @functools.lru_cache(maxsize=8)
@@ -270,7 +268,7 @@ class ENTLOutput:
     loss: torch.Tensor | None
     """weighted sum of the per-head losses (None when the batch has no labels)"""
     losses: dict
-    """cross-entropy per head: "pose", "action", "frame" (unweighted)"""
+    """cross-entropy per head: "pose", "action", "frame", and "object" where that head is on (unweighted)"""
     logits: dict
     """"pose" (B,T,3,POS_BINS) (θ beyond HEADING_BINS is -inf), "action" (B,T,7),
     "frame" (B,T,S,vocab): frame[:, t] predicts image[:, t+1]"""
@@ -359,15 +357,15 @@ class ENTL(nn.Module):
     """The ENTL model. ``model(batch) -> ENTLOutput``; see the module docstring for the layout.
 
     Batch (integer tensors unless noted): ``image`` (B,T,S) VQ tokens; ``pose`` (B,T,3) pose
-    tokens relative to the window's first frame; ``action`` (B,T) the action taken after frame
-    t; ``goal`` (B,T,GOAL_LEN); optional ``action_label`` (B,T) (HST targets; default
-    ``action``); ``features`` (B,T,S,F) float when ``config.frame_features`` > 0; optional
-    ``prev_pose`` (B,T,3) / ``prev_action`` (B,T) / ``prev_image`` (B,T,S) to override the
-    one-step shift (a window's first frame, streaming; ``NO_TOKEN`` where there is none). With
-    ``config.motion_encoder``: ``rgb`` (B,T,H,W,3) uint8 frames, and optionally ``prev_rgb``
-    (the same shift; ignored where ``prev_action`` says there is no previous frame). With
-    ``config.pixel_encoder``: ``rgb``.
-    """
+    tokens relative to an origin frame at or before the window's first (training draws it from
+    the episode's frames up to there, ``entl.train.data``; the agent uses the episode start);
+    ``action`` (B,T) the action taken after frame t; ``goal`` (B,T,GOAL_LEN); optional
+    ``action_label`` (B,T) (HST targets; default ``action``); ``features`` (B,T,S,F) float when
+    ``config.frame_features`` > 0; optional ``prev_pose`` (B,T,3) / ``prev_action`` (B,T) /
+    ``prev_image`` (B,T,S) to override the one-step shift (a window's first frame, streaming;
+    ``NO_TOKEN`` where there is none). With ``config.motion_encoder``: ``rgb`` (B,T,H,W,3) uint8
+    frames, and optionally ``prev_rgb`` (the same shift; ignored where ``prev_action`` says
+    there is no previous frame). With ``config.pixel_encoder``: ``rgb``. """
 
     def __init__(self, config: ENTLConfig):
         super().__init__()
@@ -452,6 +450,15 @@ class ENTL(nn.Module):
 
     def _pose_embed(self, p):  # (B, T, 3) → (B, T, 3, D)
         return torch.stack([self.pose_x(p[..., 0]), self.pose_y(p[..., 1]), self.pose_theta(p[..., 2])], -2)
+
+    def check_goal(self, goal: torch.Tensor) -> None:
+        """Refuse an ObjectNav goal category the model has no embedding for (``embed_goal`` clamps
+        the ids, so category C and above would read as category C-1). Inference-time goals only:
+        training's categories come from the data the model was sized on."""
+        on = goal[..., 0] == tk.TASK_OBJECTNAV
+        if on.any() and int(goal[..., 1][on].max()) >= self.config.num_categories:
+            raise ValueError(f"ObjectNav goal category {int(goal[..., 1][on].max())} is out of range: the model "
+                             f"knows {self.config.num_categories} categories (0-{self.config.num_categories - 1})")
 
     def embed_goal(self, g):  # (B, T, 3) → (B, T, 3, D)
         task, a, b = g.unbind(-1)
@@ -615,7 +622,8 @@ class ENTL(nn.Module):
 
         ``frame`` holds ``image`` (or ``features``), ``pose``, ``action``, ``goal`` of the new
         frame and, after the first frame, ``prev_pose``/``prev_action``/``prev_image`` (the
-        previous frame's).
+        previous frame's); a model that reads pixels also ``rgb`` (and after the first frame
+        ``prev_rgb``).
         Only the new frame is encoded. The masks make a step usable before its pose and action
         are known: pose logits never depend on ``pose``/``action``/``goal`` of the same frame,
         action logits not on its ``action`` — so an agent calls ``step(..., commit=False)``
@@ -623,9 +631,11 @@ class ENTL(nn.Module):
         ``commit=True`` once the action is chosen (appending the frame to ``cache``).
         ``max_context`` slides the temporal context (see :meth:`encode`).
         """
-        if cache.frames and not {"prev_pose", "prev_action", "prev_image"} <= set(frame):
-            raise ValueError("after the first frame, step() needs prev_pose, prev_action and prev_image "
-                             "of the previous frame")
+        if cache.next_pos:  # not the first frame (a trimmed cache may hold none)
+            need = {"prev_pose", "prev_action", "prev_image"} | ({"prev_rgb"} if self.config.motion_encoder else set())
+            if missing := sorted(need - set(frame)):
+                raise ValueError(f"after the first frame, step() needs {', '.join(missing)} of the previous frame")
+        self.check_goal(frame["goal"])
         c = cache if commit else KVCache(list(cache.kv), cache.next_pos)
         return self.heads(self.encode(self.embed(frame), c, max_context=max_context), which)
 
@@ -684,6 +694,8 @@ class ENTL(nn.Module):
         for name in ("motion_encoder", "pixel_encoder"):
             if getattr(self.config, name):
                 parts[name] = [getattr(self, name)]
+        if self.config.object_loss_weight:
+            parts["object_head"] = [self.object_out]
         counted = {id(p) for mods in parts.values() for m in mods for p in m.parameters()}
         out = {k: sum(p.numel() for m in mods for p in m.parameters()) for k, mods in parts.items()}
         out["embeddings"] = sum(p.numel() for p in self.parameters() if id(p) not in counted)

@@ -117,7 +117,8 @@ class MotionEncoder(nn.Module):
         cur = rgb.reshape(B * T, H, W, 3).permute(0, 3, 1, 2).to(dtype) / 255 - 0.5
         prev = prev_rgb.reshape(B * T, H, W, 3).permute(0, 3, 1, 2).to(dtype) / 255 - 0.5
         yaw = commanded_yaw(prev_action.reshape(-1))
-        with torch.no_grad(), torch.autocast(rgb.device.type, enabled=False):  # no parameters; fp32 for sub-degree costs
+        # no parameters; fp32 for sub-degree costs (the meta device, which counts FLOPs, has no autocast)
+        with torch.no_grad(), torch.autocast("cpu" if rgb.device.type == "meta" else rgb.device.type, enabled=False):
             costs = yaw_features(yaw_costs(prev.float(), cur.float(), yaw))
         grid = turn_grid(yaw, H, W).to(dtype)
         prev = F.grid_sample(prev, grid, mode="bilinear", padding_mode="zeros", align_corners=False)

@@ -2,10 +2,10 @@
 
 At 4×4 tokens the ``quick`` tokenizer reconstructs walls and floors but erases most of the
 objects an ObjectNav agent must tell apart: on the cpu study's val tours, a classifier reads the
-category in view from a frame's tokens in 24% of the frames that show one (chance 12.5%), from
-the tokenizer's latents in 54%, and a small CNN from the 64×64 RGB in 92% (``entl tokenizer
-probe``). An agent that reads only the tokens can reach an object but not know which one it is
-looking at, so its Stop cannot depend on the goal.
+category in view from a frame's tokens in 24% of the frames that show one (no better than always
+naming the commonest category, about 25%), from the tokenizer's latents in 54%, and a small CNN
+from the 64×64 RGB in 92% (``entl tokenizer probe``). An agent that reads only the tokens can
+reach an object but not know which one it is looking at, so its Stop cannot depend on the goal.
 
 With ``ENTLConfig.pixel_encoder = C`` a small CNN (three stride-2 convolutions of C, 2C, 4C
 channels, one more at the same size, average-pooled to the token grid) maps frame I_t to one

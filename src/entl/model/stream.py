@@ -46,6 +46,8 @@ class FrameStream:
     """
 
     def __init__(self, model: ENTL, window: int):
+        if window < 2:  # each frame keeps window - 1 earlier ones in the cache
+            raise ValueError(f"a streamed window holds the new frame and earlier ones: at least 2 frames, got {window}")
         self.model, self.window = model, window
         L = model.layout
         self.slots = {"C": slice(0, L.pose), "PG": slice(L.pose, L.action), "A": slice(L.action, L.N)}

@@ -1,7 +1,7 @@
 """Pose, action and goal tokens (DESIGN §4): pure numpy functions shared by training and the agent.
 
-Pose tokens are relative to the first frame of the sequence (the training window, or the
-agent's episode start): position is rotated into that frame's heading, heading is the
+Pose tokens are relative to an origin frame (in training one at or before the window's first,
+``entl.train.data``; the agent's episode start): position is rotated into that frame's heading, heading is the
 difference. Bins are centred on multiples of the bin width so that the first frame is always
 exactly ``(ORIGIN_BIN, ORIGIN_BIN, 0)``:
 
