@@ -365,7 +365,8 @@ class ENTL(nn.Module):
     ``prev_image`` (B,T,S) to override the one-step shift (a window's first frame, streaming;
     ``NO_TOKEN`` where there is none). With ``config.motion_encoder``: ``rgb`` (B,T,H,W,3) uint8
     frames, and optionally ``prev_rgb`` (the same shift; ignored where ``prev_action`` says
-    there is no previous frame). With ``config.pixel_encoder``: ``rgb``. """
+    there is no previous frame). With ``config.pixel_encoder``: ``rgb``.
+    """
 
     def __init__(self, config: ENTLConfig):
         super().__init__()
