@@ -143,6 +143,10 @@ def test_settings_that_would_be_ignored_or_misread(capsys, tmp_path):
     # step lists: 0 gave a KeyError after the timing
     assert "argument --ts: must be at least 1, got 0 (in '10,0')" in fails(capsys, "-parse", "bench", "agent",
                                                                           "--ts", "10,0")
+    # sizes of 0: a late "no median for empty data", the preset's size taken silently, negative rates
+    for flag in ("--steps", "--window", "--batch-size", "--joint-window"):
+        assert "must be at least 1" in fails(capsys, "-parse", "bench", "train", flag, "0")
+    assert "must be at least 1" in fails(capsys, "-parse", "bench", "sim", "--steps", "-5")
     # a collection's root given where one of its splits is meant
     (tmp_path / "coll" / "train").mkdir(parents=True)
     (tmp_path / "coll" / "train" / "manifest.json").write_text(json.dumps({"shards": []}))

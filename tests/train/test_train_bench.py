@@ -79,3 +79,26 @@ def test_joint_attention_lets_through_what_divided_attention_does():
         a, b = (model.heads(joint_encode(model, model.embed(x))) for x in (batch, other))
     assert torch.equal(a["pose"], b["pose"])  # the pose head reads no goal, at any step
     assert not torch.equal(a["action"][:, 1:], b["action"][:, 1:])  # the action head reads earlier goals
+
+
+def test_a_failed_attention_child_says_why(monkeypatch):
+    import subprocess
+
+    from entl.errors import EntlError
+    from entl.train import bench as train_bench
+
+    failed = subprocess.CompletedProcess([], -9, stdout="", stderr="Traceback ...\nMemoryError: joint step")
+    monkeypatch.setattr(train_bench.subprocess, "run", lambda *a, **k: failed)
+    with pytest.raises(EntlError, match=r"joint attention step at T = 50.*exit -9: .*MemoryError: joint step"):
+        train_bench._child("entl-tiny", 50, 1, True, 2, 1, "fp32")
+
+
+def test_compiled_figures_are_the_compiled_steps(capsys, monkeypatch):
+    import torch
+
+    monkeypatch.setattr(torch, "compile", lambda f, **kw: f)  # the compiled step is then the eager one
+    r = bench(capsys, "--precision", "fp32", "--compile")
+    peak = r["peak_fp32_tflops"]
+    assert r["mfu"] == pytest.approx(r["achieved_tflops"] / peak)
+    assert r["mfu_burst"] == pytest.approx(r["achieved_tflops"] / r["peak_fp32_tflops_burst"])
+    assert "mfu_burst_eager" in r and "mfu_eager" in r

@@ -32,10 +32,10 @@ from entl.errors import positive_int
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--steps", type=int, default=1500, help="steps for the raw and env measurements")
+    parser.add_argument("--steps", type=positive_int, default=1500, help="steps for the raw and env measurements")
     parser.add_argument("--shards", type=positive_int, default=4,
                         help="shards for the collection measurements (one worker, then two)")
-    parser.add_argument("--resolution", type=int, default=64)
+    parser.add_argument("--resolution", type=positive_int, default=64)
 
 
 def run(args) -> dict:

@@ -1,7 +1,7 @@
 """``entl bench train``: speed of an ENTL training step, MFU, bf16 vs fp32, divided vs joint attention.
 
-* ``precision``: of the timed steps, ``--precision`` resolved as ``entl train`` resolves it
-  (``auto``: bf16 where the CPU or GPU runs it natively, else fp32).
+* ``precision``: of the timed steps (on the CPU), ``--precision`` resolved as ``entl train``
+  resolves it for the CPU (``auto``: bf16 where it runs natively, else fp32).
 * ``frames_per_s`` / ``tokens_per_s``: full training steps (forward, backward, clip, AdamW) on
   an ``example_batch`` in that precision (bf16: autocast); tokens are all N slots of a frame.
 * ``peak_bf16_tflops`` (``peak_fp32_tflops`` for fp32 steps): the best sustained rate of large
@@ -9,7 +9,8 @@
   before the timed steps and once after each round of them (same threads), and the best of
   those windows. On this kind of virtual machine the rate moves by 2× within seconds as the
   host's load moves, so the windows are interleaved with the steps they are compared with;
-  ``peak_*_tflops_samples`` lists each window's rate. ``peak_*_tflops_burst`` is the fastest
+  ``peak_*_tflops_samples`` lists each window's rate (where bf16 is emulated and asked for,
+  both dtypes' windows use 512² matmuls: a 2048² one would take ~20 s). ``peak_*_tflops_burst`` is the fastest
   single matmul seen (milliseconds; up to 3× the sustained rate here, a rate no step keeps).
 * ``mfu``: the model's matmul FLOPs per step (``ENTL.flops_per_frame``) / step time / peak;
   ``mfu_burst`` the same against the burst rate.
@@ -21,7 +22,8 @@
   dtype's windows are taken beside the first's), the most a matmul-bound step could gain.
 * ``--compile``: the steps also run under ``torch.compile`` (as ``entl train --compile``);
   ``mfu``, ``frames_per_s`` and ``tokens_per_s`` are then the compiled step's, beside
-  ``mfu_eager``, ``compile_speedup`` (eager / compiled step time) and ``compile_s``.
+  ``mfu_eager``, ``mfu_burst_eager``, ``compile_speedup`` (eager / compiled step time) and
+  ``compile_s`` (the peak windows stay those taken around the eager steps).
 * ``joint_over_divided_time`` / ``_memory``: one training step at ``--joint-window``
   frames, in the same precision, with every encoder layer attending jointly over all T·N
   tokens of the window (block-causal, the group mask across frames, rotary time positions) vs the divided model, each
@@ -43,7 +45,7 @@ import time
 
 import torch
 
-from entl.errors import positive_int
+from entl.errors import EntlError, positive_int
 from entl.model import ENTL, ENTLConfig
 from entl.precision import PRECISION_HELP, PRECISIONS, autocast, native_bf16, resolve_precision
 
@@ -53,11 +55,11 @@ DEFAULT_SIZES = {"entl-tiny": (8, 16), "entl-10m": (8, 16), "entl-50m": (4, 50),
 
 def add_arguments(p) -> None:
     p.add_argument("--preset", default="entl-tiny")
-    p.add_argument("--batch-size", type=int, help="default: per preset")
-    p.add_argument("--window", type=int, help="frames per window of the timed steps (default: per preset)")
-    p.add_argument("--steps", type=int, default=3, help="timed steps per precision (after one warm-up)")
-    p.add_argument("--joint-window", type=int, default=50, help="T of the divided vs joint comparison")
-    p.add_argument("--joint-batch-size", type=int, default=1)
+    p.add_argument("--batch-size", type=positive_int, help="default: per preset")
+    p.add_argument("--window", type=positive_int, help="frames per window of the timed steps (default: per preset)")
+    p.add_argument("--steps", type=positive_int, default=3, help="timed steps per precision (after one warm-up)")
+    p.add_argument("--joint-window", type=positive_int, default=50, help="T of the divided vs joint comparison")
+    p.add_argument("--joint-batch-size", type=positive_int, default=1)
     p.add_argument("--precision", default="auto", choices=PRECISIONS, help=PRECISION_HELP)
     p.add_argument("--no-compare", "--no-fp32", dest="no_compare", action="store_true",
                    help="skip the steps in the other precision (no bf16_speedup)")
@@ -195,7 +197,11 @@ def attention_child(preset: str, T: int, B: int, joint: bool, steps: int, thread
 def _child(preset, T, B, joint, steps, threads, precision) -> dict:
     code = ("import json, sys; from entl.train.bench import attention_child; "
             f"print(json.dumps(attention_child({preset!r}, {T}, {B}, {joint}, {steps}, {threads!r}, {precision!r})))")
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    if out.returncode:  # killed for memory (-9), or an error: say which, with the child's own words
+        tail = " | ".join(out.stderr.strip().splitlines()[-3:]) or "no output"
+        raise EntlError(f"the {'joint' if joint else 'divided'} attention step at T = {T}, batch {B} failed "
+                        f"(exit {out.returncode}: {tail}); try a smaller --joint-window or --no-joint")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -204,7 +210,8 @@ def run(args) -> dict:
         torch.set_num_threads(args.threads)
     cfg = ENTLConfig.preset(args.preset)
     B0, T0 = DEFAULT_SIZES.get(args.preset, (4, 16))
-    B, T = args.batch_size or B0, args.window or T0
+    B = B0 if args.batch_size is None else args.batch_size
+    T = T0 if args.window is None else args.window
     prec = resolve_precision(args.precision, "cpu")
     other = "fp32" if prec == "bf16" else "bf16"
     native = native_bf16("cpu")
@@ -258,7 +265,8 @@ def run(args) -> dict:
         result.update({"compiled": True, f"step_s_{prec}_eager": t_main, f"step_s_{prec}": t_comp,
                        "compile_s": compile_s, "compile_speedup": t_main / t_comp, "mfu_eager": result["mfu"],
                        "frames_per_s": B * T / t_comp, "tokens_per_s": B * T * model.layout.N / t_comp,
-                       "achieved_tflops": flops / t_comp / 1e12, "mfu": flops / t_comp / (peak * 1e12)})
+                       "achieved_tflops": flops / t_comp / 1e12, "mfu": flops / t_comp / (peak * 1e12),
+                       "mfu_burst_eager": result["mfu_burst"], "mfu_burst": flops / t_comp / (burst * 1e12)})
     if not args.no_joint:
         Tj, Bj = args.joint_window, args.joint_batch_size
         div = _child(args.preset, Tj, Bj, False, 2, args.threads, prec)
