@@ -170,6 +170,35 @@ def test_frontier_is_the_seen_free_edge_of_the_unseen():
     assert not seen.frontier(np.array([2.0, 5.0])).any()  # all seen: nothing left to explore
 
 
+def test_a_free_cell_just_beyond_a_wall_is_not_seen_by_nearness():
+    """Within NEAR the agent learns the blocked cells it would bump into, not the room behind them."""
+    walls = box(0, 10, 0, 10) + [[[5.065, 0], [5.065, 10]]]
+    occ = Occupancy.build(np.asarray(walls, float), [(0, 10, 0, 10)], np.zeros((0, 3)), 0.2, margin=0.08)
+    seen = SeenMap(occ)
+    seen.observe(np.array([4.86, 5.0]), math.pi)  # facing away from the wall, 0.2 m from it
+    beyond = seen.centres[..., 0] > 5.065
+    assert not (seen.seen & occ.free & beyond).any()
+    assert (seen.seen & ~occ.free & beyond).any() and seen.seen[tuple(occ.to_cell(np.array([4.7, 5.0])))]
+
+
+def test_the_object_explorer_keeps_a_frontier_target_it_has_come_near():
+    """A target less than FRONTIER_MIN away that still borders the unseen is kept (re-ranking the
+    far frontiers each step would swing the explorer between them)."""
+    from entl.expert.explore import ExploringObjectExpert
+
+    world = GridWorld(box(0, 10, 0, 10), [(0, 10, 0, 10)], (2.0, 5.0), heading=0.0)
+    world.agent.cam_pitch = 0.0
+    world.object_category, world.object_xz, world.object_height = np.array([1]), np.array([[9.5, 9.5]]), np.array([0.5])
+    e = ExploringObjectExpert(world, 1)
+    e(world)
+    target = tuple(int(i) for i in world.occupancy.to_cell(np.array([5.95, 5.0])))
+    assert e.seen.frontier()[target]
+    e.target, e.target_goal = target, None
+    world.xz, world.agent.dir = np.array([5.2, 5.0]), math.pi / 2  # 0.75 m from it, looking away
+    e(world)
+    assert e.seen.frontier()[target] and tuple(int(i) for i in e.target) == target
+
+
 def test_a_tour_whose_only_reachable_target_is_in_view_ends(monkeypatch):
     # a start from which one target is reachable and already in view, the others beyond a
     # blocked doorway: every pass over the targets takes no step, so the tour must give up

@@ -15,9 +15,9 @@ than ``FRONTIER_MIN`` away) until an instance of the goal category comes into vi
 found, and stops. The omniscient tours walk straight to objects they could not have seen.
 
 A cell is seen when its centre lies within ``SEE_RANGE`` in the horizontal field of view with
-no wall between camera and centre, or within ``NEAR`` of the agent, walls or not (it would
-bump into it; a cell there beyond a wall lies within the wall's inflation, so only blocked
-cells are learnt that way). Seen cells take their true occupancy; the belief only ever loses
+no wall between camera and centre, or within ``NEAR`` of the agent, walls or not, where it is
+blocked (the agent would bump into it: a wall's inflation) or no wall stands in between (a free
+cell just beyond a wall stays unseen). Seen cells take their true occupancy; the belief only ever loses
 free cells, so a PointNav plan is recomputed only when a step reveals a blocked cell.
 """
 
@@ -62,9 +62,14 @@ class SeenMap:
         bearing = (np.arctan2(-d[..., 1], d[..., 0]) - heading_rad + np.pi) % (2 * np.pi) - np.pi
         near = np.flatnonzero(~self.seen & (dist <= NEAR))
         idx = np.flatnonzero(~self.seen & (dist > NEAR) & (dist <= SEE_RANGE) & (np.abs(bearing) <= self.half_fov))
-        pts = self.centres.reshape(-1, 2)[idx]
-        idx = np.concatenate([near, idx[~segments_cross(np.repeat(np.asarray(xz, float)[None], len(idx), 0), pts,
-                                                         self.truth.walls)]])
+        centres = self.centres.reshape(-1, 2)
+
+        def in_sight(cells):
+            return ~segments_cross(np.repeat(np.asarray(xz, float)[None], len(cells), 0), centres[cells],
+                                   self.truth.walls)
+
+        near = near[~self.truth.free.flat[near] | in_sight(near)]
+        idx = np.concatenate([near, idx[in_sight(idx)]])
         self.seen.flat[idx] = True
         blocked = idx[~self.truth.free.flat[idx]]
         if len(blocked) == 0:
@@ -74,12 +79,14 @@ class SeenMap:
         self.belief = Occupancy(free, self.truth.origin, self.truth.walls, self.truth.keep_clear)
         return True
 
-    def frontier(self, xz: np.ndarray) -> np.ndarray:
-        """Seen free cells with an unseen 4-neighbour, more than ``FRONTIER_MIN`` from ``xz``
-        (all of them when none is that far): bool (nz, nx)."""
+    def frontier(self, xz: np.ndarray | None = None) -> np.ndarray:
+        """Seen free cells with an unseen 4-neighbour: bool (nz, nx). With ``xz``, those more than
+        ``FRONTIER_MIN`` from it (all of them when none is that far): where to head next."""
         unseen = np.pad(~self.seen, 1, constant_values=False)
         beside = unseen[:-2, 1:-1] | unseen[2:, 1:-1] | unseen[1:-1, :-2] | unseen[1:-1, 2:]
         out = self.seen & self.truth.free & beside
+        if xz is None:
+            return out
         far = out & (np.hypot(*(self.centres - np.asarray(xz, float)).transpose(2, 0, 1)) > FRONTIER_MIN)
         return far if far.any() else out
 
@@ -124,10 +131,9 @@ class ExploringObjectExpert:
             self.goal = ViewGoal(world, np.flatnonzero(self.spotted), occupancy=self.seen.belief)
         if self.goal is not None:
             return expert_action(world, self.goal, occupancy=self.seen.belief)
-        frontier = self.seen.frontier(world.agent_xz())
-        if self.target is None or not frontier[self.target]:
+        if self.target is None or not self.seen.frontier()[self.target]:  # a near target is still kept
             here = self.seen.belief.distance_field(world.agent_xz()[None])
-            d = np.where(frontier, here, np.inf)
+            d = np.where(self.seen.frontier(world.agent_xz()), here, np.inf)
             if not np.isfinite(d).any():
                 return None
             self.target = np.unravel_index(int(np.argmin(d)), d.shape)
