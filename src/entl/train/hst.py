@@ -2,7 +2,13 @@
 
 The expert stops once per episode, so Stop is rare and goals are fixed. HST superimposes many
 tasks on one trajectory, changing only goal tokens and action labels (never the encoder's
-inputs I, p, a). Each sequence is relabelled for one task, as an evaluation episode has one:
+inputs I, p, a). Each sequence is relabelled for one task, as an evaluation episode has one.
+
+Where this departs from DESIGN §6's wording, each argued below: PointNav stop states are sparse
+(not "about as many" as ObjectNav's); in tours with recorded targets, a state that sees only
+another category than the leg's target stops with probability ``incidental`` (not always), and
+the states of a leg take its target as goal (the goal of the leg's own stop state, which is the
+next stop state but for those incidental ones):
 
 * ObjectNav: every state that is a valid ObjectNav goal (``visible[t, c]`` for some category
   c) becomes a stop state with goal ``(OBJECTNAV, c)``; with several categories visible, one is
