@@ -4,14 +4,15 @@ all, paired differences seed by seed, and nothing decided on rows that have not 
 import pytest
 
 from entl.study.aggregate import build_study, cell_metrics, render_markdown, summarize
-from entl.study.claims import claims, difference_verdict, paired, threshold_verdict
+from entl.study.claims import claims, difference_verdict, episode_test, paired, threshold_verdict
 
 T975_2 = 4.302652729911275  # Student t, 0.975 quantile, 2 degrees of freedom
 
 
-def cell(row, k, *, pn=None, on=None, on_shift=None, loc=None, ssim=None, data_frames=None):
+def cell(row, k, *, pn=None, on=None, on_shift=None, loc=None, head=None, ssim=None, data_frames=None):
     """Seed k of ``row``: PointNav val success ``pn`` (SPL = 0.9 of it), ObjectNav successes,
-    localization error against 0.4 m of dead reckoning, 1-step SSIM against repeat-last 0.6
+    localization error (the agent's estimate; ``head``: the pose head's) against 0.4 m of dead
+    reckoning, 1-step SSIM against repeat-last 0.6
     (raw), 0.7 (tokenized) and a ceiling of 0.8."""
     r = {}
     if pn is not None:
@@ -23,6 +24,8 @@ def cell(row, k, *, pn=None, on=None, on_shift=None, loc=None, ssim=None, data_f
         r["objectnav-shift"] = {"success": on_shift, "spl": on_shift / 2}
     if loc is not None:
         r["localization-val"] = {"error_mean": loc, "dead_reckoning_error_mean": 0.4}
+    if head is not None:
+        r["localization-head-val"] = {"error_mean": head, "dead_reckoning_error_mean": 0.4}
     if ssim is not None:
         r["frames-val"] = {"ssim_1step": ssim, "repeat_last_ssim": 0.6, "repeat_last_tokenized_ssim": 0.7,
                            "tokenizer_ssim": 0.8}
@@ -95,7 +98,7 @@ def test_gap_closed_and_margin_over_raw_repeat_last_per_cell():
 
 def test_claims_on_a_small_study():
     rows = ["entl", "entl-motion", "entl-pixels", "il-lstm", "decision-transformer", "entl-data-20k", "ppo"]
-    cells = [*(cell("entl", k, pn=0.95, on=0.3, on_shift=0.1, loc=0.4, ssim=0.72) for k in range(3)),
+    cells = [*(cell("entl", k, pn=0.95, on=0.3, on_shift=0.1, loc=0.4, head=0.15, ssim=0.72) for k in range(3)),
              *(cell("entl-pixels", k, pn=(0.85, 0.95, 1.0)[k]) for k in range(3)),
              *(cell("entl-motion", k, pn=0.8 + 0.05 * k, on=0.2, on_shift=0.0, loc=0.1 + 0.02 * k, ssim=0.76)
                for k in range(3)),
@@ -104,7 +107,8 @@ def test_claims_on_a_small_study():
              *(cell("entl-data-20k", k, pn=0.3, data_frames=20_000) for k in range(3))]  # ppo: not run
     study = build_study(cells, rows=rows, seeds=3, preset={"tokenizer_preset": "quick"},
                         notes={"ppo_frames": 409_600})
-    got = {(c["claim"].split(" ")[0], tuple(c["rows"])): c["verdict"] for c in claims(study)}
+    got = {(c["claim"].split(" ")[0] + (" head" if "pose head" in c["claim"] else ""), tuple(c["rows"])): c["verdict"]
+           for c in claims(study)}
     assert got[("PointNav", ("entl",))] == "yes"  # 0.95 and SPL 0.855 in every seed
     assert got[("PointNav", ("entl-motion",))] == "no"  # 0.85 ± 0.12
     assert got[("PointNav", ("entl-pixels",))] == "on the mean"  # 0.933 ± 0.19, SPL 0.84 ± 0.17
@@ -113,7 +117,9 @@ def test_claims_on_a_small_study():
     assert got[("ObjectNav", ("entl", "il-lstm"))] == "yes"  # +0.25 and +0.1 in every seed
     assert got[("ObjectNav", ("entl", "decision-transformer"))] == "yes"
     assert got[("ObjectNav", ("entl-motion", "decision-transformer"))] == "val: yes; shift: no"
-    assert got[("localization", ("entl",))] == "no"  # 1.0x dead reckoning
+    assert got[("localization", ("entl",))] == "no"  # the agent's estimate: 1.0x dead reckoning
+    assert got[("localization head", ("entl",))] == "yes"  # the pose head alone: 0.375x
+    assert ("localization head", ("entl-motion",)) not in got  # not evaluated: no line
     assert got[("localization", ("entl-motion",))] == "yes"  # 0.30 ± 0.12x
     assert got[("1-step", ("entl",))] == "gap: no; over raw: yes"  # 20% of the gap
     assert got[("1-step", ("entl-motion",))] == "yes"  # 60%
@@ -142,3 +148,30 @@ def test_entl_is_set_against_each_ppo_row_the_study_runs():
     assert got[("entl-data-20k", "ppo-lstm")]["measured"].startswith("val -0.200 ± ")  # 0.3 − 0.4, 0.3 − 0.6
     assert got[("entl-data-20k", "ppo-rgbd")]["verdict"] == "not run yet"
     assert "PPO had 20.0× the frames" in got[("entl-data-20k", "ppo-lstm")]["claim"]
+
+
+def _objectnav(row, k, wins):
+    """Seed k of ``row`` on 20 fixed ObjectNav val episodes, succeeding on episodes ``wins``."""
+    eps = [{"house": i, "success": i in wins, "outcome": "success" if i in wins else "stopped"} for i in range(20)]
+    res = {"objectnav-val": {"success": len(wins) / 20, "spl": 0.0, "per_episode": eps}}
+    return {"row": row, "model_seed": k, "data_seed": k, "frames": 1000, "results": res}
+
+
+@pytest.mark.parametrize("wins, verdict, better, p", [
+    ({0, 1}, "on the seeds, not the episodes", 1, 1.0),  # one episode more on every seed: +0.05 ± 0.000
+    (set(range(9)), "yes", 8, 2 * 0.5 ** 8),              # eight more episodes
+])
+def test_a_difference_in_success_needs_the_episodes_as_well_as_the_seeds(wins, verdict, better, p):
+    cells = [*(_objectnav("entl", k, wins) for k in range(3)), *(_objectnav("il-lstm", k, {0}) for k in range(3))]
+    study = build_study(cells, rows=["entl", "il-lstm"], seeds=3)
+    test = episode_test(study["results"], "entl", "il-lstm", "objectnav_val")
+    assert test == {"episodes": 20, "better": better, "worse": 0, "p": pytest.approx(p)}
+    claim = next(c for c in claims(study) if c["rows"] == ["entl", "il-lstm"])
+    assert claim["verdict"].startswith(f"val: {verdict};") and f"{better} better, 0 worse of 20" in claim["measured"]
+
+
+def test_episodes_of_other_sets_do_not_pair():
+    cells = [_objectnav("entl", 0, {0, 1}), _objectnav("il-lstm", 0, {0})]
+    cells[1]["results"]["objectnav-val"]["per_episode"][3]["house"] = 99
+    assert episode_test(build_study(cells, rows=["entl", "il-lstm"], seeds=1)["results"], "entl", "il-lstm",
+                        "objectnav_val") is None

@@ -28,7 +28,22 @@ def test_plan_cells_grid_and_sensitivity():
     assert len(eval_plan("il-lstm")) == 4
     # a sensitivity cell is read on val only
     assert eval_plan("entl", grid=False) == [("pointnav", "val"), ("objectnav", "val"), ("localization", "val"),
-                                             ("frames", "val")]
+                                             ("localization-head", "val"), ("frames", "val")]
+
+
+def test_the_pose_head_is_evaluated_alone_beside_each_rows_own_estimate():
+    """The default agent navigates on the commanded motion (the pose head telling blocked moves): its
+    localization reads as dead reckoning, so the pose head's own estimate is evaluated as well."""
+    from entl.study.presets import eval_options, eval_task
+    from entl.study.runner import eval_settings
+
+    p = get_preset("cpu")
+    for row in ("entl", "entl-no-pose-loss", "entl-motion"):
+        s = eval_settings(p, row, "localization-head", "val", p.steps)
+        assert s["options"] == {"head_weight": 1.0, "heading_weight": 1.0} and s["episodes"] == p.aux_episodes
+    assert "options" not in eval_settings(p, "entl", "localization", "val", p.steps)  # the agent's default
+    assert eval_options("entl-motion", "localization") == {"head_weight": 0.0, "heading_weight": 1.0}
+    assert eval_task("localization-head") == "localization" and eval_task("frames") == "frames"
 
 
 def _config(tiny_inputs, out, steps=2, **kw):
@@ -53,7 +68,7 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
     assert train[train.index("--seed") + 1] == "1" and train[train.index("--data-seed") + 1] == "1"
     il = next(a for a in calls if a[:2] == ["baseline", "train"])
     assert il[il.index("--window") + 1] == "16"  # entl-tiny's windows
-    for row, tasks in (("entl", 6), ("il-lstm", 4)):
+    for row, tasks in (("entl", 7), ("il-lstm", 4)):
         for cell in ("seed-0", "seed-1"):
             run = out / "runs" / row / cell
             assert (run / "last.pt").exists()
@@ -61,10 +76,11 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
             assert len(names) == tasks and "pointnav-shift.json" in names
     for cell in ("model-0-data-1", "model-1-data-0"):  # the sensitivity cells: val only
         names = sorted(p.name for p in (out / "runs" / "entl" / cell / "eval").glob("*.json"))
-        assert names == ["frames-val.json", "localization-val.json", "objectnav-val.json", "pointnav-val.json"]
+        assert names == ["frames-val.json", "localization-head-val.json", "localization-val.json", "objectnav-val.json",
+                         "pointnav-val.json"]
     frames = json.loads((out / "runs" / "entl" / "seed-0" / "eval" / "frames-val.json").read_text())
     assert "examples" not in frames and frames["study"]["episodes"] == 2 and frames["study"]["seed"] == 0
-    assert len(fake_eval) == 2 * 6 + 2 * 4 + 2 * 4  # entl grid, sensitivity, il-lstm
+    assert len(fake_eval) == 2 * 7 + 2 * 5 + 2 * 4  # entl grid, sensitivity, il-lstm
     assert {e[3] for e in fake_eval if e[1] == "pointnav"} == {2}
 
     assert json.loads((out / "study_config.json").read_text())["invocation_rows"] == list(ROWS)
@@ -101,7 +117,7 @@ def test_study_grid_resumes_and_aggregates(tiny_inputs, tmp_path, fake_eval, cal
     # a longer study continues every run from its checkpoint and re-evaluates it
     run_study(_config(tiny_inputs, out, steps=3))
     assert len(_trainings(calls)) == 6 and all("--resume" in a for a in _trainings(calls))
-    assert len(fake_eval) == 2 * 6 + 2 * 4 + 2 * 4  # entl grid, sensitivity, il-lstm
+    assert len(fake_eval) == 2 * 7 + 2 * 5 + 2 * 4  # entl grid, sensitivity, il-lstm
     assert json.loads((out / "study.json").read_text())["results"]["entl"]["frames"] == 3 * 2 * 16
 
     # --aggregate-only rewrites the tables from disk
@@ -144,15 +160,16 @@ def test_a_rows_evaluation_options_reach_its_task_only_and_are_part_of_its_setti
     out = tmp_path / "study"
     cfg = dataclasses.replace(_config(tiny_inputs, out, steps=1), seeds=1, rows=("entl-motion",))
     run_study(cfg)
-    assert dict(seen) == {"pointnav": {}, "objectnav": {}, "frames": {},
-                          "localization": {"head_weight": 0.0, "heading_weight": 1.0}}
+    assert sorted(seen, key=str) == sorted([("pointnav", {}), ("pointnav", {}), ("objectnav", {}), ("objectnav", {}),
+                                            ("frames", {}), ("localization", {"head_weight": 0.0, "heading_weight": 1.0}),
+                                            ("localization", {"head_weight": 1.0, "heading_weight": 1.0})], key=str)
     run = out / "runs" / "entl-motion" / "seed-0"
     assert json.loads((run / "config.json").read_text())["model"]["motion_encoder"] == 8
     loc = json.loads((run / "eval" / "localization-val.json").read_text())
     assert loc["study"]["options"] == {"head_weight": 0.0, "heading_weight": 1.0}
     assert "options" not in json.loads((run / "eval" / "pointnav-val.json").read_text())["study"]
     text = (out / "study.md").read_text()
-    assert "ENTL + motion encoder" in text and "ENTL / dead reckoning" in text
+    assert "ENTL + motion encoder" in text and "agent / dead reckoning" in text and "pose head alone" in text
     seen.clear()
     run_study(cfg)
     assert seen == []  # the settings match: nothing is evaluated again

@@ -53,13 +53,13 @@ def test_status_states_and_time_left(study, monkeypatch):
     assert sorted({r for r, _ in cells}) == ["entl", "entl-micro", "il-lstm"]
     assert len(cells) == 4 + 2 + 2 and s["done"] == 1 and s["jobs"] == 2 and s["wall_seconds_so_far"] == 5400.0
     assert cells["entl", "seed-0"]["seconds_left"] == 0.0
-    # 64 frames at its own 8 frames/s, then six evaluations of 5 s
-    assert cells["entl", "seed-1"]["seconds_left"] == pytest.approx(64 / 8 + 6 * 5)
-    # a queued sensitivity cell: the row's median rate (9), its four val evaluations
-    assert cells["entl", "model-0-data-1"]["seconds_left"] == pytest.approx(128 / 9 + 4 * 5)
-    assert cells["entl", "model-0-data-1"]["evals_planned"] == 4
+    # 64 frames at its own 8 frames/s, then seven evaluations of 5 s
+    assert cells["entl", "seed-1"]["seconds_left"] == pytest.approx(64 / 8 + 7 * 5)
+    # a queued sensitivity cell: the row's median rate (9), its five val evaluations
+    assert cells["entl", "model-0-data-1"]["seconds_left"] == pytest.approx(128 / 9 + 5 * 5)
+    assert cells["entl", "model-0-data-1"]["evals_planned"] == 5
     # entl-micro has a quarter of the FLOPs per frame: four times the entl row's rate
-    assert cells["entl-micro", "seed-0"]["seconds_left"] == pytest.approx(128 / 36 + 6 * 5)
+    assert cells["entl-micro", "seed-0"]["seconds_left"] == pytest.approx(128 / 36 + 7 * 5)
     # nothing measured for the baseline: named, not guessed
     assert cells["il-lstm", "seed-0"]["seconds_left"] is None and s["not_estimated"] == ["il-lstm"]
     known = sum(c["seconds_left"] for c in s["cells"] if c["seconds_left"] is not None)

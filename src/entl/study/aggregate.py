@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from entl.machine import summary as machine_summary
-from entl.study.presets import ABLATION_ROWS, BASELINE_ROWS, DATA_ROW, ENCODER_ROWS, ROWS, SCALING_ROWS, has_ppo
+from entl.study.presets import ABLATION_ROWS, BASELINE_ROWS, DATA_ROW, ENCODER_ROWS, ROWS, SCALING_ROWS, eval_options, has_ppo
 
 MISSING = "—"
 
@@ -38,22 +38,25 @@ METRICS: dict[str, tuple[str, str]] = {
     "localization_error": ("localization-val", "error_mean"),
     "dead_reckoning_error": ("localization-val", "dead_reckoning_error_mean"),
     "compass_error": ("localization-val", "compass_error_mean"),
+    "pose_head_error": ("localization-head-val", "error_mean"),
     **{k: ("frames-val", k) for k in ("ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim",
                                       "repeat_last_tokenized_ssim", "tokenizer_ssim", "token_accuracy_1step",
                                       "copy_last_token_accuracy")},
 }
 # metric -> (numerator, denominator): per-cell ratios, summarised over seeds like the rest
-RATIOS = {"localization_ratio": ("localization_error", "dead_reckoning_error")}
+RATIOS = {"localization_ratio": ("localization_error", "dead_reckoning_error"),
+          "pose_head_ratio": ("pose_head_error", "dead_reckoning_error")}
 # metric -> (value, floor, ceiling): the share of the way from floor to ceiling a cell's value went
 # (1-step SSIM: from the tokenized repeat-last frame to the tokenizer's reconstruction of the truth)
 GAPS = {"ssim_gap_closed": ("ssim_1step", "repeat_last_tokenized_ssim", "tokenizer_ssim")}
 # metric -> (a, b): a - b within each cell
 DIFFERENCES = {"ssim_over_raw_repeat_last": ("ssim_1step", "repeat_last_ssim")}
 SENSITIVITY_METRICS = ("pointnav_val_success", "pointnav_val_spl", "objectnav_val_success", "objectnav_val_spl",
-                       "localization_error", "ssim_1step")
+                       "localization_error", "pose_head_error", "ssim_1step")
 METRIC_LABELS = {"pointnav_val_success": "PointNav val success", "pointnav_val_spl": "PointNav val SPL",
                  "objectnav_val_success": "ObjectNav val success", "objectnav_val_spl": "ObjectNav val SPL",
-                 "localization_error": "localization error (m)", "ssim_1step": "SSIM 1 step"}
+                 "localization_error": "localization error (m)", "pose_head_error": "pose head error (m)",
+                 "ssim_1step": "SSIM 1 step"}
 # ENTL variants beside ENTL in Tables 1-2 when run: the two built to navigate and localize better (their
 # `shift` figures appear nowhere else), one on fewer frames (against PPO)
 NAV_VARIANTS = ("entl-motion", "entl-pixels", DATA_ROW)
@@ -122,6 +125,18 @@ def cell_metrics(results: dict) -> dict:
     return out
 
 
+def episode_outcomes(results: dict) -> dict:
+    """{"task_split": [(house, success 0/1), ...]} of a cell's navigation results: every seed and row
+    is scored on the same fixed episodes, so these pair episode by episode (``claims.episode_test``)."""
+    out = {}
+    for t in ("pointnav", "objectnav"):
+        for s in ("val", "shift"):
+            eps = results.get(f"{t}-{s}", {}).get("per_episode")
+            if eps:
+                out[f"{t}_{s}"] = [(e.get("house"), int(bool(e["success"]))) for e in eps]
+    return out
+
+
 def training_frames(config: dict, ppo_frames: int | None = None) -> int | None:
     """Frames a run trained on: steps × batch × window (window frames seen) for ENTL and the
     behaviour-cloning baselines; env steps for PPO (``ppo_frames``, the last logged count, else
@@ -148,8 +163,8 @@ def aggregate_rows(cells: list[dict], rows) -> dict:
     out = {}
     for row in rows:
         grid = _grid(cells, row)
-        per_seed = [{"seed": c["model_seed"], "frames": c.get("frames"), "metrics": cell_metrics(c.get("results", {}))}
-                    for c in grid]
+        per_seed = [{"seed": c["model_seed"], "frames": c.get("frames"), "metrics": cell_metrics(c.get("results", {})),
+                     "episodes": episode_outcomes(c.get("results", {}))} for c in grid]
         frames = summarize([c.get("frames") for c in grid])
         params = summarize([c.get("params") for c in grid])
         data_frames = summarize([c.get("data_frames") for c in grid])
@@ -310,9 +325,10 @@ def render_markdown(study: dict, plots: bool = True) -> str:
                     [[label(r), *[failures(r, t, s) for t in ("pointnav", "objectnav") for s in ("val", "shift")]]
                      for r in nav_rows if r in study["rows"]])
     lines.append("")
-    abl = ["pointnav_val_success", "pointnav_val_spl", "objectnav_val_success", "localization_error", "ssim_1step"]
+    abl = ["pointnav_val_success", "pointnav_val_spl", "objectnav_val_success", "localization_error",
+           "pose_head_error", "ssim_1step"]
     abl_head = ["PointNav val success", "PointNav val SPL", "ObjectNav val success", "localization error (m)",
-                "SSIM 1 step"]
+                "pose head error (m)", "SSIM 1 step"]
     lines += ["## Table 3: loss ablations", ""]
     lines += _table(["variant", "frames", "seeds", *abl_head], [head(r) + cells(r, abl) for r in ("entl", *ABLATION_ROWS)])
     lines += ["", "## Table 4: scaling", ""]
@@ -339,10 +355,14 @@ def render_markdown(study: dict, plots: bool = True) -> str:
     lines.append("")
     entl_rows = [r for r in study["rows"] if ROWS.get(r) and ROWS[r].kind == "entl"] or ["entl"]
     lines += ["## Localization vs dead reckoning (50 steps, stochastic motion, no pose sensor; `val`)", ""]
-    lines += _table(["variant", "seeds", "ENTL final error (m)", "ENTL / dead reckoning",
+    lines += ["The agent's own estimate is the one it navigates with: by default the commanded motion, the pose "
+              "head telling where a move was blocked (on these open-floor trajectories that is dead reckoning); "
+              "`entl-motion`'s takes the pose head's heading. The pose head alone is the model's localization.", ""]
+    lines += _table(["variant", "seeds", "agent's estimate, final error (m)", "agent / dead reckoning",
+                     "pose head alone (m)", "pose head / dead reckoning",
                      "dead reckoning from commanded actions (m)", "dead reckoning with the true heading (m)"],
-                    [[label(r), head(r)[2], *cells(r, ["localization_error", "localization_ratio",
-                                                       "dead_reckoning_error", "compass_error"])]
+                    [[label(r), head(r)[2], *cells(r, ["localization_error", "localization_ratio", "pose_head_error",
+                                                       "pose_head_ratio", "dead_reckoning_error", "compass_error"])]
                      for r in entl_rows])
     lines += ["", "## Future frames: SSIM vs the baselines (`val`)", ""]
     fm = ["ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim", "repeat_last_tokenized_ssim",
@@ -610,7 +630,7 @@ def _options_match(row: str, name: str, result: dict) -> bool:
     the study evaluates it again."""
     if row not in ROWS or "study" not in result:
         return True
-    return result["study"].get("options", {}) == ROWS[row].eval_kwargs(name.rsplit("-", 1)[0])
+    return result["study"].get("options", {}) == eval_options(row, name.rsplit("-", 1)[0])
 
 
 def load_cell(row: str, cell_dir: Path) -> dict | None:

@@ -4,8 +4,11 @@ Each claim is checked on the study's own figures (mean and 95% interval over see
 verdict says how far the seeds go: a threshold is met by the interval (its whole interval on the
 right side), on the mean only, or not; a comparison of two rows is a paired difference, seed k of
 one minus seed k of the other (the same evaluation episodes, and for rows trained on data the same
-data order), so the verdict says whether the seeds resolve it. A claim whose rows have not run
-yet says so: it is never decided on missing cells.
+data order), so the verdict says whether the seeds resolve it. Every seed is scored on the same
+fixed episodes, so the seeds' interval holds none of the episodes' sampling: a row "above" another
+in success also needs a sign test over those episodes (``episode_test``; else the verdict is "on
+the seeds, not the episodes"). A claim whose rows have not run yet says so: it is never decided
+on missing cells.
 
 The targets:
 
@@ -13,7 +16,8 @@ The targets:
 * ENTL at least as good as PPO given 20x its frames: `entl-data-20k` against each PPO row the
   study runs (`ppo`, `ppo-rgbd`, `ppo-lstm`), PointNav;
 * ObjectNav above behaviour cloning and the Decision Transformer, on `val` and `shift`;
-* localization error <= 0.5x dead reckoning under the stochastic motion profile;
+* localization error <= 0.5x dead reckoning under the stochastic motion profile, for the agent's
+  own estimate (the one it navigates with) and for the pose head alone, each stated;
 * 1-step SSIM closing >= 50% of the gap from the tokenized repeat-last frame to the tokenizer's
   ceiling, and above the raw repeat-last frame (the paper: with its `base`-sized tokenizer).
 """
@@ -38,6 +42,46 @@ def paired(results: dict, row: str, ref: str, metric: str):
     if out:
         out["seeds"] = seeds
     return out
+
+
+def episode_test(results: dict, row: str, ref: str, key: str) -> dict | None:
+    """``row`` against ``ref`` episode by episode on ``key`` (e.g. ``objectnav_val``): each episode's
+    success rate over the seeds both rows have, and a two-sided sign test over the episodes where the
+    rates differ. The seeds' interval says whether another seed would change the figure; this says
+    whether other episodes might: a difference of one episode in 20 on every seed is resolved by the
+    seeds and by no episode count. None where the episodes do not pair (not the same set)."""
+    from scipy import stats
+
+    def by_seed(r):
+        return {s["seed"]: s.get("episodes", {}).get(key) for s in results.get(r, {}).get("per_seed", [])}
+
+    mine, theirs = by_seed(row), by_seed(ref)
+    seeds = [k for k in sorted(mine) if mine[k] and theirs.get(k)]
+    if not seeds:
+        return None
+    sets = [mine[k] for k in seeds] + [theirs[k] for k in seeds]
+    if any([h for h, _ in e] != [h for h, _ in sets[0]] for e in sets):  # other episodes: nothing pairs
+        return None
+    rate = [(sum(mine[k][i][1] for k in seeds) - sum(theirs[k][i][1] for k in seeds)) for i in range(len(sets[0]))]
+    better, worse = sum(d > 0 for d in rate), sum(d < 0 for d in rate)
+    p = float(stats.binomtest(better, better + worse, 0.5).pvalue) if better + worse else 1.0
+    return {"episodes": len(rate), "better": better, "worse": worse, "p": p}
+
+
+P_EPISODES = 0.05  # a "yes" on a difference in success also needs the episodes to resolve it at this level
+
+
+def episode_text(test: dict | None) -> str:
+    if not test:
+        return ""
+    return f" [episodes: {test['better']} better, {test['worse']} worse of {test['episodes']}, sign test p = {test['p']:.2g}]"
+
+
+def with_episodes(verdict: str, test: dict | None) -> str:
+    """A seeds' ``yes`` on a difference of successes that the episodes do not resolve: said so."""
+    if verdict == "yes" and test is not None and test["p"] >= P_EPISODES:
+        return "on the seeds, not the episodes"
+    return verdict
 
 
 # Means of success rates are sums of 1/20ths over seeds: 0.85 and 0.95 average to 0.8999999999999999,
@@ -107,25 +151,30 @@ def claims(study: dict) -> list[dict]:
         out.append({"claim": f"ENTL ≥ PPO given ≥ {PPO_MULTIPLE}× its frames (PointNav success, paired "
                              "difference)" + (f"; PPO had {multiple:.1f}× the frames" if multiple else ""),
                     "rows": [DATA_ROW, ref],
-                    "measured": f"val {fmt(diffs['val'])}, shift {fmt(diffs['shift'])}",
+                    "measured": f"val {fmt(diffs['val'])}{episode_text(episode_test(res, DATA_ROW, ref, 'pointnav_val'))}, "
+                                f"shift {fmt(diffs['shift'])}",
                     "verdict": verdict if _run(res, DATA_ROW) and _run(res, ref) else "not run yet"})
     for r in (x for x in nav if _run(res, x)):
         for base in ("il-lstm", "decision-transformer"):
             if base not in study["rows"]:
                 continue
             diffs = {s: paired(res, r, base, f"objectnav_{s}_success") for s in ("val", "shift")}
-            verdicts = {s: difference_verdict(d) for s, d in diffs.items()}
+            tests = {s: episode_test(res, r, base, f"objectnav_{s}") for s in ("val", "shift")}
+            verdicts = {s: with_episodes(difference_verdict(d), tests[s]) for s, d in diffs.items()}
             out.append({"claim": "ObjectNav success above `il-lstm` and `decision-transformer` on `val` and "
                                  "`shift` (paired differences)",
-                        "rows": [r, base], "measured": f"val {fmt(diffs['val'])}, shift {fmt(diffs['shift'])}",
+                        "rows": [r, base], "measured": f"val {fmt(diffs['val'])}{episode_text(tests['val'])}, "
+                                                       f"shift {fmt(diffs['shift'])}{episode_text(tests['shift'])}",
                         "verdict": verdicts["val"] if verdicts["val"] == verdicts["shift"]
                         else f"val: {verdicts['val']}; shift: {verdicts['shift']}"})
     for r in (x for x in nav if _run(res, x)):
-        ratio = m(r, "localization_ratio")
-        if ratio:
-            out.append({"claim": "localization error ≤ 0.5× dead reckoning (stochastic motion)", "rows": [r],
-                        "measured": f"{fmt(ratio)}× ({fmt(m(r, 'localization_error'))} m)",
-                        "verdict": threshold_verdict(ratio, 0.5, at_most=True)})
+        for ratio_key, error_key, estimate in (("localization_ratio", "localization_error", "the agent's estimate"),
+                                               ("pose_head_ratio", "pose_head_error", "the pose head alone")):
+            ratio = m(r, ratio_key)
+            if ratio:
+                out.append({"claim": f"localization error ≤ 0.5× dead reckoning (stochastic motion; {estimate})",
+                            "rows": [r], "measured": f"{fmt(ratio)}× ({fmt(m(r, error_key))} m)",
+                            "verdict": threshold_verdict(ratio, 0.5, at_most=True)})
     tok = preset.get("tokenizer_preset", "?")
     for r in (x for x in nav if _run(res, x)):
         gap, above = m(r, "ssim_gap_closed"), m(r, "ssim_over_raw_repeat_last")

@@ -72,6 +72,22 @@ ROWS: dict[str, Row] = {r.name: r for r in (
     Row("ppo-lstm", "ppo", "PPO + LSTM (simulator, reward, a recurrent policy; PointNav only)", ("--policy", "lstm")),
 )}
 ABLATION_ROWS = ("entl-no-frame-loss", "entl-no-pose-loss", "entl-no-hst")
+
+# Beside each ENTL row's own localization estimate (the one its agent navigates with: by default the
+# commanded motion, with the pose head telling blocked moves, which on these trajectories reads as dead
+# reckoning), the pose head's estimate alone: what the pose loss and the encoders change.
+POSE_HEAD_LOCALIZATION = "localization-head"
+POSE_HEAD_OPTIONS = (("head_weight", 1.0), ("heading_weight", 1.0))
+
+
+def eval_task(task: str) -> str:
+    """The ``run_eval`` task of a study evaluation (``localization-head`` is a localization)."""
+    return "localization" if task == POSE_HEAD_LOCALIZATION else task
+
+
+def eval_options(row: str, task: str) -> dict:
+    """The agent options a row is evaluated with on ``task`` (a study evaluation's name)."""
+    return dict(POSE_HEAD_OPTIONS) if task == POSE_HEAD_LOCALIZATION else ROWS[row].eval_kwargs(task)
 BASELINE_ROWS = ("il-lstm", "decision-transformer", "ppo", "ppo-rgbd", "ppo-lstm")
 ENCODER_ROWS = ("entl-latents", "entl-motion", "entl-pixels")
 

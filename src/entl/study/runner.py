@@ -43,7 +43,7 @@ from entl.errors import EntlError
 from entl.fileio import atomic_write_json
 from entl.machine import describe
 from entl.study.aggregate import PLOTS, build_study, cell_name, load_cells, machines_by_invocation, render_markdown
-from entl.study.presets import ROWS, StudyPreset, has_ppo, row_model
+from entl.study.presets import POSE_HEAD_LOCALIZATION, ROWS, StudyPreset, eval_options, eval_task, has_ppo, row_model
 from entl.study.record import FINGERPRINT, check_data, code_commit
 
 EVAL_SEED = 0  # one fixed episode set for every row, seed and study
@@ -94,7 +94,7 @@ def eval_plan(kind: str, grid: bool = True) -> list[tuple[str, str]]:
     task. A sensitivity cell (``grid`` False: one seed fixed at 0) skips ``shift``, which no
     sensitivity figure reads."""
     if kind == "entl":
-        plan = NAV + [("localization", "val"), ("frames", "val")]
+        plan = NAV + [("localization", "val"), (POSE_HEAD_LOCALIZATION, "val"), ("frames", "val")]
     elif kind == "ppo":
         plan = [("pointnav", "val"), ("pointnav", "shift")]
     else:
@@ -110,7 +110,7 @@ def eval_settings(preset: StudyPreset, row: str, task: str, split: str, target: 
     temperature = preset.temperature if nav else 0.0
     if temperature:  # absent when greedy, so results evaluated before the setting stay valid
         settings["temperature"] = temperature
-    extra = ROWS[row].eval_kwargs(task)
+    extra = eval_options(row, task)
     if extra:  # likewise absent when the row has none
         settings["options"] = extra
     return settings
@@ -300,12 +300,12 @@ class Study:
         settings = eval_settings(self.p, row, task, split, target)
         if evaluated(path, settings):
             return
-        episodes, temperature, extra = settings["episodes"], settings.get("temperature", 0.0), ROWS[row].eval_kwargs(task)
+        episodes, temperature, extra = settings["episodes"], settings.get("temperature", 0.0), eval_options(row, task)
         from entl.eval.cli import run_eval
 
         self._say(f"== {where}: eval {task}/{split}, {episodes} episodes ==")
         t = time.time()
-        result = run_eval(str(run), task, split=split, episodes=episodes, seed=EVAL_SEED,
+        result = run_eval(str(run), eval_task(task), split=split, episodes=episodes, seed=EVAL_SEED,
                           progress=not self.cfg.quiet, threads=self.p.threads, temperature=temperature, **extra)
         result = {k: v for k, v in result.items() if k != "examples"}
         result["study"] = settings
