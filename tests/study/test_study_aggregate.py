@@ -334,3 +334,25 @@ def test_points_that_share_a_frame_count_are_spread_evenly_in_log_space():
     assert out[0] == pytest.approx(1e5 / step ** 0.5) and out[2] == pytest.approx(1e5 * step ** 0.5)
     assert out[1] == pytest.approx(4e5 / step) and out[3] == 4e5 and out[4] == pytest.approx(4e5 * step)
     assert dodged([7.0]) == [7.0] and dodged([]) == []
+
+
+def test_a_result_with_other_settings_than_the_studys_is_left_out(tmp_path):
+    """Evaluated after 800 steps where the study trains to 1600, or greedy where it samples: the
+    runner redoes it, and until then the tables show it as not run."""
+    import dataclasses
+
+    from entl.study.aggregate import load_cells
+    from entl.study.presets import get_preset
+    from entl.study.runner import eval_settings
+
+    p = get_preset("cpu")
+    (tmp_path / "study_config.json").write_text(json.dumps({"preset": dataclasses.asdict(p), "rows": ["entl"],
+                                                            "seeds": 1}))
+    ev = tmp_path / "runs" / "entl" / "seed-0" / "eval"
+    ev.mkdir(parents=True)
+    now = eval_settings(p, "entl", "pointnav", "val", p.steps)
+    for name, study in (("pointnav-val", now), ("pointnav-shift", {**eval_settings(p, "entl", "pointnav", "shift", 800)}),
+                        ("objectnav-val", {k: v for k, v in eval_settings(p, "entl", "objectnav", "val", p.steps).items()
+                                           if k != "temperature"})):
+        (ev / f"{name}.json").write_text(json.dumps({"success": 0.9, "spl": 0.8, "study": study}))
+    assert set(load_cells(tmp_path)[0]["results"]) == {"pointnav-val"}

@@ -624,16 +624,25 @@ def step_seconds(log: list[dict], config: dict) -> float | None:
     return total or None
 
 
-def _options_match(row: str, name: str, result: dict) -> bool:
-    """Whether ``result`` was evaluated with the agent options its row now has (e.g. a Stop gate):
-    one evaluated before the row gained them describes another agent, and shows as not run until
-    the study evaluates it again."""
+def _current(row: str, name: str, result: dict, preset=None) -> bool:
+    """Whether ``result`` (evaluation ``name`` = task-split) is one the study would keep: with the
+    study's ``preset``, evaluated with the settings its runner records now (episodes, temperature,
+    the step trained to, the row's agent options); without, with the agent options the row now has
+    (e.g. a Stop gate). Any other describes another agent or run, and shows as not run until the
+    study evaluates it again."""
     if row not in ROWS or "study" not in result:
         return True
-    return result["study"].get("options", {}) == eval_options(row, name.rsplit("-", 1)[0])
+    task, split = name.rsplit("-", 1)
+    if preset is not None:
+        from entl.study.runner import cell_target, eval_settings
+
+        return result["study"] == eval_settings(preset, row, task, split, cell_target(preset, ROWS[row].kind))
+    return result["study"].get("options", {}) == eval_options(row, task)
 
 
-def load_cell(row: str, cell_dir: Path) -> dict | None:
+def load_cell(row: str, cell_dir: Path, preset=None) -> dict | None:
+    """One cell's record (None for a directory that is no cell); ``preset``: the study's, which
+    decides which evaluation results are current (:func:`_current`)."""
     seeds = parse_cell_name(cell_dir.name)
     if seeds is None:
         return None
@@ -642,7 +651,7 @@ def load_cell(row: str, cell_dir: Path) -> dict | None:
     log = [json.loads(ln) for ln in log_path.read_text().splitlines() if ln.strip()] if log_path.exists() else []
     ppo_frames = max((r.get("frames", 0) for r in log), default=None) if config.get("kind") == "ppo" and log else None
     results = {p.stem: r for p in sorted((cell_dir / "eval").glob("*.json"))
-               if (r := _read_json(p)) is not None and _options_match(row, p.stem, r)}
+               if (r := _read_json(p)) is not None and _current(row, p.stem, r, preset)}
     info = _read_json(cell_dir / "cell.json") or {}
     return {"row": row, "model_seed": seeds[0], "data_seed": seeds[1], "frames": training_frames(config, ppo_frames),
             "params": config.get("params"), "data_frames": config.get("data_frames_used"),
@@ -654,9 +663,13 @@ def load_cell(row: str, cell_dir: Path) -> dict | None:
 def load_cells(out) -> list[dict]:
     """Every evaluated cell under ``out/runs/<row>/<seed-k | model-m-data-d>`` (a cell still
     training, or trained but not yet evaluated, adds no figure, so the tables do not count it)."""
+    from entl.study.presets import preset_from_dict
+
+    config = _read_json(Path(out, "study_config.json")) or {}
+    preset = preset_from_dict(config["preset"]) if isinstance(config.get("preset"), dict) else None
     cells = []
     for row_dir in sorted(Path(out, "runs").glob("*")):
         for cell_dir in sorted(row_dir.glob("*")):
-            if cell_dir.is_dir() and (c := load_cell(row_dir.name, cell_dir)) is not None and c["results"]:
+            if cell_dir.is_dir() and (c := load_cell(row_dir.name, cell_dir, preset)) is not None and c["results"]:
                 cells.append(c)
     return cells
