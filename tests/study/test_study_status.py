@@ -15,11 +15,14 @@ from entl.study.status import render_status, study_status
 SMOKE = PRESETS["smoke"]  # 4 steps of batch 2 on entl-tiny's 16-frame windows: 128 frames a cell
 
 
-def _run(out, row, cell, step=None, rate=None, evals=(), eval_seconds=None, grid=True):
+def _run(out, row, cell, step=None, rate=None, evals=(), eval_seconds=None, grid=True, saved=None):
+    """A cell logged up to ``step``, its checkpoint saved at ``saved`` (default: that step)."""
+    import torch
+
     run = out / "runs" / row / cell
     (run / "eval").mkdir(parents=True)
     if step is not None:
-        (run / "last.pt").write_bytes(b"x")
+        torch.save({"step": step if saved is None else saved}, run / "last.pt")
         lines = [{"step": s, "split": "train", "frames_per_s": rate} for s in range(1, step + 1)]
         (run / "metrics.jsonl").write_text("".join(json.dumps(ln) + "\n" for ln in lines))
     for task, split in evals:
@@ -90,3 +93,16 @@ def test_status_through_the_cli_and_without_a_study(study, tmp_path, capsys, mon
     assert "seed-0" in out and "done" in out and "entl-micro, il-lstm" in out
     with pytest.raises(EntlError, match="no study_config.json"):
         study_status(tmp_path / "nothing")
+
+
+def test_status_judges_training_by_the_checkpoint_and_plans_this_invocations_seeds(study, monkeypatch):
+    """A log that reached the last step before the final save was written: not trained (the
+    runner trains it again); a study run with --seeds 1 after --seeds 2 plans one seed."""
+    monkeypatch.setattr(status_mod, "_flops_per_frame", lambda model, tok: None)
+    _run(study, "il-lstm", "seed-0", step=SMOKE.steps, rate=8.0, saved=SMOKE.steps - 2)
+    _run(study, "il-lstm", "seed-1", step=SMOKE.steps, rate=8.0)
+    cells = {(c["row"], c["cell"]): c for c in study_status(study)["cells"]}
+    assert cells["il-lstm", "seed-0"]["trained"] is False and cells["il-lstm", "seed-1"]["trained"] is True
+    config = json.loads((study / "study_config.json").read_text())
+    (study / "study_config.json").write_text(json.dumps({**config, "invocation_seeds": 1}))
+    assert {c["cell"] for c in study_status(study)["cells"] if c["row"] == "il-lstm"} == {"seed-0"}

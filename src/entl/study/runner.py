@@ -190,9 +190,10 @@ class Study:
             # a study grows: rows and seeds of earlier invocations stay in its tables
             rows = list(dict.fromkeys(old.get("rows", []) + rows))
             seeds = max(seeds, old.get("seeds", 0))
-        # rows: every row the study has run; invocation_rows: the ones this invocation plans (--status)
+        # rows, seeds: every row and seed the study has run; invocation_*: what this invocation plans (--status)
         atomic_write_json(path, {"preset": dataclasses.asdict(self.p), "rows": rows,
                                  "invocation_rows": list(self.cfg.rows), "seeds": seeds,
+                                 "invocation_seeds": self.cfg.seeds,
                                  "ppo_frames": ppo_frames(self.p) if has_ppo(rows) else None,
                                  "data": str(self.train_dir), "val_data": str(self.val_dir),
                                  "tokenizer": str(self.tok),

@@ -24,7 +24,7 @@ from pathlib import Path
 from entl.errors import EntlError
 from entl.study.aggregate import cell_name
 from entl.study.presets import ROWS, StudyPreset, preset_from_dict, row_model
-from entl.study.runner import eval_plan, eval_settings, evaluated, plan_cells, read_study_config
+from entl.study.runner import cell_target, eval_plan, eval_settings, evaluated, plan_cells, read_study_config, trained
 
 ACTIVE_SECONDS = 600  # a run whose log changed this recently is taken to be training now
 
@@ -67,17 +67,17 @@ def study_status(out) -> dict:
     from entl.model.config import PRESETS as MODEL_PRESETS
 
     cells = []
-    for row, m, d in plan_cells(rows, config["seeds"], p.sensitivity):
+    for row, m, d in plan_cells(rows, config.get("invocation_seeds") or config["seeds"], p.sensitivity):
         kind, run = ROWS[row].kind, out / "runs" / row / cell_name(m, d)
         log = [r for r in _log(run) if r.get("split", "train") == "train"]
         if kind == "ppo":
             target, done = config.get("ppo_frames") or 0, max((r.get("frames", 0) for r in log), default=0)
-            finished = (run / "last.zip").exists() and done >= target
         else:
             window = MODEL_PRESETS[row_model(ROWS[row], p) if kind == "entl" else p.model]["window"]
             per_step = p.batch_size * window
             target, done = p.steps * per_step, max((r.get("step", 0) for r in log), default=0) * per_step
-            finished = (run / "last.pt").exists() and done >= target
+        # as the runner judges it: by the checkpoint (the log's last line is written before the last save)
+        finished = trained(run, kind, cell_target(p, kind))
         plan = eval_plan(kind, grid=m == d)
         settings = {f"{t}-{s}": eval_settings(p, row, t, s, target if kind == "ppo" else p.steps) for t, s in plan}
         missing = [name for name, st in settings.items() if not evaluated(run / "eval" / f"{name}.json", st)]
