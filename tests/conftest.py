@@ -8,7 +8,9 @@ import json
 import numpy as np
 import pytest
 
-CATEGORIES = ["ball", "box", "key"]
+from entl.envs.house import CATEGORY_NAMES
+
+CATEGORIES = list(CATEGORY_NAMES)  # as a collection records them: every category, seen or not
 
 
 def _make_dataset(root, *, episodes=3, length=30, res=4, seed=0, vocab=16, perturb=0.2):

@@ -119,3 +119,14 @@ def test_a_failed_parallel_evaluation_stops_the_rest(tmp_path):
         rep.evaluate_run(run, tmp_path / "rep", episodes=1, progress=False, workers=2)
     saved = list((tmp_path / "rep" / "eval").glob("*.json")) if (tmp_path / "rep" / "eval").exists() else []
     assert len(saved) < 8  # the waiting evaluations were not started
+
+
+def test_the_report_states_the_frames_the_run_learnt_from(tmp_path):
+    """A run on part of its collection (--data-frames): its own count, not the collection's."""
+    data, run, out = tmp_path / "data", tmp_path / "run", tmp_path / "out"
+    for d in (data, run, out):
+        d.mkdir()
+    (data / "manifest.json").write_text(json.dumps({"frames": 121_350}))
+    (run / "config.json").write_text(json.dumps({"train": {"steps": 10, "batch_size": 2, "window": 4, "data": str(data)},
+                                                 "data_frames_used": 18_804, "params": 1000}))
+    assert "training data 18804 frames" in rep.write_report(run, out, {}).read_text()

@@ -296,7 +296,7 @@ def test_ppo_budget_is_also_stated_against_the_smaller_training_set_of_the_data_
     md = render_markdown(study)
     assert "and 60.0× the 500 frames `entl-data-20k` learns from" in md
     table1 = md.split("## Table 1")[1].split("## Table 2")[0]
-    assert "| ENTL on the first 20,000 frames of the tours | 4,000 | 1 | 0.375 |" in table1
+    assert "| ENTL on the first whole tours, up to 20,000 frames | 4,000 | 1 | 0.375 |" in table1
     # frames of experience: the training set's distinct frames, PPO's env steps; unknown for older runs
     assert [experience_frames(study["results"][r]) for r in ("entl-data-20k", "ppo", "entl")] == [500, 30_000, None]
 
@@ -356,3 +356,11 @@ def test_a_result_with_other_settings_than_the_studys_is_left_out(tmp_path):
                                            if k != "temperature"})):
         (ev / f"{name}.json").write_text(json.dumps({"success": 0.9, "spl": 0.8, "study": study}))
     assert set(load_cells(tmp_path)[0]["results"]) == {"pointnav-val"}
+
+
+def test_ppo_budget_counts_the_frames_the_rows_learnt_from():
+    """The collection's frames as the runs recorded them, not the preset's target."""
+    cells = [{**cell("entl", 0, 0, 0.5, frames=4000), "data_frames": 1200}, cell("ppo", 0, 0, 0.25, frames=30_000)]
+    study = build_study(cells, rows=["entl", "ppo"], seeds=1, notes={"ppo_frames": 30_000},
+                        preset={"name": "smoke", "model": "entl-tiny", "episodes": 2, "train_frames": 1500})
+    assert "25.0× the 1,200 frames of the training set" in render_markdown(study)

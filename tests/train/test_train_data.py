@@ -4,9 +4,12 @@ import numpy as np
 import pytest
 import torch
 
+from entl.envs.house import CATEGORY_NAMES
 from entl.errors import EntlError
 from entl.model import tokens as tk
 from entl.train.data import WindowDataset
+
+CATEGORIES = list(CATEGORY_NAMES)
 
 
 def ds_order(ds, n, data_seed=0):
@@ -101,14 +104,13 @@ def _goal_episode_dir(root, n: int, rng, **goal) -> tuple[dict, np.ndarray]:
     pose[:, 0], pose[:, 2] = np.arange(n) * 0.25, 90.0
     expert = rng.integers(0, 4, n).astype(np.int8)
     ep = {"rgb": np.zeros((n, 4, 4, 3), np.uint8), "action": np.full(n, 2, np.int8), "expert_action": expert,
-          "pose": pose, "visible": np.zeros((n, 3), bool), "target": np.full(n, -1, np.int16), **goal}
+          "pose": pose, "visible": np.zeros((n, len(CATEGORIES)), bool), "target": np.full(n, -1, np.int16), **goal}
     buf = EpisodeBuffer()
     buf.add_episode(ep, scene_seed=0, episode_seed=0, target_order=[])
     root.mkdir(exist_ok=True)
     entry = publish_shard(root, 0, buf, {"split": "train"})
     (root / "manifest.json").write_text(json.dumps({"shards": [entry], "frames": n, "episodes": 1}))
-    (root / "collection.json").write_text(json.dumps({"format": FORMAT, "categories": ["ball", "box", "key"],
-                                                      "resolution": 4}))
+    (root / "collection.json").write_text(json.dumps({"format": FORMAT, "categories": CATEGORIES, "resolution": 4}))
     return ep, buf
 
 

@@ -155,8 +155,8 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
     cfg = json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else {}
     train = cfg.get("train", {})
     seen = train.get("steps", 0) * train.get("batch_size", 0) * (train.get("window") or cfg.get("model", {}).get("window", 0))
-    data_frames = None
-    if train.get("data") and (Path(train["data"]) / "manifest.json").exists():
+    data_frames = cfg.get("data_frames_used")  # what the run learnt from (--data-frames, --extra-data)
+    if data_frames is None and train.get("data") and (Path(train["data"]) / "manifest.json").exists():
         data_frames = json.loads((Path(train["data"]) / "manifest.json").read_text())["frames"]
     fig = {"curves": figures.training_curves(run, out / "training_curves.png")}
     fig.update(extra_figures or {})

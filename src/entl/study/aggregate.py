@@ -272,11 +272,13 @@ def render_markdown(study: dict, plots: bool = True) -> str:
 
     ppo_note = ""
     if has_ppo(study["rows"]):
-        ppo, data = study.get("notes", {}).get("ppo_frames"), preset.get("train_frames")
+        # the frames the rows learn from (the collection's, not the preset's target), where recorded
+        ppo, data = study.get("notes", {}).get("ppo_frames"), (res.get("entl") or {}).get("data_frames") \
+            or preset.get("train_frames")
         window = (res.get("entl") or {}).get("frames")
         budget = f"{ppo:,} env steps" if ppo else "its env steps"
         if ppo and data:  # the paper's yardstick: frames of experience (ENTL's training set, PPO's env steps)
-            budget += f", {ppo / data:.1f}× the {data:,} frames of the training set the other rows learn from"
+            budget += f", {ppo / data:.1f}× the {int(data):,} frames of the training set the other rows learn from"
             if window:
                 budget += f" ({ppo / window:.2f}× the window frames the `entl` row trained on)"
             subset = (res.get(DATA_ROW) or {}).get("data_frames")

@@ -62,7 +62,8 @@ ROWS: dict[str, Row] = {r.name: r for r in (
     *(Row(m, "entl", f"ENTL `{m}`", (), m) for m in SCALING_ROWS),
     # the paper's yardstick against PPO is frames of experience: the same recipe on the first 20,000
     # frames of the tours (a sixth of the cpu preset's), so that the cpu preset's PPO gets 20x its frames
-    Row(DATA_ROW, "entl", f"ENTL on the first {DATA_ROW_FRAMES:,} frames of the tours", ("--data-frames", str(DATA_ROW_FRAMES))),
+    Row(DATA_ROW, "entl", f"ENTL on the first whole tours, up to {DATA_ROW_FRAMES:,} frames",
+        ("--data-frames", str(DATA_ROW_FRAMES))),
     Row("il-lstm", "il-lstm", "IL RGB + LSTM (behaviour cloning)"),
     Row("decision-transformer", "decision-transformer", "Decision Transformer"),
     Row("ppo", "ppo", "PPO (simulator, reward; PointNav only)"),
