@@ -106,3 +106,44 @@ def test_maps_draw_each_episode_with_its_outcome(tmp_path):
     for p in tmp_path.iterdir():
         img = np.asarray(Image.open(p).convert("RGB"))
         assert img.shape[0] > 300 and img.std() > 10  # a drawn map, not a blank canvas
+
+
+def test_api_refuses_what_the_cli_refuses_and_flags_a_task_does_not_read(tmp_path):
+    from entl.eval.cli import run_eval
+
+    with pytest.raises(ValueError, match="split"):
+        run_eval("expert", "pointnav", split="train", episodes=1, progress=False)  # a training house
+    with pytest.raises(ValueError, match="--episodes must be positive"):
+        run_eval("expert", "pointnav", episodes=0, progress=False)
+    with pytest.raises(ValueError, match="does not read --temperature"):
+        run_eval(str(tmp_path), "frames", temperature=0.5, progress=False)
+    with pytest.raises(ValueError, match="does not read --noise, --pose-head-weight"):
+        run_eval(str(tmp_path), "frames", noise="stochastic", head_weight=1.0, progress=False)
+
+
+def test_a_sampling_agents_draws_are_seeded_by_the_episode(monkeypatch):
+    """Episode i's sampled actions are a function of episode i alone, not of the draws before it."""
+    from entl.envs.tasks import episode_seed
+
+    class Spy(RandomAgent):
+        seeds = []
+
+        def seed_episode(self, seed):
+            self.seeds.append(seed)
+            super().seed_episode(seed)
+
+    a = evaluate(Spy(), "pointnav", episodes=2, seed=4, progress=False)
+    assert Spy.seeds == [episode_seed("val", 4, i) for i in range(2)]
+    b = evaluate(RandomAgent(seed=123), "pointnav", episodes=2, seed=4, progress=False)  # another agent seed
+    assert a["per_episode"] == b["per_episode"]  # the episode seeds its draws
+
+
+def test_entl_runs_get_the_evaluation_seed(monkeypatch, tmp_path):
+    from entl.agent import Agent
+    from entl.eval.agents import make_agent
+
+    got = {}
+    monkeypatch.setattr(Agent, "from_checkpoint", classmethod(lambda cls, run, **kw: got.update(kw) or
+                                                              type("A", (), {"as_eval_agent": lambda s, t: s})()))
+    make_agent(str(tmp_path), "pointnav", seed=5, temperature=0.5)
+    assert got["seed"] == 5 and got["temperature"] == 0.5

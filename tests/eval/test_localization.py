@@ -58,3 +58,19 @@ def test_an_agent_that_dead_reckons_scores_as_dead_reckoning():
         assert e["error"] == pytest.approx(e["dead_reckoning_error"])
         assert e["error"] > 0  # stochastic motion: the commanded steps are not the true ones
     assert r["compass_error_mean"] >= 0 and np.isfinite(r["compass_error_std"])
+
+
+def test_the_spread_is_the_sample_one_and_the_tours_render_at_the_agents_resolution(monkeypatch):
+    from entl.eval import trajectories
+    from entl.eval.localization import evaluate_localization
+
+    seen = []
+    real = trajectories.expert_trajectories
+    monkeypatch.setattr(trajectories, "expert_trajectories", lambda *a, **k: seen.append(k["resolution"]) or real(*a, **k))
+    r = evaluate_localization(_DeadReckoner(), episodes=2, steps=6, seed=5, progress=False)
+    errors = [e["error"] for e in r["per_episode"]]
+    assert r["error_std"] == pytest.approx(np.std(errors, ddof=1))
+    agent = _DeadReckoner()
+    agent.tokenizer = type("Tok", (), {"resolution": 32})()
+    evaluate_localization(agent, episodes=1, steps=3, seed=5, progress=False)
+    assert seen == [64, 32]

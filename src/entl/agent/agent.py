@@ -467,6 +467,9 @@ class _EvalAdapter:
     def __init__(self, agent: Agent, task: str):
         self.agent, self.task, self.name = agent, task, agent.name + ("+gt-pose" if agent.pose_sensor == "gt" else "")
 
+    def seed_episode(self, seed: int) -> None:
+        self.agent.policy.rng.manual_seed(seed)
+
     def reset(self, env, obs, info) -> None:
         self.agent.reset(obs["goal"], self.task, start_pose=info["pose"])
 

@@ -128,6 +128,9 @@ class BaselineAgent:
             raise ValueError(f"unknown task {task!r}; valid: pointnav, objectnav")
         self.policy, self.tokenizer, self.task, self.name = policy, tokenizer, task, name
 
+    def seed_episode(self, seed: int) -> None:
+        self.policy.rng.manual_seed(seed)
+
     def reset(self, env, obs, info) -> None:
         goal = obs["goal"]
         tokens = tk.objectnav_goal(int(goal)) if self.task == "objectnav" else tk.pointnav_goal(np.asarray(goal, float))

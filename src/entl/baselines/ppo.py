@@ -322,6 +322,9 @@ class PPOAgent:
         self.recurrent = hasattr(policy, "lstm_actor")  # sb3-contrib's RecurrentActorCriticPolicy
         self._state = None
 
+    def seed_episode(self, seed: int) -> None:
+        self.rng.manual_seed(seed)
+
     def reset(self, env, obs, info=None) -> None:
         shape = np.shape(obs["rgb"])
         if shape[:2] != (self.resolution, self.resolution):

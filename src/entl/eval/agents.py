@@ -36,6 +36,9 @@ class RandomAgent:
     def __init__(self, seed: int = 0):
         self.rng = np.random.default_rng(seed)
 
+    def seed_episode(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
     def reset(self, env, obs, info) -> None:
         pass
 
@@ -61,5 +64,5 @@ def make_agent(spec: str, task: str, seed: int = 0, **options):
             return load_baseline(spec, task, seed=seed, **options)
         from entl.agent import Agent
 
-        return Agent.from_checkpoint(spec, **options).as_eval_agent(task)
+        return Agent.from_checkpoint(spec, seed=seed, **options).as_eval_agent(task)
     raise ValueError(f"unknown agent {spec!r}; valid: {', '.join(BUILTIN)}, or the directory of a training run")

@@ -41,7 +41,8 @@ def add_parser(sub) -> None:
     p.add_argument("--tokenizer", default=None, help="learned agents: tokenizer file, if not where training left it")
     p.add_argument("--threads", type=positive_int, default=1,
                    help="torch threads for learned agents (one frame per step: 1 is fastest for small models)")
-    p.add_argument("--resolution", type=int, default=64, help="frame size: 64, 128 or 256")
+    p.add_argument("--resolution", type=int, help="frame size: 64, 128 or 256 (default 64; frames and localization: "
+                   "the run tokenizer's)")
     p.add_argument("--json", dest="json_out", default=None, help="write the result here")
     p.add_argument("--maps", default=None,
                    help="pointnav/objectnav: draw each episode's top-down map (path, blocked moves, goal) in this directory")
@@ -69,13 +70,7 @@ def _compare(args) -> int:
 
 
 def _eval(args) -> int:
-    from entl.envs.house import SHIFT_FACTORS
-    from entl.errors import check_choice
-
-    check_choice("task", args.task, TASKS)
-    check_choice("split", args.split, ("val", "shift", "dev", *SHIFT_FACTORS))
-    if args.episodes is not None and args.episodes <= 0:
-        raise ValueError(f"--episodes must be positive, got {args.episodes}")
+    check_args(args.task, args.split, args.episodes)
     if args.json_out:
         check_output_file(args.json_out, "--json")  # before the episodes, not after them
     episodes = args.episodes or (200 if args.task == "goal-probe" else 30)
@@ -90,13 +85,27 @@ def _eval(args) -> int:
     return 0
 
 
-def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, noise=None, resolution=64,
+def check_args(task: str, split: str, episodes: int | None) -> None:
+    """The task, the split (an evaluation family: never ``train``) and a positive episode count."""
+    from entl.envs.house import SHIFT_FACTORS
+    from entl.errors import check_choice
+
+    check_choice("task", task, TASKS)
+    check_choice("split", split, ("val", "shift", "dev", *SHIFT_FACTORS))
+    if episodes is not None and episodes <= 0:
+        raise ValueError(f"--episodes must be positive, got {episodes}")
+
+
+def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, noise=None, resolution=None,
              progress=True, pose_sensor="none", temperature=0.0, threads: int | None = 1,
              tokenizer: str | None = None, head_weight: float | None = None,
              heading_weight: float | None = None, maps: str | None = None, stop_gate: float | None = None) -> dict:
-    """The Python API behind ``entl eval``: one task's result dict."""
+    """The Python API behind ``entl eval``: one task's result dict. ``resolution``: the env's frames
+    (default 64; frames and localization: the run's tokenizer's)."""
     from entl.errors import check_choice
     from entl.eval.agents import make_agent
+
+    check_args(task, split, episodes)
 
     if threads and agent_spec not in ("expert", "random"):
         import torch
@@ -124,7 +133,7 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
                 opts[k] = w
         agent = make_agent(agent_spec, task, seed=seed, **opts)
         return evaluate(agent, task, split=split, episodes=episodes, seed=seed, noise=noise or "none",
-                        resolution=resolution, progress=progress, maps=maps)
+                        resolution=resolution or 64, progress=progress, maps=maps)
     if maps or stop_gate is not None:
         flag = "--maps draws" if maps else "--stop-gate gates the Stop of"
         raise ValueError(f"{flag} navigation episodes (pointnav, objectnav), not --task {task}")
@@ -135,6 +144,17 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
                          f"{agent_spec} is not one")
     from entl.agent import Agent
 
+    # what the navigation tasks read, and these do not: refused rather than dropped without a word
+    unused = [flag for flag, given, tasks in (
+        ("--temperature", temperature != 0.0, ("localization", "frames", "goal-probe")),
+        ("--pose-sensor gt", pose_sensor != "none", ("localization", "frames", "goal-probe")),
+        ("--noise", noise is not None, ("frames", "goal-probe")),
+        ("--pose-head-weight/--heading-weight", head_weight is not None or heading_weight is not None,
+         ("frames", "goal-probe")),
+        ("--resolution", resolution is not None, ("goal-probe",))) if given and task in tasks]
+    if unused:
+        raise ValueError(f"--task {task} does not read {', '.join(unused)}: drop "
+                         f"{'it' if len(unused) == 1 else 'them'}")
     if task == "goal-probe":
         from entl.eval.goal_probe import run_goal_probe
 
@@ -147,11 +167,11 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
         agent = Agent.from_checkpoint(agent_spec, tokenizer=tokenizer, head_weight=head_weight,
                                       heading_weight=heading_weight)
         return evaluate_localization(agent, split=split, episodes=episodes, seed=seed,
-                                     noise=noise or "stochastic", progress=progress)
+                                     noise=noise or "stochastic", progress=progress, resolution=resolution)
     from entl.eval.frames import evaluate_frames
 
     agent = Agent.from_checkpoint(agent_spec, pose_sensor="gt", tokenizer=tokenizer)
-    return evaluate_frames(agent, split=split, episodes=episodes, seed=seed, progress=progress)
+    return evaluate_frames(agent, split=split, episodes=episodes, seed=seed, progress=progress, resolution=resolution)
 
 
 def write_result(result: dict, path) -> None:

@@ -36,7 +36,8 @@ def repeat_last_ssim_steps(frames: np.ndarray, c: int, horizon: int = HORIZON) -
 
 
 def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0, context: int = 8,
-                    progress: bool = True, keep_examples: int = 4) -> dict:
+                    progress: bool = True, keep_examples: int = 4, resolution: int | None = None) -> dict:
+    """``resolution``: of the rendered tours (default: the agent's tokenizer's)."""
     from tqdm import tqdm
 
     from entl.eval.metrics import mean_ci
@@ -48,7 +49,8 @@ def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0
     rows = {k: [] for k in ("pred1", "rep1", "rep1_tok", "ceil1", "acc1", "copy_acc1",
                             "reseed", "noreseed", "rep5", "rep5_tok", "rep5_reseed", "rep5_tok_reseed", "ceil5")}
     examples = []
-    trajs = expert_trajectories("frames", split, episodes, context + HORIZON, seed=seed)
+    trajs = expert_trajectories("frames", split, episodes, context + HORIZON, seed=seed,
+                                resolution=resolution or tok.resolution)
     for traj in tqdm(trajs, total=episodes, desc=f"eval frames/{split}", unit="traj", disable=not progress):
         rgb, act = traj["rgb"], traj["action"]
         true_tokens = tok.encode(rgb).reshape(len(rgb), -1)                 # (T, S)

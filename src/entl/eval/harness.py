@@ -2,7 +2,9 @@
 
 Episode ``i`` of the set ``(split, seed)`` always resets the env with the same seed
 (``entl.envs.tasks.episode_seed``), so every agent, run and machine sees the same houses,
-starts and goals.
+starts and goals. An agent that samples its actions (``seed_episode(seed)``) has its draws
+seeded from the same episode seed, so an episode's result does not depend on the episodes
+before it.
 
 Besides the scores, each episode's ``outcome`` says how it ended — ``success``, ``stopped``
 (Stop away from the goal) or ``timeout`` (out of steps) — with its ``blocked_moves`` (moves
@@ -43,6 +45,8 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
     for i in tqdm(range(episodes), desc=f"eval {getattr(agent, 'name', 'agent')} {task}/{split}",
                   unit="ep", disable=not progress, dynamic_ncols=True):
         obs, info = env.reset(seed=episode_seed(split, seed, i))
+        if hasattr(agent, "seed_episode"):  # a sampling agent's draws: a function of the episode alone
+            agent.seed_episode(episode_seed(split, seed, i))
         agent.reset(env, obs, info)
         steps = moves = blocked = 0
         trace = {"rgb": [obs["rgb"]], "path": [env.world.agent_xz()], "blocked": []} if maps else None

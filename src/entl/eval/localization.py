@@ -49,15 +49,24 @@ def dead_reckoning(actions: np.ndarray, truth: np.ndarray | None = None) -> np.n
     return np.array(out)
 
 
+def _std(x) -> float:
+    """The sample standard deviation (as the intervals use), NaN for fewer than two."""
+    return float(np.std(x, ddof=1)) if len(x) > 1 else float("nan")
+
+
 def evaluate_localization(agent, split: str = "val", episodes: int = 20, seed: int = 0,
-                          noise: str = "stochastic", steps: int = STEPS, progress: bool = True) -> dict:
+                          noise: str = "stochastic", steps: int = STEPS, progress: bool = True,
+                          resolution: int | None = None) -> dict:
+    """``resolution``: of the rendered tours (default: the agent's tokenizer's, 64 for an agent without one)."""
     from tqdm import tqdm
 
     from entl.eval.metrics import mean_ci
     from entl.eval.trajectories import expert_trajectories
 
     errs, dr_errs, compass_errs = [], [], []
-    trajs = expert_trajectories("localization", split, episodes, steps, seed=seed, noise=noise)
+    tok = getattr(agent, "tokenizer", None)
+    trajs = expert_trajectories("localization", split, episodes, steps, seed=seed, noise=noise,
+                                resolution=resolution or (tok.resolution if tok is not None else 64))
     for traj in tqdm(trajs, total=episodes, desc=f"eval localization/{split}", unit="traj", disable=not progress):
         truth = tk.relative_pose(traj["pose"])               # (T, 3) in the start frame
         agent.reset(None, start_pose=traj["pose"][0])
@@ -74,9 +83,9 @@ def evaluate_localization(agent, split: str = "val", episodes: int = 20, seed: i
     cm, cci = mean_ci(compass_errs)
     return {"task": "localization", "split": split, "noise": noise, "episodes": len(errs), "steps": steps,
             "agent": getattr(agent, "name", "agent"),
-            "error_mean": m, "error_ci95": ci, "error_std": float(np.std(errs)),
+            "error_mean": m, "error_ci95": ci, "error_std": _std(errs),
             "dead_reckoning_error_mean": dm, "dead_reckoning_error_ci95": dci,
-            "dead_reckoning_error_std": float(np.std(dr_errs)),
-            "compass_error_mean": cm, "compass_error_ci95": cci, "compass_error_std": float(np.std(compass_errs)),
+            "dead_reckoning_error_std": _std(dr_errs),
+            "compass_error_mean": cm, "compass_error_ci95": cci, "compass_error_std": _std(compass_errs),
             "per_episode": [{"error": e, "dead_reckoning_error": d, "compass_error": c}
                             for e, d, c in zip(errs, dr_errs, compass_errs)]}

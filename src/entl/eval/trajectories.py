@@ -23,8 +23,9 @@ def trajectory_seed(kind: str, split: str, seed: int, index: int) -> int:
 
 def expert_trajectories(kind: str, split: str, n: int, steps: int, seed: int = 0, noise: str = "none",
                         resolution: int = 64, world=None):
-    """Yield ``n`` tours of exactly ``steps + 1`` frames (``steps`` actions) as dicts of arrays
-    (``rgb``, ``action``, ``pose``, ``house``)."""
+    """Yield ``n`` tours of exactly ``steps + 1`` frames as dicts of arrays (``rgb``, ``action``,
+    ``pose``, ``house``): ``action[t]`` was taken after frame t, so the ``steps`` actions between
+    the frames are ``action[:-1]`` (the last was taken after the last frame kept)."""
     from entl.envs.house import generate_house
     from entl.envs.tasks import HOUSE_POOL
     from entl.envs.world import HouseWorld
