@@ -113,6 +113,45 @@ def test_verify_names_damaged_shard(reference, tmp_path):
     assert r.returncode == 1 and "shard-00001.zarr" in r.stderr
 
 
+def test_opening_a_damaged_dataset_names_the_shard(reference, tmp_path):
+    """zarr reads a missing chunk as zeros: opening the dataset checks each shard's files by stat,
+    and a chunk that fails to decode is named by its shard."""
+    import shutil
+
+    for damage in ("delete", "truncate", "entry"):
+        root = tmp_path / damage
+        shutil.copytree(reference, root)
+        shard = root / "shard-00001.zarr"
+        chunk = next(p for p in sorted((shard / "action").rglob("*")) if p.is_file() and p.name != "zarr.json")
+        if damage == "delete":
+            chunk.unlink()
+        elif damage == "truncate":
+            chunk.write_bytes(chunk.read_bytes()[:3])
+        else:
+            (shard / "entl-shard.json").write_text('{"name": "shard-00001.zarr", "fra')  # torn by a kill
+            assert any("entl-shard.json damaged" in p for p in verify(root))
+            with pytest.raises(EntlError, match="shard-00001.zarr/entl-shard.json is damaged"):
+                collect(root, frames=10**6, max_shards=3, **KW)
+            continue
+        with pytest.raises(EntlError, match="shard-00001.zarr is damaged"):
+            Dataset(root)
+
+
+def test_a_resume_keeps_the_shards_published_past_a_gap(reference, tmp_path, monkeypatch):
+    """A parallel run killed after shards 0 and 2: the rerun makes shard 1 only."""
+    import shutil
+
+    from entl.data import collect as collect_mod
+
+    shutil.copytree(reference, tmp_path / "r")
+    shutil.rmtree(tmp_path / "r" / "shard-00001.zarr")
+    made, real = [], collect_mod.make_shard
+    monkeypatch.setattr(collect_mod, "make_shard", lambda root, settings, k, **kw: made.append(k) or
+                        real(root, settings, k, **kw))
+    collect(tmp_path / "r", frames=10**6, max_shards=3, **KW)
+    assert made == [1] and checksums(tmp_path / "r") == checksums(reference)
+
+
 def test_perturbed_expert_records_its_own_action_as_label(reference, tmp_path):
     ref = Dataset(reference)
     assert np.array_equal(ref.array("action"), ref.array("expert_action"))  # unperturbed: the same

@@ -140,3 +140,16 @@ def test_a_key_blocks_where_its_body_is_not_round_it():
     beside = np.array([k.pos[0], k.pos[2]]) + across * (hx + AGENT_RADIUS + 0.2)
     assert world.occupancy.is_free(beside) and np.linalg.norm(beside - [k.pos[0], k.pos[2]]) < k.radius + AGENT_RADIUS
     world.close()
+
+
+def test_a_seeded_first_reset_replaces_the_constructors_seed():
+    """make_env(seed=0), reset(seed=5), reset(): the second episode continues seed 5's stream, not
+    a restart at seed 0 (what an SB3 VecEnv.seed would otherwise get: a repeated episode)."""
+    fresh = make_env("pointnav", split="val", seed=0)
+    _, first = fresh.reset()
+    e = make_env("pointnav", split="val", seed=0)
+    e.reset(seed=5)
+    _, second = e.reset()
+    assert not np.array_equal(second["pose"], first["pose"])
+    fresh.close()
+    e.close()

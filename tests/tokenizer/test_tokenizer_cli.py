@@ -79,4 +79,6 @@ def test_recon_objects_names_the_columns(tokenized, tmp_path, capsys):
             "--out", str(png), "--objects", "--split", "all"]
     assert main(args) == 0
     out = capsys.readouterr().out
-    assert out.startswith(f"{png}: columns ") and set(out.split("columns ")[1].strip().split(", ")) <= {"ball", "box", "key"}
+    from entl.envs.house import CATEGORY_NAMES
+
+    assert out.startswith(f"{png}: columns ") and set(out.split("columns ")[1].strip().split(", ")) <= set(CATEGORY_NAMES)

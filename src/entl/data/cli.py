@@ -10,7 +10,7 @@ from entl.errors import positive_int
 
 def add_parser(sub) -> None:
     p = sub.add_parser("collect", help="collect expert tours into a zarr dataset (resumable)")
-    p.add_argument("--split", default="train", help="house family: train, val or shift")
+    p.add_argument("--split", default="train", help="house family: train, val, dev or shift")
     p.add_argument("--frames", type=int, required=True, help="collect until the dataset holds this many frames")
     p.add_argument("--workers", type=int, default=1, help="parallel collection processes")
     p.add_argument("--out", required=True, help="dataset directory (re-run the same command to resume)")

@@ -197,6 +197,9 @@ def check_settings(root: Path, settings: dict) -> None:
     def shown(k, v):  # a setting absent from one collection (the other kind's, or an optional one)
         return f"no {k}" if v is None else f"{k}={v!r}"
 
+    if old.get("format") != settings.get("format"):  # not a setting the user chooses
+        raise EntlError(f"{root} was collected by another version of entl (format {old.get('format')}, this one "
+                        f"writes {settings.get('format')}), so it cannot be resumed; collect into a new --out directory")
     for k in KEYS + POLICY_KEYS + OPTIONAL_KEYS:
         if old.get(k) != settings.get(k):
             raise EntlError(f"{root} was collected with {shown(k, old.get(k))}, and this run asks for "
@@ -237,11 +240,11 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     for tmp in (*root.glob("*.tmp"), *root.glob("*.stale")):
         shutil.rmtree(tmp) if tmp.is_dir() else tmp.unlink()
 
-    entries: dict[int, dict] = {}
-    k = 0
-    while (e := read_shard_entry(root, k)) is not None:
-        entries[k] = e
-        k += 1
+    entries: dict[int, dict] = {}  # every published shard, those past a gap too (a parallel run's)
+    for d in root.glob("shard-*.zarr"):
+        index = d.name[len("shard-"):-len(".zarr")]
+        if index.isdigit() and (e := read_shard_entry(root, int(index))) is not None:
+            entries[int(index)] = e
 
     limit = max_shards if max_shards is not None else 2**31
 

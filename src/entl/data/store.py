@@ -98,6 +98,32 @@ def _tree_checksum(path: Path, skip: tuple[str, ...] = ()) -> str:
     return h.hexdigest()
 
 
+def _file_sizes(path: Path) -> dict[str, int]:
+    """{relative path: bytes} of every file of a store: what opening a dataset checks, by ``stat``
+    alone (zarr reads a missing chunk as zeros, so a deleted file would otherwise go unnoticed)."""
+    return {str(f.relative_to(path)): f.stat().st_size for f in sorted(path.rglob("*"))
+            if f.is_file() and f.name != "entl-shard.json"}
+
+
+def check_shard_files(root: Path, entry: dict) -> None:
+    """Raise ``EntlError`` naming the shard where a file its entry records is missing or of
+    another size, or one it does not record is there (entries written before ``files``: unchecked)."""
+    if "files" not in entry:
+        return
+    path = root / entry["name"]
+    if not path.is_dir():
+        raise EntlError(f"shard {path} is missing; run `entl data verify {root}` and re-run the collection")
+    now = _file_sizes(path)
+    missing = sorted(set(entry["files"]) - set(now))
+    other = sorted(f for f in set(entry["files"]) & set(now) if entry["files"][f] != now[f])
+    added = sorted(set(now) - set(entry["files"]))
+    if missing or other or added:
+        what = (f"missing {', '.join(missing[:3])}" if missing else
+                f"{', '.join(other[:3])} of another size (truncated?)" if other else f"unknown files {', '.join(added[:3])}")
+        raise EntlError(f"shard {path} is damaged ({what}); run `entl data verify {root}` and re-run the `entl "
+                        "collect` command that made it (it remakes damaged shards once they are moved away)")
+
+
 def publish_shard(root: str | os.PathLike, index: int, buf: EpisodeBuffer, attrs: dict,
                   extra: dict | None = None) -> dict:
     """Write ``buf`` as shard ``index`` of ``root`` atomically; return its manifest entry
@@ -126,6 +152,7 @@ def publish_shard(root: str | os.PathLike, index: int, buf: EpisodeBuffer, attrs
         "episodes": len(buf.episode_ends),
         "min_episode_len": int(np.diff([0] + buf.episode_ends).min()),
         "checksum": _tree_checksum(tmp),
+        "files": _file_sizes(tmp),
         **(extra or {}),
     }
     (tmp / "entl-shard.json").write_text(json.dumps(entry))  # lets resume trust a published shard
@@ -145,7 +172,14 @@ def read_shard_entry(root: str | os.PathLike, index: int) -> dict | None:
     meta = Path(root) / shard_name(index) / "entl-shard.json"
     if not meta.exists():
         return None
-    return json.loads(meta.read_text())
+    try:
+        entry = json.loads(meta.read_text())
+        if isinstance(entry, dict) and "frames" in entry and "name" in entry:
+            return entry
+    except json.JSONDecodeError:
+        pass
+    raise EntlError(f"{meta} is damaged (not a shard's entry); delete {meta.parent} and re-run the `entl collect` "
+                    "command that made it: it makes the shard again")
 
 
 def read_shard(path: str | os.PathLike) -> dict:
@@ -211,13 +245,19 @@ class Dataset:
             raise EntlError(f"{self.root} was collected by another version of entl (format "
                             f"{self.settings.get('format')}, this one reads {', '.join(map(str, READABLE_FORMATS))}); "
                             "collect it again")
+        for s in self.manifest["shards"]:
+            check_shard_files(self.root, s)
         self.shards = [read_shard(self.root / s["name"]) for s in self.manifest["shards"]]
         # global frame offset of each shard, and per-episode (shard, start, end) in global frames
         self._shard_offsets = np.cumsum([0] + [s["frames"] for s in self.manifest["shards"]])
         ends = []
-        for i, shard in enumerate(self.shards):
-            e = np.asarray(shard["episode_ends"][...]) + self._shard_offsets[i]
-            ends.append(e)
+        for i, (shard, entry) in enumerate(zip(self.shards, self.manifest["shards"])):
+            e = self._read(i, lambda: np.asarray(shard["episode_ends"][...]))
+            if len(e) != entry.get("episodes", len(e)) or (len(e) and int(e[-1]) != entry["frames"]):
+                raise EntlError(f"shard {self.root / entry['name']} holds {len(e)} episodes ending at frame "
+                                f"{int(e[-1]) if len(e) else 0}, its manifest entry {entry.get('episodes')} of "
+                                f"{entry['frames']} frames; run `entl data verify {self.root}`")
+            ends.append(e + self._shard_offsets[i])
         self.episode_ends = np.concatenate(ends) if ends else np.zeros(0, np.int64)
         self.episode_starts = np.concatenate([[0], self.episode_ends[:-1]]).astype(np.int64)
         self._small = {k: np.concatenate([np.asarray(s[k][...]) for s in self.shards])
@@ -259,8 +299,17 @@ class Dataset:
             lo, hi = self._shard_offsets[i], self._shard_offsets[i + 1]
             a, b = max(start, lo), min(stop, hi)
             if a < b:
-                out.append(np.asarray(shard["rgb"][a - lo:b - lo]))
+                out.append(self._read(i, lambda: np.asarray(shard["rgb"][a - lo:b - lo])))
         return np.concatenate(out) if out else np.zeros((0,) * 4, np.uint8)
+
+    def _read(self, i: int, read):
+        """``read()`` of shard ``i``'s data, a decoding failure named by its shard."""
+        try:
+            return read()
+        except Exception as exc:  # zarr and its codecs raise many types for damaged chunks
+            path = self.root / self.manifest["shards"][i]["name"]
+            raise EntlError(f"shard {path} is corrupt or truncated ({type(exc).__name__}: {str(exc)[:120]}); "
+                            f"run `entl data verify {self.root}` and re-run the collection") from exc
 
     def episode(self, i: int, with_rgb: bool = True) -> dict:
         """Episode ``i`` as numpy arrays (keys of ``FRAME_ARRAYS``) plus its seeds."""

@@ -44,6 +44,13 @@ def verify(root: str | Path) -> list[str]:
         if _tree_checksum(path, skip=("entl-shard.json",)) != s["checksum"]:
             problems.append(f"{s['name']}: checksum mismatch (corrupt or truncated)")
             continue
+        try:  # what resuming the collection reads
+            entry = json.loads((path / "entl-shard.json").read_text())
+            if entry.get("checksum") != s["checksum"]:
+                raise ValueError("another shard's entry")
+        except (OSError, ValueError) as exc:
+            problems.append(f"{s['name']}: entl-shard.json damaged or missing ({exc}); resuming its collection would fail")
+            continue
         try:
             shard = read_shard(path)
             n = int(np.asarray(shard["episode_ends"][...])[-1])

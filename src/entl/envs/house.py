@@ -5,7 +5,8 @@ It holds no simulator state, so the same spec drives rendering (``entl.envs.worl
 occupancy grid and the expert. Families (DESIGN §1):
 
 * ``train``: 2–8 rectangular rooms on a grid, doorways between neighbours, textures from the
-  train pool, objects of every category with several instances.
+  train pool, objects of several categories (2–8 per house, 5.6 on average; every one of the 8
+  across the family), some with several instances.
 * ``val``: the same generator on a disjoint seed range (unseen houses).
 * ``dev``: ``val``'s generator on another disjoint seed range, for choosing settings (a
   temperature, a loss weight) without touching the houses of the reported ``val`` sets.
@@ -277,7 +278,9 @@ def _door_points(rooms: list[Room], doors: list[Door]) -> np.ndarray:
 
 
 def _place_objects(rng: np.random.Generator, rooms: list[Room], doors: list[Door]) -> list[Obj]:
-    """1–3 objects per room, every category about equally often, clear of doors and each other."""
+    """1–3 objects per room on average (each placed in a random room, so a room may get none or more),
+    every category about equally often, clear of doors and each other; an object with no room for
+    it after 50 tries is left out."""
     door_pts = _door_points(rooms, doors)
     n = sum(int(rng.integers(1, 4)) for _ in rooms)
     objects: list[Obj] = []

@@ -96,8 +96,9 @@ class NavEnv(gym.Env):
 
     # -- episode -----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if seed is None and self._default_seed is not None:
-            seed, self._default_seed = self._default_seed, None
+        if seed is None:  # the constructor's seed seeds the first reset only, and only an unseeded one
+            seed = self._default_seed
+        self._default_seed = None
         # a seeded reset is one fixed episode: it draws its own house
         reuse = seed is None and 0 < self._house_uses < self.house_episodes
         super().reset(seed=seed)
