@@ -70,7 +70,7 @@ def _study(args) -> int:
         print(f"entl study: tables rewritten: {path}")
         return 0
     if not args.preset:
-        raise ValueError("--preset is required (smoke, cpu or gpu) unless --aggregate-only")
+        raise ValueError("--preset is required (smoke, cpu or gpu) except with --aggregate-only, --status or --export")
     from entl.study.presets import get_preset, parse_rows
 
     preset = get_preset(args.preset)

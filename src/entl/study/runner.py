@@ -13,11 +13,12 @@ Layout of ``--out DIR``::
     study.json, study.md, success_vs_frames.png, success_by_seed.png
 
 Every stage re-uses what is on disk: collection and tokenizer training resume, a run whose
-``metrics.jsonl`` reached the requested step is not trained again (a shorter one continues with
-``--resume``), and an evaluation JSON written with the same episodes, eval seed and training
-length is not recomputed; a cell with all its evaluations done needs no checkpoint. Killing the
-study loses at most the unsaved part of one stage. Its record (``entl.study.record``: ``--export``,
-or ``--record REC`` after every cell) carries it to another machine.
+checkpoint reached the requested step is not trained again (a shorter one continues with
+``--resume``), and an evaluation JSON written with the same settings (episodes, eval seed,
+training length, temperature, agent options) is not recomputed; a cell with all its evaluations
+done needs no checkpoint. Killing the study loses at most the unsaved part of one stage. Its
+record (``entl.study.record``: ``--export``, or ``--record REC`` after every cell) carries it to
+another machine.
 Training and evaluation run in this process through ``entl.cli.main`` and ``run_eval``; with
 ``jobs`` > 1 up to that many cells run at once, each in a spawned process of its own (no
 progress bars), while this process keeps the timings. Cells are independent, so the order in
