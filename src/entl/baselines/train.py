@@ -77,6 +77,7 @@ class BaselineTrainer:
             tokens = load_tokens(cfg.data, cfg.tokenizer)
         kw = dict(window=cfg.window, hst=cfg.hst, random_origin=cfg.random_origin)
         self.data = WindowDataset.from_dir(cfg.data, tokens, max_frames=cfg.data_frames, **kw)
+        self.data_identity = data_identity(self.data)
         self.val = None
         if cfg.val_data:
             if val_tokens is None:
@@ -118,13 +119,13 @@ class BaselineTrainer:
         return {"kind": self.cfg.kind, "model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
                 "scheduler": self.sched.state_dict(), "step": self.step, "config": self.model_config.to_dict(),
                 "train_config": dataclasses.asdict(self.cfg), "rng": {"torch": torch.get_rng_state()},
-                "data_position": self.step * self.cfg.batch_size, **data_identity(self.data)}
+                "data_position": self.step * self.cfg.batch_size, **self.data_identity}
 
     def load_state(self, s: dict) -> None:
         if s["config"] != self.model_config.to_dict():
             raise EntlError(f"checkpoint model config {s['config']} differs from this run's "
                             f"{self.model_config.to_dict()}; resume with the settings it was started with")
-        check_same_data(s, self.data)
+        check_same_data(s, self.data_identity)
         self.model.load_state_dict(s["model"])
         self.opt.load_state_dict(s["optimizer"])
         self.sched.load_state_dict(s["scheduler"])

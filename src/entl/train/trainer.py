@@ -137,9 +137,9 @@ def data_identity(data: WindowDataset) -> dict:
     return {"data_windows": len(data), "data_tokens": digest}
 
 
-def check_same_data(state: dict, data: WindowDataset) -> None:
-    """Refuse to resume ``state`` on other data than it was trained on (checks what it records)."""
-    now = data_identity(data)
+def check_same_data(state: dict, now: dict) -> None:
+    """Refuse to resume ``state`` on other data than it was trained on (``now``: this run's
+    :func:`data_identity`; checks what the checkpoint records)."""
     if "data_windows" in state and int(state["data_windows"]) != now["data_windows"]:
         raise EntlError(f"the checkpoint was trained on {int(state['data_windows'])} windows, but --data now gives "
                         f"{now['data_windows']} (the data changed); resume with the run's own data, or start a "
@@ -257,6 +257,7 @@ class Trainer:
                                                features=[load_tokens(cfg.val_data, cfg.tokenizer, "latents")]
                                                if latents else None)
         self.model_config = self.resolve_model_config(cfg, self.data)
+        self.data_identity = data_identity(self.data)  # once: a digest of every token
         torch.manual_seed(cfg.seed)
         random.seed(cfg.seed)
         self.model = ENTL(self.model_config).to(self.device)
@@ -301,7 +302,7 @@ class Trainer:
                 "scheduler": self.sched.state_dict(), "step": self.step,
                 "config": self.model_config.to_dict(), "train_config": dataclasses.asdict(self.cfg),
                 "rng": _rng_state(), "data_position": self.step * self.cfg.batch_size,
-                **data_identity(self.data)}
+                **self.data_identity}
 
     def load_state(self, s: dict) -> None:
         # fields the checkpoint predates take their defaults, as they do when the model is loaded
@@ -309,7 +310,7 @@ class Trainer:
         if saved != now:
             diff = {k: (v, now.get(k)) for k, v in saved.items() if now.get(k) != v}
             raise EntlError(f"checkpoint model config differs from this run's (checkpoint, now): {diff}")
-        check_same_data(s, self.data)
+        check_same_data(s, self.data_identity)
         self.model.load_state_dict(s["model"])
         self.opt.load_state_dict(s["optimizer"])
         self.sched.load_state_dict(s["scheduler"])
