@@ -364,3 +364,13 @@ def test_ppo_budget_counts_the_frames_the_rows_learnt_from():
     study = build_study(cells, rows=["entl", "ppo"], seeds=1, notes={"ppo_frames": 30_000},
                         preset={"name": "smoke", "model": "entl-tiny", "episodes": 2, "train_frames": 1500})
     assert "25.0× the 1,200 frames of the training set" in render_markdown(study)
+
+
+def test_a_cell_whose_log_ends_in_a_torn_line_still_loads(tmp_path):
+    from entl.study.aggregate import load_cell
+
+    run = tmp_path / "entl" / "seed-0"
+    (run / "eval").mkdir(parents=True)
+    (run / "metrics.jsonl").write_text('{"step": 1, "split": "train", "frames_per_s": 5.0}\n{"step": 2, "spl')
+    (run / "eval" / "pointnav-val.json").write_text(json.dumps({"success": 0.5, "spl": 0.4}))
+    assert load_cell("entl", run)["results"]["pointnav-val"]["success"] == 0.5

@@ -175,3 +175,19 @@ def test_episodes_of_other_sets_do_not_pair():
     cells[1]["results"]["objectnav-val"]["per_episode"][3]["house"] = 99
     assert episode_test(build_study(cells, rows=["entl", "il-lstm"], seeds=1)["results"], "entl", "il-lstm",
                         "objectnav_val") is None
+
+
+def test_episodes_that_point_the_other_way_take_back_a_seeds_yes():
+    """Four episodes won on every one of 5 seeds, sixteen lost on one seed each: the seeds say +0.04,
+    the episodes say worse."""
+    cells = []
+    for k in range(5):  # il-lstm: seed 0 wins episodes 4-7, seeds 1-4 three each of 8-19
+        wins = set(range(4, 8)) if k == 0 else set(range(8 + 3 * (k - 1), 11 + 3 * (k - 1)))
+        cells += [_objectnav("entl", k, set(range(4))), _objectnav("il-lstm", k, wins)]
+    study = build_study(cells, rows=["entl", "il-lstm"], seeds=5)
+    assert study["results"]["entl"]["metrics"]["objectnav_val_success"]["mean"] > \
+        study["results"]["il-lstm"]["metrics"]["objectnav_val_success"]["mean"]
+    test = episode_test(study["results"], "entl", "il-lstm", "objectnav_val")
+    assert test["better"] == 4 and test["worse"] == 16 and test["p"] < 0.05
+    claim = next(c for c in claims(study) if c["rows"] == ["entl", "il-lstm"])
+    assert claim["verdict"].startswith("val: on the seeds, not the episodes")

@@ -270,3 +270,21 @@ def test_bad_stop_at_and_missing_val_tokens_are_clear_errors(tiny_data, tmp_path
         cfg(tiny_data, tmp_path / "r", stop_at=0)
     with pytest.raises(ValueError, match="needs val_tokens"):
         train(cfg(tiny_data, tmp_path / "r", steps=2, val_data=str(tiny_data["val_data"])), tokens=tiny_data["tokens"])
+
+
+def test_a_fresh_run_hides_a_dead_runs_tensorboard_events_and_tokens_resume_in_any_dtype(tiny_data, tmp_path):
+    import numpy as np
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from torch.utils.tensorboard import SummaryWriter
+
+    out = tmp_path / "r"
+    w = SummaryWriter(str(out / "tb"))  # a run killed before its first checkpoint
+    for s in (1, 2, 3):
+        w.add_scalar("train/loss", 9.0, s)
+    w.close()
+    c = cfg(tiny_data, out, steps=4, save_every=2)
+    train(TrainConfig(**{**c.__dict__, "stop_at": 2}), tokens=tiny_data["tokens"].astype(np.int16))
+    train(c, resume=True, tokens=tiny_data["tokens"].astype(np.int64))  # the same values from a .npy
+    ev = EventAccumulator(str(out / "tb"))
+    ev.Reload()
+    assert [(e.step, e.value != 9.0) for e in ev.Scalars("train/loss")] == [(s, True) for s in (1, 2, 3, 4)]

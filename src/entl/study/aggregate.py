@@ -642,6 +642,18 @@ def _current(row: str, name: str, result: dict, preset=None) -> bool:
     return result["study"].get("options", {}) == eval_options(row, task)
 
 
+def read_log(path: Path) -> list[dict]:
+    """A run's ``metrics.jsonl``, without a last line a kill left half-written (the trainer drops it
+    when the run resumes)."""
+    out = []
+    for ln in path.read_text().splitlines() if path.exists() else []:
+        try:
+            out.append(json.loads(ln))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
 def load_cell(row: str, cell_dir: Path, preset=None) -> dict | None:
     """One cell's record (None for a directory that is no cell); ``preset``: the study's, which
     decides which evaluation results are current (:func:`_current`)."""
@@ -650,7 +662,7 @@ def load_cell(row: str, cell_dir: Path, preset=None) -> dict | None:
         return None
     config = _read_json(cell_dir / "config.json") or {}
     log_path = cell_dir / "metrics.jsonl"
-    log = [json.loads(ln) for ln in log_path.read_text().splitlines() if ln.strip()] if log_path.exists() else []
+    log = read_log(log_path)
     ppo_frames = max((r.get("frames", 0) for r in log), default=None) if config.get("kind") == "ppo" and log else None
     results = {p.stem: r for p in sorted((cell_dir / "eval").glob("*.json"))
                if (r := _read_json(p)) is not None and _current(row, p.stem, r, preset)}

@@ -78,8 +78,9 @@ def episode_text(test: dict | None) -> str:
 
 
 def with_episodes(verdict: str, test: dict | None) -> str:
-    """A seeds' ``yes`` on a difference of successes that the episodes do not resolve: said so."""
-    if verdict == "yes" and test is not None and test["p"] >= P_EPISODES:
+    """A seeds' ``yes`` on a difference of successes that the episodes do not resolve (or that they
+    resolve the other way: more episodes worse than better): said so."""
+    if verdict == "yes" and test is not None and (test["p"] >= P_EPISODES or test["better"] <= test["worse"]):
         return "on the seeds, not the episodes"
     return verdict
 

@@ -133,7 +133,8 @@ def data_identity(data: WindowDataset) -> dict:
     tokenizer with the same grid and vocabulary gives as many windows, but other inputs)."""
     import hashlib
 
-    digest = hashlib.blake2b(np.ascontiguousarray(data.tokens).tobytes(), digest_size=16).hexdigest()
+    # of the values, whatever the dtype they came in (a view's int16, a --tokens .npy's int64)
+    digest = hashlib.blake2b(np.ascontiguousarray(data.tokens, dtype=np.int64).tobytes(), digest_size=16).hexdigest()
     return {"data_windows": len(data), "data_tokens": digest}
 
 
@@ -425,8 +426,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
             (out / "metrics.jsonl").unlink(missing_ok=True)
         from torch.utils.tensorboard import SummaryWriter
 
-        # hides the events a killed run logged past its checkpoint (purge_step: those at or after it)
-        writer = SummaryWriter(str(out / "tb"), purge_step=tr.step + 1 if resume else None)
+        # hides the events a killed run logged past its checkpoint (purge_step: those at or after it);
+        # a fresh run hides every event of one that never reached a checkpoint
+        writer = SummaryWriter(str(out / "tb"), purge_step=tr.step + 1 if resume else 0)
     end = cfg.end
     from tqdm import tqdm
 
