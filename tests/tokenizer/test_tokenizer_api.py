@@ -49,6 +49,11 @@ def test_hash_is_stable_across_save_and_load(tok, tmp_path):
     again = Tokenizer.load(tmp_path / "copy.pt")
     assert again.hash == tok.hash and len(tok.hash) == 64
     assert not (tmp_path / "copy.pt.tmp").exists()
+    from entl.model.config import tokenizer_overrides
+
+    assert Tokenizer.read_config(tmp_path / "copy.pt") == tok.cfg  # without building the model
+    assert tokenizer_overrides(tmp_path / "copy.pt") == {"image_tokens": tok.grid[0] * tok.grid[1],
+                                                        "vocab_size": tok.vocab_size}
 
 
 def test_hash_changes_with_the_weights(tok, tmp_path):

@@ -133,6 +133,5 @@ def tokenizer_overrides(path) -> dict:
     """``image_tokens`` and ``vocab_size`` of a trained tokenizer file (``entl.tokenizer``)."""
     from entl.tokenizer import Tokenizer  # built by the tokenizer stage; imported only when used
 
-    tok = Tokenizer.load(path)
-    h, w = tok.grid
-    return {"image_tokens": int(h) * int(w), "vocab_size": int(tok.vocab_size)}
+    cfg = Tokenizer.read_config(path)  # the config alone: building the quantizer takes a second
+    return {"image_tokens": int(cfg.grid) ** 2, "vocab_size": int(cfg.vocab_size)}

@@ -76,12 +76,12 @@ def study_status(out) -> dict:
             window = MODEL_PRESETS[row_model(ROWS[row], p) if kind == "entl" else p.model]["window"]
             per_step = p.batch_size * window
             target, done = p.steps * per_step, max((r.get("step", 0) for r in log), default=0) * per_step
-        # as the runner judges it: by the checkpoint (the log's last line is written before the last save)
-        finished = trained(run, kind, cell_target(p, kind))
         plan = eval_plan(kind, grid=m == d)
         settings = {f"{t}-{s}": eval_settings(p, row, t, s, target if kind == "ppo" else p.steps) for t, s in plan}
         missing = [name for name, st in settings.items() if not evaluated(run / "eval" / f"{name}.json", st)]
-        finished = finished or not missing  # evaluated: finished, with or without its checkpoint (a record)
+        # evaluated: finished, with or without its checkpoint (a record); else as the runner judges it, by the
+        # checkpoint (the log's last line is written before the last save), read only where the log got there
+        finished = not missing or (done >= target and trained(run, kind, cell_target(p, kind)))
         rates = [r["frames_per_s"] for r in log if r.get("frames_per_s")]
         try:
             active = time.time() - (run / "metrics.jsonl").stat().st_mtime < ACTIVE_SECONDS

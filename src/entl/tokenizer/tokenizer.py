@@ -189,6 +189,16 @@ class Tokenizer:
         atomic_save({"format": TOKENIZER_FORMAT, "version": VERSION, "config": self.cfg.to_dict(),
                      "model": state, "hash": self.hash, "meta": meta or {}}, path)
 
+    @staticmethod
+    def read_config(path: str | os.PathLike) -> TokenizerConfig:
+        """A tokenizer file's config alone (its grid, vocabulary, resolution), without building the
+        model: what sizing another model needs."""
+        obj = load_checked(path, TOKENIZER_FORMAT, "train one with `entl tokenizer train --data DIR --out FILE`")
+        try:
+            return TokenizerConfig.from_dict(obj["config"])
+        except (KeyError, ValueError, TypeError) as exc:
+            raise EntlError(f"{path}: not a tokenizer's config ({type(exc).__name__}: {exc})") from None
+
     @classmethod
     def load(cls, path: str | os.PathLike, *, device: str = "cpu", precision: str = "auto") -> Tokenizer:
         hint = "train one with `entl tokenizer train --data DIR --out FILE`"
