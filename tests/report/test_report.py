@@ -130,3 +130,59 @@ def test_the_report_states_the_frames_the_run_learnt_from(tmp_path):
     (run / "config.json").write_text(json.dumps({"train": {"steps": 10, "batch_size": 2, "window": 4, "data": str(data)},
                                                  "data_frames_used": 18_804, "params": 1000}))
     assert "training data 18804 frames" in rep.write_report(run, out, {}).read_text()
+
+
+def test_saved_results_survive_a_kill_and_a_damaged_one_is_evaluated_again(tmp_path):
+    import numpy as np
+
+    ex = [{k: np.full((2, 4, 4, 3), i, np.uint8) for k in ("context", "truth", "pred_reseed", "pred_noreseed")}
+          for i in range(2)]
+    rep._save_result(tmp_path, "frames", {"a": 1}, {"ssim_1step": 0.5, "examples": ex})
+    back = rep._load_cached(tmp_path, "frames", {"a": 1})
+    assert back["ssim_1step"] == 0.5 and len(back["examples"]) == 2 and (back["examples"][1]["truth"] == 1).all()
+    assert not list((tmp_path / "eval").glob("*.tmp*"))
+    arrays = tmp_path / "eval" / "frames_examples.npz"
+    arrays.write_bytes(arrays.read_bytes()[:50])  # torn by a kill
+    assert rep._load_cached(tmp_path, "frames", {"a": 1}) is None
+    arrays.unlink()  # the JSON names arrays that are not there
+    assert rep._load_cached(tmp_path, "frames", {"a": 1}) is None
+    js = tmp_path / "eval" / "frames.json"
+    js.write_text(js.read_text()[:20])
+    assert rep._load_cached(tmp_path, "frames", {"a": 1}) is None
+
+
+def test_report_refuses_a_baseline_run_up_front(tmp_path, capsys, monkeypatch):
+    import entl.eval.cli
+    from entl.cli import main
+
+    monkeypatch.setattr(entl.eval.cli, "run_eval", lambda *a, **k: (_ for _ in ()).throw(AssertionError("evaluated")))
+    (tmp_path / "config.json").write_text(json.dumps({"kind": "il-lstm"}))
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 2
+    assert "`il-lstm` baseline run" in capsys.readouterr().err
+
+
+def test_the_gif_plays_at_its_frame_rate(tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    from entl.report.figures import video
+
+    path = video([np.full((8, 8, 3), 40 * i, np.uint8) for i in range(4)], tmp_path / "a.gif", fps=8)
+    im = Image.open(path)
+    durations = []
+    for i in range(4):
+        im.seek(i)
+        durations.append(im.info["duration"])
+    assert all(100 <= d <= 150 for d in durations), durations
+
+
+def test_an_interrupted_demo_stage_stops_as_interrupted_and_earlier_timings_stay(tmp_path, monkeypatch):
+    import pytest
+
+    import entl.cli
+    from entl.report.demo import DemoConfig, run_demo
+
+    (tmp_path / "demo_timings.json").write_text(json.dumps({"stages": [{"stage": "tokenizer", "seconds": 480.0}]}))
+    monkeypatch.setattr(entl.cli, "main", lambda argv: 130)
+    with pytest.raises(KeyboardInterrupt):
+        run_demo(DemoConfig(out=str(tmp_path)))

@@ -29,7 +29,8 @@ def add_parser(sub) -> None:
     defaults = DemoConfig()
     d.add_argument("--out", default=defaults.out, help="directory for every stage's output (re-run to resume)")
     for name in ("train_frames", "val_frames", "workers", "tokenizer_steps", "train_steps", "batch_size", "episodes", "seed"):
-        d.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(defaults, name))
+        d.add_argument("--" + name.replace("_", "-"), type=int if name == "seed" else positive_int,
+                       default=getattr(defaults, name))
     d.add_argument("--lr", type=float, default=defaults.lr, help="ENTL learning rate")
     d.add_argument("--temperature", type=non_negative_float, default=defaults.temperature,
                    help="temperature of the agent's navigation actions in the report (0 = greedy)")
@@ -45,8 +46,12 @@ def _report(args) -> int:
     from entl.report.report import report
 
     if not Path(args.run).exists():
-        raise FileNotFoundError(f"no training run at {args.run}; give the --out directory of `entl train` "
-                                "or `entl baseline train`")
+        raise FileNotFoundError(f"no training run at {args.run}; give the --out directory of `entl train`")
+    from entl.baselines.agent import run_kind
+
+    if run_kind(args.run) is not None:  # before minutes of navigation episodes, not after them
+        raise ValueError(f"{args.run} is a `{run_kind(args.run)}` baseline run: the report reads ENTL's pose and frame "
+                         f"heads; evaluate it with `entl eval --agent {args.run} --task pointnav` (or objectnav)")
     from entl.machine import cores
 
     path = report(args.run, args.out, episodes=args.episodes, seed=args.seed, progress=not args.quiet,

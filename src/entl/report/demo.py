@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from entl.errors import EntlError
+from entl.fileio import atomic_write_json
 from entl.machine import describe, summary
 
 
@@ -66,6 +67,8 @@ def run_demo(cfg: DemoConfig) -> Path:
     started = time.time()
 
     def ok(code):
+        if code == 130:  # Ctrl-C in a stage: stop as interrupted, not as a failure to fix
+            raise KeyboardInterrupt
         if code:
             raise EntlError(f"demo stage failed (exit {code}); see the message above, fix it and re-run `entl demo`")
 
@@ -95,8 +98,14 @@ def run_demo(cfg: DemoConfig) -> Path:
                                                       "--temperature", str(cfg.temperature), "--workers", w])))
     total = round(time.time() - started, 1)
     machine = describe()
-    (out / "demo_timings.json").write_text(json.dumps({"stages": log, "total_seconds": total, "machine": machine},
-                                                      indent=2))
+    path = out / "demo_timings.json"
+    try:  # a re-run skips finished stages: their times stay, from the invocation that ran them
+        earlier = json.loads(path.read_text()).get("stages", []) if path.exists() else []
+    except ValueError:
+        earlier = []
+    ran = {s["stage"] for s in log}
+    kept = [{**s, "earlier": True} for s in earlier if s.get("stage") not in ran]
+    atomic_write_json(path, {"stages": kept + log, "total_seconds": total, "machine": machine})
     print(f"\nentl demo: done in {total} s on {summary(machine)}; report: {rep / 'report.md'}")
     return rep / "report.md"
 

@@ -115,5 +115,5 @@ def video(frames: list[np.ndarray], path: Path, fps: int = 8, scale: int = 4) ->
     import imageio.v2 as imageio
 
     big = [np.repeat(np.repeat(f, scale, 0), scale, 1) for f in frames]
-    imageio.mimsave(path, big, duration=1.0 / fps, loop=0)
+    imageio.mimsave(path, big, duration=1000 / fps, loop=0)  # milliseconds per frame (imageio's Pillow plugin)
     return path

@@ -12,11 +12,13 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+from entl.fileio import atomic_write_json
 from entl.report import figures
 
 
@@ -34,16 +36,18 @@ def code_version() -> str:
 def _load_cached(out: Path, name: str, settings: dict) -> dict | None:
     """A result saved by an earlier report with the same settings, or None."""
     path, arrays = out / "eval" / f"{name}.json", out / "eval" / f"{name}_examples.npz"
-    if not path.exists():
+    try:
+        saved = json.loads(path.read_text())
+        if saved.get("_settings") != settings:
+            return None
+        # saved with example arrays (older reports: where the file is): without them it is not the same result
+        if saved.pop("_examples", arrays.exists()):
+            z = np.load(arrays)
+            n = len({k.split("/")[0] for k in z.files})
+            saved["examples"] = [{k: z[f"{i}/{k}"] for k in ("context", "truth", "pred_reseed", "pred_noreseed")}
+                                 for i in range(n)]
+    except Exception:  # missing, or damaged by a kill (JSON, zip, arrays): evaluated again
         return None
-    saved = json.loads(path.read_text())
-    if saved.get("_settings") != settings:
-        return None
-    if arrays.exists():
-        z = np.load(arrays)
-        n = len({k.split("/")[0] for k in z.files})
-        saved["examples"] = [{k: z[f"{i}/{k}"] for k in ("context", "truth", "pred_reseed", "pred_noreseed")}
-                             for i in range(n)]
     return saved
 
 
@@ -51,11 +55,14 @@ def _save_result(out: Path, name: str, settings: dict, result: dict) -> dict:
     """Save ``result`` (its example arrays beside it) for a later report with the same settings to reuse."""
     path, arrays = out / "eval" / f"{name}.json", out / "eval" / f"{name}_examples.npz"
     examples = result.pop("examples", None)
-    result["_settings"] = settings
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2))
+    if examples:  # the arrays first, the JSON that names them last: a kill leaves no result that looks whole
+        tmp = arrays.with_name(arrays.name + ".tmp.npz")
+        np.savez_compressed(tmp, **{f"{i}/{k}": v for i, ex in enumerate(examples) for k, v in ex.items()})
+        os.replace(tmp, arrays)
+    atomic_write_json(path, {**result, "_settings": settings, "_examples": bool(examples)})
+    result["_settings"] = settings
     if examples:
-        np.savez_compressed(arrays, **{f"{i}/{k}": v for i, ex in enumerate(examples) for k, v in ex.items()})
         result["examples"] = examples
     return result
 
@@ -244,6 +251,7 @@ def rollout_media(run: Path, out: Path, seed: int = 0, temperature: float = 0.0)
     agent = Agent.from_checkpoint(run, temperature=temperature, seed=seed)
     env = make_env("pointnav", "val", seed=None)
     obs, info = env.reset(seed=episode_seed("val", seed, 0))
+    agent.as_eval_agent("pointnav").seed_episode(episode_seed("val", seed, 0))  # the table's episode 0, as drawn
     agent.reset(obs["goal"], "pointnav")
     frames, path = [obs["rgb"]], [env.world.agent_xz()]
     while True:
