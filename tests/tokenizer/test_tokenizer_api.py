@@ -97,3 +97,13 @@ def test_bf16_decode_is_close_to_fp32(trained, frames):
     tokens = fp32.encode(frames)
     diff = np.abs(fp32.decode(tokens).astype(int) - bf16.decode(tokens).astype(int))
     assert diff.mean() < 3  # of 255
+
+
+def test_an_untrained_vq_codebook_is_refused():
+    """vector-quantize-pytorch would run k-means on the first frames encoded, even in eval mode: the
+    weights would change under the tokenizer's hash."""
+    from entl.tokenizer.config import preset
+    from entl.tokenizer.model import VQModel
+
+    with pytest.raises(ValueError, match="codebook is not initialised"):
+        Tokenizer(VQModel(preset("quick")))

@@ -63,12 +63,16 @@ def test_pixels_and_latents_classifiers_take_their_inputs():
     assert fit_and_score("latents", lat, y, lat, y, 2, epochs=1)["val_frames"] == 40
 
 
-def test_the_probe_command(tokenized, tmp_path, capsys):
+def test_the_probe_command(tokenized, make_tokenized, tmp_path, capsys):
     from entl.cli import main
 
     out = tmp_path / "probe.json"
+    val = make_tokenized(tmp_path / "val", seed=5)  # other episodes, the same (seeded) tokenizer weights
+    assert main(["tokenizer", "probe", "--tokenizer", str(tokenized["tokenizer"]), "--data", str(tokenized["data"]),
+                 "--val-data", str(tokenized["data"])]) != 0
+    assert "scored on the frames it was trained on" in capsys.readouterr().err
     rc = main(["tokenizer", "probe", "--tokenizer", str(tokenized["tokenizer"]), "--data", str(tokenized["data"]),
-               "--val-data", str(tokenized["data"]), "--epochs", "1", "--json", str(out)])
+               "--val-data", str(val["data"]), "--epochs", "1", "--json", str(out)])
     assert rc == 0
     text = capsys.readouterr().out
     assert "object vs none" in text and "pixels" in text

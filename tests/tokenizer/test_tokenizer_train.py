@@ -20,6 +20,8 @@ def test_loss_falls(trained, tiny):
 
 
 def test_resume_ends_where_an_uninterrupted_run_ends(dataset, tmp_path, tiny):
+    # the first run's 4 steps lie inside the warm-up, where the schedule does not depend on --steps
+    assert tiny.warmup >= 4
     cfg = replace(tiny, steps=8)
     straight = train(dataset, tmp_path / "a.pt", cfg, progress=False)
     train(dataset, tmp_path / "b.pt", replace(cfg, steps=4), progress=False)

@@ -19,6 +19,8 @@ frames (what always naming it would score), not 1 / categories.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 from torch import nn
@@ -127,6 +129,9 @@ def object_probe(tok, train_dir, val_dir, *, inputs=INPUTS, epochs: int = 10, ma
     for kind in inputs:
         if kind not in INPUTS:
             raise EntlError(f"unknown probe input {kind!r}; valid: {', '.join(INPUTS)}")
+    if Path(train_dir).resolve() == Path(val_dir).resolve():
+        raise EntlError(f"--val-data is --data ({train_dir}): the probe would be scored on the frames it was trained "
+                        "on; give a collection of other houses (e.g. `entl collect --split val`)")
     train, val = Dataset(train_dir), Dataset(val_dir)
     if train.categories != val.categories:
         raise EntlError(f"{train_dir} and {val_dir} have other object categories; collect both with this entl")

@@ -60,6 +60,11 @@ class Tokenizer:
     """
 
     def __init__(self, model: VQModel, *, device: str | torch.device = "cpu", precision: str = "auto"):
+        if not model.quantizer.is_initialised():
+            # vector-quantize-pytorch runs k-means on the first batch it sees, even in eval mode: the
+            # first encode would change the weights under the hash and the tokens of every later frame
+            raise ValueError("this VQ model's codebook is not initialised yet (k-means on its first training batch): "
+                             "train it (`entl tokenizer train`), or initialise the codebook before encoding with it")
         self.cfg: TokenizerConfig = model.cfg
         self.device = resolve_device(device)
         # channels-last (NHWC), the layout the frames arrive in: oneDNN's convolutions encode a single
@@ -135,8 +140,11 @@ class Tokenizer:
         return torch.cat(tokens), torch.cat(latents)
 
     def code_latents(self, tokens) -> torch.Tensor:
-        """Integer tokens (N, h, w) -> float32 (N, h, w, F): each token's codebook vector in the
-        space of :meth:`latents` (what a frame that is known only by its tokens looks like)."""
+        """Integer tokens (N, h, w) -> float32 (N, h, w, F): each token's codebook vector as the
+        decoder reads it (after the quantizer's output projection), with the shape of :meth:`latents`.
+        Where the codebook has its own dimension and cosine distances (the VQ presets), no loss pulls
+        these towards the encoder's latents: a model trained on latents sees a frame known only by its
+        tokens somewhat off the inputs it was trained on."""
         tokens = self._check_tokens(tokens)
         with torch.inference_mode():
             return self.model.quantizer.lookup(tokens.to(self.device)).float().permute(0, 2, 3, 1).cpu()

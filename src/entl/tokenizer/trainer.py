@@ -2,7 +2,9 @@
 
 The run's state lives in ``<out>.ckpt`` (config, model, optimizers, step, RNG states, the
 dataset's checksum), rewritten atomically every ``ckpt_every`` steps and on Ctrl-C; running
-the same command again continues from it. The finished tokenizer is written to ``<out>``.
+the same command again continues from it (with another ``--steps`` the cosine is re-planned from
+there, so it ends elsewhere than a straight run of that length unless the first part lay inside
+the warm-up). The finished tokenizer is written to ``<out>``.
 Logs go to ``<out>.logs/`` (TensorBoard events and ``metrics.jsonl``).
 """
 
