@@ -186,3 +186,24 @@ def test_an_interrupted_demo_stage_stops_as_interrupted_and_earlier_timings_stay
     monkeypatch.setattr(entl.cli, "main", lambda argv: 130)
     with pytest.raises(KeyboardInterrupt):
         run_demo(DemoConfig(out=str(tmp_path)))
+
+
+def test_a_demo_rerun_with_other_tokenizer_steps_is_refused(tmp_path, monkeypatch):
+    """Its views and run were made from the tokenizer it has: a silently kept one would not be the one asked for."""
+    import pytest
+    import torch
+
+    import entl.cli
+    from entl.errors import EntlError
+    from entl.report.demo import DemoConfig, run_demo
+    from entl.tokenizer import Tokenizer
+    from entl.tokenizer.config import TokenizerConfig
+    from entl.tokenizer.model import VQModel
+
+    torch.manual_seed(0)
+    cfg = TokenizerConfig(resolution=64, grid=4, patch=4, channels=(8, 8, 8), latent_dim=8, quantizer="fsq",
+                          fsq_levels=(4, 4))
+    Tokenizer(VQModel(cfg)).save(tmp_path / "tokenizer.pt", meta={"steps": 5})
+    monkeypatch.setattr(entl.cli, "main", lambda argv: 0)  # every stage a no-op
+    with pytest.raises(EntlError, match="trained for 5 steps.*--tokenizer-steps 1000"):
+        run_demo(DemoConfig(out=str(tmp_path)))

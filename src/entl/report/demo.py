@@ -78,7 +78,14 @@ def run_demo(cfg: DemoConfig) -> Path:
                                                  "--workers", w, "--out", str(train_dir), "--seed", str(cfg.seed), *how])))
     _stage("collect val", log, lambda: ok(entl(["collect", "--split", "val", "--frames", str(cfg.val_frames),
                                                "--workers", w, "--out", str(val_dir), "--seed", str(cfg.seed), *how])))
-    if not tok.exists():
+    if tok.exists():  # a finished tokenizer is kept: its views and the run are made from it
+        from entl.tokenizer.checkpoint import TOKENIZER_FORMAT, load_checked
+
+        made = load_checked(tok, TOKENIZER_FORMAT, "delete it and re-run the demo").get("meta", {}).get("steps")
+        if made is not None and made != cfg.tokenizer_steps:
+            raise EntlError(f"{tok} was trained for {made} steps and this demo asks for --tokenizer-steps "
+                            f"{cfg.tokenizer_steps}; re-run with --tokenizer-steps {made}, or give another --out")
+    else:
         _stage("tokenizer", log, lambda: ok(entl(["tokenizer", "train", "--data", str(train_dir), "--out", str(tok),
                                                  "--preset", "quick", "--steps", str(cfg.tokenizer_steps),
                                                  "--seed", str(cfg.seed)])))
