@@ -197,6 +197,8 @@ def render_claims(study: dict) -> list[str]:
              "Each target below is checked on this study's figures. A threshold is met by the 95% interval over "
              "seeds (*yes*), on the mean only, or not; a comparison of two rows is their paired difference, seed by "
              "seed on the same episodes (*yes*: the interval lies above 0, or for a claim of ≥ at or above it). "
+             "The seeds share one fixed episode set, so a row *above* another in success also needs a sign test over "
+             "those episodes (p < 0.05, more of them better than worse), else \"on the seeds, not the episodes\". "
              "Missing cells decide nothing.", ""]
     if not rows:
         return lines + ["No claim can be checked yet: its rows have not run.", ""]
