@@ -152,3 +152,84 @@ def test_settings_that_would_be_ignored_or_misread(capsys, tmp_path):
     (tmp_path / "coll" / "train" / "manifest.json").write_text(json.dumps({"shards": []}))
     msg = fails(capsys, "data", "verify", str(tmp_path / "coll"))
     assert "holds datasets, not one" in msg and str(tmp_path / "coll" / "train") in msg
+
+
+def test_a_run_directory_of_another_kind_or_a_dataset_is_not_trained_into(capsys, tmp_path):
+    """Training into another kind's run (or a dataset) overwrote its config.json beside its files;
+    refused before any data is read. Advice never sends a run into a dataset."""
+    ppo, entl_run, ds = tmp_path / "ppo", tmp_path / "entl", tmp_path / "ds"
+    for d, files in ((ppo, {"config.json": {"kind": "ppo"}}), (entl_run, {"config.json": {"train": {}}}),
+                     (ds, {"manifest.json": {"shards": []}})):
+        d.mkdir()
+        for name, obj in files.items():
+            (d / name).write_text(json.dumps(obj))
+    nothing = str(tmp_path / "nothing")
+    for out, what in ((ppo, "a ppo run"), (ds, "a dataset")):
+        msg = fails(capsys, "train", "--data", nothing, "--out", str(out))
+        assert f"--out {out} holds {what}" in msg and "another --out" in msg
+    assert "holds an ENTL run" in fails(capsys, "baseline", "train", "--kind", "il-lstm", "--data", nothing,
+                                        "--tokenizer", nothing, "--out", str(entl_run))
+    msg = fails(capsys, "baseline", "train", "--kind", "ppo", "--frames", "10", "--resume", "--out", str(entl_run))
+    assert "holds an ENTL run" in msg and "without --resume" not in msg
+    assert json.loads((ppo / "config.json").read_text()) == {"kind": "ppo"}  # untouched
+    msg = fails(capsys, "eval", "--agent", str(ds), "--task", "pointnav", "--episodes", "1")
+    assert "holds a dataset" in msg and "entl train --out" not in msg
+
+
+def test_a_missing_tokenizer_is_named_with_advice_the_command_can_follow(tmp_path):
+    from entl.errors import EntlError
+    from entl.rundir import run_tokenizer
+
+    with pytest.raises(EntlError, match=r"tokenizer /no/tok.pt: no such file"):
+        run_tokenizer("run", "/no/tok.pt", "/recorded.pt")
+    with pytest.raises(EntlError, match=r"the tokenizer run was trained with \(/recorded.pt\) is missing; put it back"):
+        run_tokenizer("run", None, "/recorded.pt")
+    with pytest.raises(EntlError, match="is missing"):  # a directory is no tokenizer
+        run_tokenizer("run", None, str(tmp_path))
+    tok = tmp_path / "tok.pt"
+    tok.write_bytes(b"x")
+    assert run_tokenizer("run", None, str(tok)) == str(tok) == run_tokenizer("run", str(tok), "/moved.pt")
+
+
+def test_counts_paths_and_flags_checked_before_the_work(capsys, tmp_path):
+    for cmd in (["tokenizer", "eval"], ["tokenizer", "probe", "--val-data", "v"]):
+        msg = fails(capsys, "-parse", *cmd, "--tokenizer", "t", "--data", "d", "--max-frames", "-5")
+        assert "argument --max-frames: must be 0 or more, got -5" in msg
+    assert "must be at least 1" in fails(capsys, "-parse", "bench", "tokenizer", "--frames", "-3")
+    note = tmp_path / "note.txt"
+    note.write_text("x")
+    # refused before the frames are scored or the classifiers trained (the tokenizer is not even read)
+    assert "is a directory" in fails(capsys, "tokenizer", "eval", "--tokenizer", str(note), "--data", str(tmp_path),
+                                     "--json", str(tmp_path))
+    assert "is a directory" in fails(capsys, "tokenizer", "probe", "--tokenizer", str(note), "--data", str(tmp_path),
+                                     "--val-data", str(tmp_path), "--json", str(tmp_path))
+    assert "give a file name ending in .png" in fails(capsys, "tokenizer", "recon", "--tokenizer", str(note),
+                                                      "--data", str(tmp_path), "--out", str(tmp_path / "r.txt"))
+    assert not list(tmp_path.glob("*.tmp"))
+    # the expert's tours read no policy settings; a negative temperature was a greedy policy
+    for flag, value in (("--temperature", "2"), ("--expert-prob", "0.5")):
+        assert f"{flag} is for --policy runs" in fails(capsys, "collect", "--frames", "10", "--out",
+                                                       str(tmp_path / "c"), flag, value)
+    from entl.data.collect import policy_settings
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "last.pt").write_bytes(b"x")
+    with pytest.raises(ValueError, match="--temperature -4"):
+        policy_settings(run, temperature=-4)
+    # collection settings that are JSON but not an object
+    c = tmp_path / "c2"
+    c.mkdir()
+    (c / "collection.json").write_text("[]")
+    assert "collection.json is damaged" in fails(capsys, "collect", "--frames", "10", "--out", str(c))
+    # the demo's learning rate was read only by its training stage, half an hour in
+    assert "--lr -1.0: give a value > 0" in fails(capsys, "demo", "--lr", "-1", "--out", str(tmp_path / "demo"))
+    assert not (tmp_path / "demo").exists()
+
+
+def test_a_study_checks_the_datasets_it_is_given_before_collecting_the_others(capsys, tmp_path):
+    (tmp_path / "empty").mkdir()
+    msg = fails(capsys, "study", "--preset", "smoke", "--out", str(tmp_path / "st"), "--val-data",
+                str(tmp_path / "empty"), "--quiet")
+    assert "--val-data" in msg and "is not an ENTL dataset" in msg
+    assert not (tmp_path / "st" / "data").exists()  # no training data collected first

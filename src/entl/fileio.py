@@ -1,10 +1,14 @@
 """Atomic writes shared by every stage: a crash never leaves a half-written file under the
-real name (write ``NAME.tmp``, flush and fsync, then ``os.replace``); and the check that an
-output file can be written, made before the work whose result it holds."""
+real name (write ``NAME.tmp``, flush and fsync, then ``os.replace``); JSON that other tools
+can read (a mean over no episodes or an interval over one is NaN in Python, ``null`` on disk:
+Python's ``json`` would write the bare ``NaN`` that strict parsers such as ``jq`` or a browser
+refuse); and the check that an output file can be written, made before the work whose result
+it holds."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -56,5 +60,24 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     os.replace(tmp, path)
 
 
+def json_safe(obj):
+    """``obj`` with every non-finite float (NaN, ±inf) replaced by None, recursively through
+    dicts, lists and tuples; numpy scalars become Python numbers."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "item") and getattr(obj, "shape", None) == ():  # a numpy or torch scalar
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def to_json(obj, indent: int | None = 2) -> str:
+    """Strict JSON text of ``obj`` (non-finite floats as ``null``, see :func:`json_safe`)."""
+    return json.dumps(json_safe(obj), indent=indent, allow_nan=False)
+
+
 def atomic_write_json(path: str | os.PathLike, obj) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2))
+    atomic_write_text(path, to_json(obj))

@@ -102,3 +102,20 @@ def test_existing_run_and_missing_tokens_are_one_line_errors(runs, tokenized, ca
     assert main(args + ["--out", str(runs["il-lstm"]) + "-new"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--tokenizer" in err[0]
+
+
+def test_a_resumed_baseline_refuses_settings_it_would_ignore(runs, tokenized, tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "il"
+    shutil.copytree(runs["il-lstm"], run)
+    args = ["baseline", "train", "--kind", "il-lstm", "--data", str(tokenized["data"]), "--tokenizer",
+            str(tokenized["tokenizer"]), "--out", str(run), "--window", "8", "--batch-size", "2", "--quiet", "--resume"]
+    for extra, said in ((["--lr", "1e-3"], "lr = 0.0001"), (["--d-model", "64"], "'d_model': 32"),
+                        (["--layers", "3"], "'n_layers': 2"), (["--data-seed", "1"], "data_seed = 0")):
+        assert main([*args, "--steps", "4", *extra]) == 2
+        err = capsys.readouterr().err
+        assert said in err and "leave the option out" in err
+    assert torch.load(run / "last.pt", weights_only=False)["step"] == 3  # nothing trained
+    assert main([*args, "--steps", "4", "--d-model", "32", "--layers", "2"]) == 0  # the run's own values
+    assert torch.load(run / "last.pt", weights_only=False)["step"] == 4

@@ -288,3 +288,32 @@ def test_a_fresh_run_hides_a_dead_runs_tensorboard_events_and_tokens_resume_in_a
     ev = EventAccumulator(str(out / "tb"))
     ev.Reload()
     assert [(e.step, e.value != 9.0) for e in ev.Scalars("train/loss")] == [(s, True) for s in (1, 2, 3, 4)]
+
+
+def test_a_resumed_command_refuses_settings_it_would_ignore(tiny_data, tmp_path, capsys):
+    """A resumed run keeps its seeds, schedule, model and data: another value given on the command
+    line was silently dropped (config.json still said the old one); the same value is fine."""
+    out = tmp_path / "r"
+    assert main(cli_args(tiny_data, out, "--steps", "4", "--stop-at", "2", "--save-every", "2")) == 0
+    capsys.readouterr()
+    for extra, said in ((["--lr", "1e-3"], "lr = 0.003"), (["--seed", "7"], "seed = 0"), (["--no-hst"], "--no-hst"),
+                        (["--window", "5"], "window = 6"), (["--grad-clip", "9"], "grad_clip = 1.0"),
+                        (["--set", "d_model=64"], "--set")):
+        assert main([*cli_args(tiny_data, out), "--resume", *extra]) == 2
+        err = capsys.readouterr().err
+        assert said in err and "leave the option out" in err and "Traceback" not in err
+    assert load_checkpoint(out / "last.pt")["step"] == 2  # nothing trained
+    assert main([*cli_args(tiny_data, out), "--resume", "--seed", "0"]) == 0  # the run's own value
+    assert json.loads((out / "config.json").read_text())["train"]["lr"] == 3e-3
+
+
+@pytest.mark.parametrize("field, value, flag", [("lr", -1.0, "--lr"), ("lr", 0.0, "--lr"), ("grad_clip", 0.0, "--grad-clip"),
+                                                ("grad_clip", -1.0, "--grad-clip"), ("min_lr_ratio", -1.0, "--min-lr-ratio"),
+                                                ("min_lr_ratio", 2.0, "--min-lr-ratio"), ("warmup", -1, "--warmup"),
+                                                ("weight_decay", -0.1, "--weight-decay"),
+                                                ("pose_loss_weight", -1.0, "--pose-loss-weight")])
+def test_settings_that_train_wrongly_without_an_error_are_refused(tiny_data, tmp_path, field, value, flag):
+    # a negative clip norm flips the gradient; a negative ratio ends the cosine at a negative rate
+    with pytest.raises(ValueError, match=f"{flag} {value}"):
+        cfg(tiny_data, tmp_path / "r", **{field: value})
+    assert not (tmp_path / "r").exists()

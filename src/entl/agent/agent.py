@@ -31,6 +31,7 @@ from entl.model import tokens as tk
 from entl.model.model import NO_TOKEN
 from entl.model.stream import FrameStream
 from entl.precision import autocast
+from entl.rundir import holds, run_tokenizer
 
 START_POSE = (tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS)  # "no previous pose" row of each table
 START_ACTION = tk.NUM_ACTIONS
@@ -372,6 +373,10 @@ class Agent:
         run = Path(run)
         path = run / "last.pt" if run.is_dir() else run
         if not path.exists():
+            what = holds(run)
+            if what is not None:  # a dataset, or a run not yet checkpointed: no advice to train into it
+                raise EntlError(f"{run} holds {what}, not a trained ENTL model (no {path.name}); give the directory "
+                                "of a run of `entl train`")
             raise EntlError(f"no trained ENTL run at {run} (expected {path}); train one with `entl train --out {run}`")
         state = load_checkpoint(path, resume=False)
         try:
@@ -381,9 +386,7 @@ class Agent:
         except Exception as exc:
             raise EntlError(f"{path} does not hold a compatible ENTL model ({type(exc).__name__}: {exc}); "
                             f"retrain it with this version of entl") from exc
-        tok_path = tokenizer or state["train_config"].get("tokenizer")
-        if not tok_path or not Path(tok_path).exists():
-            raise EntlError(f"the tokenizer of {run} ({tok_path}) is missing; pass its path with --tokenizer")
+        tok_path = run_tokenizer(run, tokenizer, state["train_config"].get("tokenizer"))
         tok = Tokenizer.load(tok_path)
         if tok.vocab_size != config.vocab_size or math.prod(tok.grid) != config.image_tokens:
             raise EntlError(f"tokenizer {tok_path} ({tok.vocab_size} codes, grid {tok.grid}) does not match the model "

@@ -16,7 +16,6 @@ tokenizer) loads through :func:`entl.baselines.ppo.load_ppo`, which :func:`load_
 
 from __future__ import annotations
 
-import json
 from collections import deque
 from pathlib import Path
 
@@ -26,20 +25,7 @@ import torch
 from entl.baselines.models import KINDS, NO_ACTION, BaselineConfig, build_model
 from entl.errors import EntlError
 from entl.model import tokens as tk
-
-
-def run_kind(run: str | Path) -> str | None:
-    """``"kind"`` of the run at ``run`` (a directory or its checkpoint) from its config.json;
-    None for an ENTL run (no "kind") or a path without a config.json."""
-    run = Path(run)
-    path = (run if run.is_dir() else run.parent) / "config.json"
-    if not path.is_file():
-        return None
-    try:
-        config = json.loads(path.read_text())
-    except ValueError as exc:
-        raise EntlError(f"{path} is not valid JSON ({exc}); restore it from the run or retrain") from None
-    return config.get("kind") if isinstance(config, dict) else None
+from entl.rundir import run_kind, run_tokenizer
 
 
 class _Policy:
@@ -172,9 +158,7 @@ def load_baseline(run: str | Path, task: str, *, seed: int = 0, pose_sensor: str
     except Exception as exc:
         raise EntlError(f"{path} does not hold a compatible {kind} model ({type(exc).__name__}: "
                         f"{str(exc).splitlines()[0][:160]}); retrain it with this version of entl") from exc
-    tok_path = tokenizer or state["train_config"].get("tokenizer")
-    if not tok_path or not Path(tok_path).exists():
-        raise EntlError(f"the tokenizer of {run} ({tok_path}) is missing; pass its path with --tokenizer")
+    tok_path = run_tokenizer(run, tokenizer, state["train_config"].get("tokenizer"))
     tok = Tokenizer.load(tok_path)
     h, w = tok.grid
     if tok.vocab_size > config.vocab_size or h * w != config.image_tokens:

@@ -19,6 +19,10 @@ PPO_OPTIONS = ("task", "frames", "envs", "obs", "policy", "n_steps", "minibatche
                "resolution", "house_episodes")
 # options only the behaviour-cloning kinds read that name data (a ppo run given one would ignore it)
 DATA_OPTIONS = ("data", "tokenizer", "tokens", "val_data", "val_tokens")
+# the behaviour-cloning options that are BaselineTrainConfig fields of the same name: a resumed run
+# refuses one set to another value than its checkpoint's (entl.train.trainer.check_resume_settings)
+BC_SETTINGS = ("batch_size", "window", "seed", "data_seed", "data_frames", "precision", "lr", "warmup",
+               "weight_decay", "grad_clip", "hst", "random_origin")
 
 
 def add_parser(sub) -> None:
@@ -63,7 +67,8 @@ def add_parser(sub) -> None:
     t.add_argument("--device", default="auto", help="auto | cpu | cuda")
     t.add_argument("--threads", type=positive_int, help="torch CPU threads (on a shared machine 1 avoids spin-waiting)")
     t.add_argument("--resume", action="store_true",
-                   help="continue RUN/last.pt up to --steps (ppo: RUN/last.zip up to --frames)")
+                   help="continue RUN/last.pt up to --steps (ppo: RUN/last.zip up to --frames) with the run's own "
+                        "settings: another value of one is refused")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     g = t.add_argument_group("ppo (--kind ppo: Stable-Baselines3 PPO on the train houses, no dataset)")
     g.add_argument("--task", choices=("pointnav", "objectnav"), help="task to train (default pointnav)")
@@ -79,7 +84,7 @@ def add_parser(sub) -> None:
     g.add_argument("--resolution", type=int, choices=(64, 128, 256), help="frame size (default 64)")
     g.add_argument("--house-episodes", type=int,
                    help="episodes per house before a worker builds the next (default 8; 1: a new house each)")
-    t.set_defaults(func=cmd_train)
+    t.set_defaults(func=cmd_train, defaults={k: t.get_default(k) for k in BC_SETTINGS})
 
 
 def cmd_train(args) -> int:
@@ -124,7 +129,10 @@ def _train_bc(args) -> int:
     val_tokens = np.load(args.val_tokens) if args.val_tokens else None
     if args.val_data and tokens is not None and val_tokens is None:
         raise ValueError("--val-data with --tokens needs --val-tokens")
-    m = train(cfg, resume=args.resume, tokens=tokens, val_tokens=val_tokens, given=set(given))
+    # set on the command line: a resumed run refuses one that differs from its checkpoint's
+    changed = {k for k in BC_SETTINGS if getattr(args, k) != args.defaults[k]}
+    changed |= {"model"} if model else set()
+    m = train(cfg, resume=args.resume, tokens=tokens, val_tokens=val_tokens, given=set(given) | changed)
     if m:
         print(f"entl baseline train: {args.kind} step {m['step']}, loss {m['loss']:.3f}, "
               f"action accuracy {m['action_acc']:.3f}; run in {args.out}")

@@ -42,6 +42,7 @@ from entl.baselines.ppo_env import OBS_KINDS, SUCCESS_BONUS, TIME_PENALTY, make_
 from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
 from entl.machine import describe
+from entl.rundir import check_run_out
 
 KIND = "ppo"
 TASKS = ("pointnav", "objectnav")
@@ -229,6 +230,7 @@ def train(cfg: PPOTrainConfig, *, resume: bool = False) -> dict:
     from stable_baselines3.common.utils import set_random_seed
 
     out = Path(cfg.out)
+    check_run_out(out, "ppo")
     last = out / "last.zip"
     if resume:
         if not last.exists():

@@ -28,6 +28,7 @@ from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
 from entl.machine import describe
 from entl.precision import autocast, resolve_device, warn_if_emulated
+from entl.rundir import check_run_out
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
 from entl.train.trainer import (
@@ -61,6 +62,18 @@ class BaselineTrainConfig(WindowTrainingConfig):
         check_choice("baseline kind", self.kind, KINDS)
         if self.window < 1:
             raise ValueError("--window must be ≥ 1")
+
+
+# the model settings the command line sets (--d-model, --layers, --next-frame-loss-weight)
+MODEL_OPTIONS = ("d_model", "n_layers", "next_frame_loss_weight")
+
+
+def _effective(cfg: BaselineTrainConfig, name: str):
+    """A setting as it takes effect: the model's overrides over its kind's defaults."""
+    if name != "model":
+        return getattr(cfg, name)
+    base = BaselineConfig(kind=cfg.kind, vocab_size=1, image_tokens=1, num_categories=1)
+    return {k: cfg.model.get(k, getattr(base, k, None)) for k in sorted(set(MODEL_OPTIONS) | set(cfg.model))}
 
 
 class BaselineTrainer:
@@ -174,6 +187,7 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
     ``given``: on resume, the settings the user set (``entl.train.trainer.resumed_config``).
     """
     out = Path(cfg.out)
+    check_run_out(out, cfg.kind)
     last = out / "last.pt"
     state = None
     if resume:
@@ -183,7 +197,7 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
         if state.get("kind") != cfg.kind:
             raise EntlError(f"{last} is a {state.get('kind') or 'ENTL'} run, not {cfg.kind}; "
                             "resume it with its own command")
-        cfg = resumed_config(BaselineTrainConfig(**state["train_config"]), cfg, given)
+        cfg = resumed_config(BaselineTrainConfig(**state["train_config"]), cfg, given, effective=_effective)
     elif last.exists():
         raise FileExistsError(f"{out} already holds a run ({last}); pass --resume to continue it "
                               "or choose another --out")

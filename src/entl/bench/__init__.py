@@ -1,4 +1,4 @@
-"""Benchmarks (``entl bench <name> --json``): speed and memory figures, printed as JSON."""
+"""Benchmarks (``entl bench <name> [--json]``): speed and memory figures, printed as JSON or aligned lines."""
 
 from __future__ import annotations
 

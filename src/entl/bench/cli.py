@@ -1,15 +1,16 @@
 """``entl bench NAME``: each benchmark lives beside the stage it measures.
 
 A benchmark module defines ``add_arguments(parser)`` and ``run(args) -> dict``; the dict is
-printed as JSON (``--json``) or as aligned ``key: value`` lines, with ``machine`` (``entl.machine``)
+printed as JSON (``--json``) or as aligned ``key  value`` lines, with ``machine`` (``entl.machine``)
 added: a rate means little without the CPU it was measured on.
 """
 
 from __future__ import annotations
 
 import importlib
-import json
 from functools import partial
+
+from entl.fileio import to_json
 
 BENCHMARKS = {
     "sim": ("entl.envs.bench", "simulator, env and collection frames/s"),
@@ -20,7 +21,7 @@ BENCHMARKS = {
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("bench", help="run a benchmark and print JSON")
+    p = sub.add_parser("bench", help="run a benchmark and print its figures (JSON with --json)")
     bench_sub = p.add_subparsers(dest="bench", metavar="NAME", parser_class=_lazy_parser(type(p)))
     bench_sub.required = True
     for name, (module_name, help_text) in BENCHMARKS.items():
@@ -62,7 +63,7 @@ def _run(module, args) -> int:
 
     result = {**module.run(args), "machine": describe()}
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(to_json(result))
     else:
         width = max(map(len, result), default=0)
         for k, v in result.items():

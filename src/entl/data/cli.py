@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import sys
 
 from entl.errors import positive_int
+from entl.fileio import to_json
 
 
 def add_parser(sub) -> None:
@@ -57,6 +57,10 @@ def _collect(args) -> int:
 
     if args.policy and args.perturb:
         raise ValueError("--perturb perturbs the expert; with --policy the policy drives (see --expert-prob)")
+    if not args.policy:  # the expert drives: these would be ignored
+        for flag, value, default in (("--temperature", args.temperature, 0.5), ("--expert-prob", args.expert_prob, 0.0)):
+            if value != default:
+                raise ValueError(f"{flag} is for --policy runs; the expert's tours take no {flag}")
     policy = policy_settings(args.policy, args.temperature, args.expert_prob, args.max_steps) if args.policy else None
     explore = explore_settings(args.explore, args.max_steps) if args.explore else None
     m = collect(args.out, args.frames, workers=args.workers, split=args.split, resolution=args.resolution,
@@ -74,7 +78,7 @@ def _info(args) -> int:
 
     out = info(args.dir)
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(to_json(out))
     else:
         for k, v in out.items():
             print(f"{k:<18} {v}")

@@ -46,6 +46,8 @@ def policy_settings(policy: str | os.PathLike, temperature: float = 0.5, expert_
     path = (path / "last.pt" if path.is_dir() else path).resolve()
     if not path.is_file():
         raise EntlError(f"--policy {policy}: no trained ENTL run there (expected {path}); train one with `entl train`")
+    if temperature < 0:
+        raise ValueError(f"--temperature {temperature}: give a temperature ≥ 0 (0: greedy)")
     if not 0.0 <= expert_prob < 1.0:
         raise ValueError(f"--expert-prob is a probability per step in [0, 1), got {expert_prob}")
     if max_steps < 2:
@@ -190,6 +192,8 @@ def check_settings(root: Path, settings: dict) -> None:
         return
     try:
         old = json.loads(path.read_text())
+        if not isinstance(old, dict):
+            raise ValueError("not an object")
     except ValueError:
         raise EntlError(f"{path} is damaged (not JSON): the collection's settings are lost, so it cannot be "
                         f"resumed; collect into another --out directory (or delete {root})") from None

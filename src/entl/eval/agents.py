@@ -53,7 +53,8 @@ def make_agent(spec: str, task: str, seed: int = 0, **options):
     if spec == "random":
         return RandomAgent(seed)
     if Path(spec).exists():
-        from entl.baselines.agent import load_baseline, run_kind
+        from entl.baselines.agent import load_baseline
+        from entl.rundir import run_kind
 
         if run_kind(spec) is not None:  # a baseline run (`entl baseline train`); ENTL runs have no "kind"
             if {options.pop("head_weight", None), options.pop("heading_weight", None)} != {None}:

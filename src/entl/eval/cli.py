@@ -3,11 +3,10 @@ the paired difference of two such results."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from entl.errors import non_negative_float, positive_int
-from entl.fileio import check_output_file
+from entl.fileio import atomic_write_json, check_output_file
 
 NAV_TASKS = ("pointnav", "objectnav")
 TASKS = NAV_TASKS + ("localization", "frames", "goal-probe")
@@ -65,7 +64,7 @@ def _compare(args) -> int:
     print(format_comparison(result))
     if args.json_out:
         Path(args.json_out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json_out).write_text(json.dumps(result, indent=2))
+        atomic_write_json(args.json_out, result)
     return 0
 
 
@@ -137,7 +136,7 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
     if maps or stop_gate is not None:
         flag = "--maps draws" if maps else "--stop-gate gates the Stop of"
         raise ValueError(f"{flag} navigation episodes (pointnav, objectnav), not --task {task}")
-    from entl.baselines.agent import run_kind
+    from entl.rundir import run_kind
 
     if agent_spec in ("expert", "random") or run_kind(agent_spec) is not None:
         raise ValueError(f"--task {task} needs a trained ENTL run as --agent (it reads the model's pose/frame heads); "
@@ -176,7 +175,7 @@ def run_eval(agent_spec: str, task: str, *, split="val", episodes=30, seed=0, no
 
 def write_result(result: dict, path) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps({k: v for k, v in result.items() if k != "examples"}, indent=2))
+    atomic_write_json(path, {k: v for k, v in result.items() if k != "examples"})
 
 
 def format_result(result: dict) -> str:

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import json
-
+from entl.fileio import to_json
 from entl.model.config import PRESETS as MODEL_PRESETS
 
 
@@ -41,7 +40,7 @@ def info(preset: str, tokenizer: str | None = None, **overrides) -> dict:
 def info_command(args) -> int:
     result = info(args.preset, args.tokenizer, image_tokens=args.image_tokens, vocab_size=args.vocab_size)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(to_json(result))
     else:
         for k, v in result.items():
             if k != "config":

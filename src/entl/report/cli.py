@@ -47,7 +47,7 @@ def _report(args) -> int:
 
     if not Path(args.run).exists():
         raise FileNotFoundError(f"no training run at {args.run}; give the --out directory of `entl train`")
-    from entl.baselines.agent import run_kind
+    from entl.rundir import run_kind
 
     if run_kind(args.run) is not None:  # before minutes of navigation episodes, not after them
         raise ValueError(f"{args.run} is a `{run_kind(args.run)}` baseline run: the report reads ENTL's pose and frame "

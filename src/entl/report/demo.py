@@ -47,6 +47,13 @@ class DemoConfig:
     episodes: int = 20
     seed: int = 0
 
+    def __post_init__(self):
+        # here, not in the stage that reads them after half an hour of collection and tokenizer training
+        for name, ok, what in (("lr", self.lr > 0, "> 0"), ("perturb", 0 <= self.perturb < 1, "in [0, 1)"),
+                               ("keep_clear", self.keep_clear >= 0, "≥ 0"), ("temperature", self.temperature >= 0, "≥ 0")):
+            if not ok:
+                raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)}: give a value {what}")
+
 
 def _stage(name: str, log: list, fn):
     print(f"\n== {name} ==", flush=True)

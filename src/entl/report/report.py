@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from entl.fileio import atomic_write_json
+from entl.fileio import atomic_write_json, atomic_write_text
 from entl.report import figures
 
 
@@ -237,9 +237,9 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
     for key, caption in captions.items():
         if fig.get(key):
             lines += [f"**{caption}**", "", f"![{caption}]({Path(fig[key]).name})", ""]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
     clean = {k: {kk: vv for kk, vv in v.items() if kk not in ("examples", "per_episode", "_settings")} for k, v in r.items()}
-    (out / "results.json").write_text(json.dumps(clean, indent=2))
+    atomic_write_json(out / "results.json", clean)
     return out / "report.md"
 
 

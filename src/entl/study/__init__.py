@@ -2,5 +2,5 @@
 rows × seeds, aggregated into the paper's tables with 95% intervals over seeds.
 
 ``presets`` names the rows and study presets, ``runner`` trains and evaluates the grid
-resumably, ``aggregate`` turns per-cell results into ``study.json``, ``study.md`` and a plot.
+resumably, ``aggregate`` turns per-cell results into ``study.json``, ``study.md`` and two plots.
 """

@@ -224,24 +224,29 @@ class Study:
 
     def prepare_data(self) -> None:
         p, w = self.p, str(self.p.workers)
-        for split, d, frames, given in (("train", self.train_dir, p.train_frames, self.cfg.data),
-                                        ("val", self.val_dir, p.val_frames, self.cfg.val_data)):
+        splits = (("train", self.train_dir, p.train_frames, self.cfg.data),
+                  ("val", self.val_dir, p.val_frames, self.cfg.val_data))
+        # what the command names is checked first: a wrong path fails now, not after a collection
+        for split, d, _, given in splits:
+            if given and not (d / "manifest.json").exists():
+                raise EntlError(f"--{'data' if split == 'train' else 'val-data'}: {not_a_dataset(d)}")
+        if self.cfg.tokenizer and not self.tok.exists():
+            raise EntlError(f"--tokenizer {self.tok} does not exist; give a file from `entl tokenizer train` "
+                            "or leave --tokenizer out to train one")
+        if self.tok.exists():
+            self._check_tokenizer()
+        for split, d, frames, given in splits:
             if given:
-                if not (d / "manifest.json").exists():
-                    raise EntlError(f"--{'data' if split == 'train' else 'val-data'}: {not_a_dataset(d)}")
                 continue
             self._say(f"== collect {split}: {frames} frames -> {d} ==")
             self._entl(["collect", "--split", split, "--frames", str(frames), "--workers", w, "--out", str(d),
                         "--seed", "0", *p.collect_args, *self.quiet], f"collecting {split} data")
         if not self.tok.exists():
-            if self.cfg.tokenizer:
-                raise EntlError(f"--tokenizer {self.tok} does not exist; give a file from `entl tokenizer train` "
-                                "or leave --tokenizer out to train one")
             self._say(f"== tokenizer ({p.tokenizer_preset}, {p.tokenizer_steps} steps) -> {self.tok} ==")
             self._entl(["tokenizer", "train", "--data", str(self.train_dir), "--out", str(self.tok), "--preset",
                         p.tokenizer_preset, "--steps", str(p.tokenizer_steps), "--seed", "0", *self.threads,
                         *(["--no-progress"] if self.cfg.quiet else [])], "tokenizer training")
-        self._check_tokenizer()
+            self._check_tokenizer()
         latents = ["--latents"] if any("latents" in ROWS[r].args for r in self.cfg.rows) else []
         for d in (self.train_dir, self.val_dir):  # a no-op when the view exists
             self._entl(["tokenizer", "encode", "--tokenizer", str(self.tok), "--data", str(d), *latents,

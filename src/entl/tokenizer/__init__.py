@@ -5,7 +5,7 @@ Public API (imported lazily, so ``entl --help`` does not pay for torch)::
 
     Tokenizer            encode/decode frames, .hash, .save/.load   (tokenizer.py)
     TokenizerConfig      architecture + training settings           (config.py)
-    PRESETS, preset()    quick / base / paper                       (config.py)
+    PRESETS, preset()    quick / mid / base / paper                    (config.py)
     train()              train or resume a tokenizer                (trainer.py)
     evaluate()           PSNR, SSIM, codebook use, repeat-last SSIM (evaluation.py)
     view_dir(), load_view(), write_view(), write_views()   tokenized views   (view.py)

@@ -18,7 +18,7 @@ DEFAULT_FRAMES = {"quick": 256, "base": 64, "paper": 4}
 
 def add_arguments(p) -> None:
     p.add_argument("--presets", default="quick,base,paper", help="comma-separated presets to time")
-    p.add_argument("--frames", type=int, help="frames per timed batch (default: per preset)")
+    p.add_argument("--frames", type=positive_int, help="frames per timed batch (default: per preset)")
     p.add_argument("--repeats", type=positive_int, default=3, help="timed repeats (the best is reported)")
     p.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's)")
     p.add_argument("--device", default="cpu")

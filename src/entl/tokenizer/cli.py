@@ -1,16 +1,15 @@
-"""``entl tokenizer train|eval|encode|recon``: the command line over ``entl.tokenizer``.
+"""``entl tokenizer train|eval|encode|recon|probe``: the command line over ``entl.tokenizer``.
 
 Heavy imports (torch, zarr) happen inside the handlers so ``entl --help`` stays fast.
 """
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-from entl.errors import positive_int
-from entl.fileio import check_output_file
+from entl.errors import non_negative_int, positive_int
+from entl.fileio import atomic_write_text, check_output_file, to_json
 from entl.precision import PRECISION_HELP, PRECISIONS
 from entl.tokenizer.frames import EVAL_SPLITS
 
@@ -41,7 +40,7 @@ def add_parser(sub) -> None:
     e.add_argument("--json", dest="json_out", metavar="OUT", help="also write the results to this JSON file")
     e.add_argument("--split", default="auto", choices=EVAL_SPLITS,
                    help="auto: held-out episodes of a train dataset, every episode of val/shift")
-    e.add_argument("--max-frames", type=int, default=2000, help="cap on frames scored (0: all)")
+    e.add_argument("--max-frames", type=non_negative_int, default=2000, help="cap on frames scored (0: all)")
     e.set_defaults(func=cmd_eval)
 
     c = tsub.add_parser("encode", help="write the dataset's tokenized view (a no-op if it is current)")
@@ -67,8 +66,8 @@ def add_parser(sub) -> None:
     o.add_argument("--val-data", required=True, help="dataset to score on (e.g. the val tours: other houses)")
     o.add_argument("--inputs", default="tokens,latents,pixels",
                    help="comma-separated: tokens, latents (before quantization), pixels (the RGB frame)")
-    o.add_argument("--epochs", type=int, default=10, help="training epochs of each classifier")
-    o.add_argument("--max-frames", type=int, default=20000, help="cap on --data frames used (0: all)")
+    o.add_argument("--epochs", type=positive_int, default=10, help="training epochs of each classifier")
+    o.add_argument("--max-frames", type=non_negative_int, default=20000, help="cap on --data frames used (0: all)")
     o.add_argument("--seed", type=int, default=0)
     o.add_argument("--json", dest="json_out", metavar="OUT", help="also write the results to this JSON file")
     o.set_defaults(func=cmd_probe)
@@ -115,19 +114,21 @@ def cmd_train(args) -> int:
                                              quantizer=args.quantizer)
     summary = train(args.data, args.out, cfg, seed=args.seed, device=args.device, precision=args.precision,
                     ckpt_every=args.ckpt_every, progress=not args.no_progress)
-    print(json.dumps(summary, indent=2))
+    print(to_json(summary))
     return 0
 
 
 def cmd_eval(args) -> int:
     from entl.tokenizer.evaluation import evaluate
 
+    if args.json_out:
+        check_output_file(args.json_out, "--json")  # before the frames are scored, not after
     result = evaluate(_load(args), args.data, split=args.split, max_frames=args.max_frames or None)
-    text = json.dumps(result, indent=2)
+    text = to_json(result)
     if args.json_out:
         out = Path(args.json_out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text + "\n")
+        atomic_write_text(out, text + "\n")
     print(text)
     return 0
 
@@ -147,6 +148,9 @@ def cmd_encode(args) -> int:
 def cmd_recon(args) -> int:
     from entl.tokenizer.recon import write_recon_grid
 
+    if Path(args.out).suffix.lower() != ".png":
+        raise ValueError(f"--out {args.out}: the grid is a PNG; give a file name ending in .png")
+    check_output_file(args.out, "--out")
     path, names = write_recon_grid(_load(args), args.data, args.out, n=args.n, split=args.split, objects=args.objects)
     print(path if not names else f"{path}: columns {', '.join(names)}")
     return 0
@@ -155,14 +159,14 @@ def cmd_recon(args) -> int:
 def cmd_probe(args) -> int:
     from entl.tokenizer.probe import format_probe, object_probe
 
-    if args.epochs < 1:
-        raise ValueError("--epochs must be at least 1")
+    if args.json_out:
+        check_output_file(args.json_out, "--json")  # before the classifiers train, not after
     inputs = [k.strip() for k in args.inputs.split(",") if k.strip()]
     result = object_probe(_load(args), args.data, args.val_data, inputs=inputs, epochs=args.epochs,
                           max_frames=args.max_frames or None, seed=args.seed, progress=sys.stderr.isatty())
     if args.json_out:
         out = Path(args.json_out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=2) + "\n")
+        atomic_write_text(out, to_json(result) + "\n")
     print(format_probe(result))
     return 0

@@ -74,12 +74,18 @@ def add_parser(sub) -> None:
                         "2-core CPU, 0.93x for entl-50m on another; measure with `entl bench train --compile`)")
     p.add_argument("--resume", action="store_true",
                    help="continue RUN/last.pt up to --steps, with the run's own settings (of those above only "
-                        "the paths, --steps, --stop-at and the logging and saving intervals may be given anew)")
+                        "the paths, --steps, --stop-at, --compile and the logging and saving intervals may be given "
+                        "anew; another value of any other is refused)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, defaults={k: p.get_default(k) for k in SETTINGS})
 
 
 RESUME_OPTIONAL = ("steps", "val_every", "val_windows", "log_every", "save_every", "keep_every")
+# options that are TrainConfig fields of the same name (``set`` is ``model``): one set on a resumed
+# command to other than its default is checked against the checkpoint's (see trainer.check_resume_settings)
+SETTINGS = ("preset", "set", "frame_input", "batch_size", "window", "seed", "data_seed", "data_frames", "precision",
+            "lr", "warmup", "min_lr_ratio", "weight_decay", "grad_clip", "hst", "random_origin",
+            "frame_loss_weight", "pose_loss_weight", "action_loss_weight")
 
 
 def run(args) -> int:
@@ -109,5 +115,6 @@ def run(args) -> int:
     val_tokens = np.load(args.val_tokens) if args.val_tokens else None
     if args.val_data and tokens is not None and val_tokens is None:
         raise ValueError("--val-data with --tokens needs --val-tokens")
-    train(cfg, resume=args.resume, tokens=tokens, val_tokens=val_tokens, given=set(given))
+    changed = {"model" if k == "set" else k for k in SETTINGS if getattr(args, k) != args.defaults[k]}
+    train(cfg, resume=args.resume, tokens=tokens, val_tokens=val_tokens, given=set(given) | changed)
     return 0

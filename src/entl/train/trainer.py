@@ -33,6 +33,7 @@ from entl.fileio import atomic_write_text
 from entl.machine import describe
 from entl.model import ENTL, ENTLConfig
 from entl.precision import autocast, resolve_device, resolve_precision, warn_if_emulated
+from entl.rundir import check_run_out
 from entl.train.checkpoint import load_checkpoint, save_checkpoint
 from entl.train.data import WindowDataset, load_tokens
 
@@ -83,6 +84,13 @@ class WindowTrainingConfig:
             raise ValueError("--steps and --batch-size must be ≥ 1")
         if self.stop_at is not None and self.stop_at < 1:
             raise ValueError(f"--stop-at {self.stop_at}: give a step ≥ 1 (leave it out to train to --steps)")
+        # each of these trains without an error and wrongly: a negative clip norm flips the
+        # gradient, a negative ratio ends the cosine at a negative learning rate
+        for name, ok, what in (("lr", self.lr > 0, "> 0"), ("grad_clip", self.grad_clip > 0, "> 0"),
+                               ("min_lr_ratio", 0 <= self.min_lr_ratio <= 1, "in [0, 1]"),
+                               ("warmup", self.warmup >= 0, "≥ 0"), ("weight_decay", self.weight_decay >= 0, "≥ 0")):
+            if not ok:
+                raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)}: give a value {what}")
 
     @property
     def end(self) -> int:
@@ -95,16 +103,37 @@ class WindowTrainingConfig:
 # come from the checkpoint. ALWAYS_FROM_COMMAND are taken even where the command left them at
 # their defaults (paths may move; --stop-at belongs to one invocation).
 RESUMABLE = frozenset({"steps", "stop_at", "out", "device", "quiet", "val_every", "log_every", "save_every",
-                       "keep_every", "data", "val_data", "tokenizer", "val_windows"})
-ALWAYS_FROM_COMMAND = frozenset({"stop_at", "out", "device", "quiet", "data", "val_data", "tokenizer"})
+                       "keep_every", "data", "val_data", "tokenizer", "val_windows", "compile"})
+ALWAYS_FROM_COMMAND = frozenset({"stop_at", "out", "device", "quiet", "data", "val_data", "tokenizer", "compile"})
+# the flag that sets a config field, where it is not --field-name
+FLAGS = {"model": "--set", "hst": "--no-hst", "random_origin": "--no-random-origin"}
 
 
-def resumed_config(saved, cfg, given=None):
+def check_resume_settings(saved, cfg, given, effective=getattr) -> None:
+    """Refuse a resumed command whose ``given`` options (those set on its command line) other than
+    :data:`RESUMABLE` differ from the checkpoint's settings ``saved``: the run keeps its own, so
+    the option would be ignored without a word. ``effective(config, name)``: the value a setting
+    has in effect (a window of None is the preset's)."""
+    for name in sorted(set(given) - RESUMABLE):
+        if not hasattr(saved, name):
+            continue
+        old, new = effective(saved, name), effective(cfg, name)
+        if old != new:
+            flag = FLAGS.get(name, "--" + name.replace("_", "-"))
+            raise EntlError(f"{cfg.out} was trained with {name} = {old!r}, and this command gives {flag} ({new!r}): "
+                            "a resumed run keeps its seeds, schedule, model and data; leave the option out to "
+                            "continue it, or train a new --out with it")
+
+
+def resumed_config(saved, cfg, given=None, effective=getattr):
     """The checkpoint's settings ``saved`` with ``cfg``'s :data:`RESUMABLE` ones.
 
     :param given: the names the user set (the CLI's explicit options), so that an option left
-        out keeps the checkpoint's value rather than the parser's default; None: all of ``cfg``'s.
+        out keeps the checkpoint's value rather than the parser's default, and one that would be
+        ignored is refused (:func:`check_resume_settings`); None: all of ``cfg``'s, nothing refused.
     """
+    if given is not None:
+        check_resume_settings(saved, cfg, given, effective)
     names = RESUMABLE if given is None else RESUMABLE & (set(given) | ALWAYS_FROM_COMMAND)
     names = {k for k in names if hasattr(saved, k)}
     out = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in names})
@@ -184,6 +213,14 @@ class TrainConfig(WindowTrainingConfig):
     def __post_init__(self):
         super().__post_init__()
         check_choice("frame input", self.frame_input, ("tokens", "latents"))
+        for head in ("frame", "pose", "action"):
+            if getattr(self, f"{head}_loss_weight") < 0:
+                raise ValueError(f"--{head}-loss-weight {getattr(self, f'{head}_loss_weight')}: give a weight ≥ 0 "
+                                 "(0 leaves the head untrained)")
+
+
+def _effective(cfg: TrainConfig, name: str):
+    return Trainer.window_for(cfg) if name == "window" else getattr(cfg, name)
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
@@ -373,6 +410,7 @@ class Trainer:
 
 def _prepare_run_dir(cfg: TrainConfig, resume: bool) -> Path:
     out = Path(cfg.out)
+    check_run_out(out)
     last = out / "last.pt"
     if not resume and last.exists():
         raise FileExistsError(f"{out} already holds a run ({last}); pass --resume to continue it "
@@ -407,7 +445,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
     state = None
     if resume:
         state = load_checkpoint(out / "last.pt")  # raises on damage, before anything is written
-        cfg = resumed_config(TrainConfig(**state["train_config"]), cfg, given)
+        cfg = resumed_config(TrainConfig(**state["train_config"]), cfg, given, effective=_effective)
     tr = Trainer(cfg, tokens, val_tokens)
     if state is not None:
         tr.load_state(state)

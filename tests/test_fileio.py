@@ -1,0 +1,44 @@
+"""Strict JSON on disk: a mean over no episodes or an interval over one is NaN in Python and
+``null`` in every file and printout the stages write, so that strict readers (jq, a browser)
+parse them."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from entl.eval.cli import write_result
+from entl.fileio import atomic_write_json, json_safe, to_json
+
+
+def _strict(text):
+    def refuse(name):
+        raise ValueError(f"bare {name} in JSON")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_non_finite_floats_become_null_at_any_depth():
+    obj = {"a": float("nan"), "b": [1.0, float("inf"), (float("-inf"), 2)], "c": {"d": np.float32("nan")},
+           "e": np.float64(0.25), "f": np.int64(3), "g": "nan", "h": None, "i": True}
+    assert json_safe(obj) == {"a": None, "b": [1.0, None, [None, 2]], "c": {"d": None}, "e": 0.25, "f": 3,
+                              "g": "nan", "h": None, "i": True}
+    assert _strict(to_json(obj))["b"] == [1.0, None, [None, 2]]
+    assert type(json_safe(np.int64(3))) is int and type(json_safe(np.float32(0.5))) is float
+
+
+def test_an_evaluation_with_one_episode_writes_strict_json(tmp_path):
+    # one episode: the success interval is undefined, and no stop was reached
+    result = {"task": "pointnav", "success": 1.0, "success_ci95": float("nan"),
+              "distance_to_goal": float("nan"), "examples": [object()]}
+    write_result(result, tmp_path / "sub" / "r.json")
+    loaded = _strict((tmp_path / "sub" / "r.json").read_text())
+    assert loaded == {"task": "pointnav", "success": 1.0, "success_ci95": None, "distance_to_goal": None}
+    assert not list((tmp_path / "sub").glob("*.tmp"))
+    assert math.isnan(result["success_ci95"])  # the caller's dict is left as it was
+
+
+def test_a_value_json_cannot_hold_is_still_refused(tmp_path):
+    with pytest.raises(TypeError):
+        atomic_write_json(tmp_path / "x.json", {"a": object()})
+    assert not (tmp_path / "x.json").exists()
