@@ -233,3 +233,8 @@ def test_a_study_checks_the_datasets_it_is_given_before_collecting_the_others(ca
                 str(tmp_path / "empty"), "--quiet")
     assert "--val-data" in msg and "is not an ENTL dataset" in msg
     assert not (tmp_path / "st" / "data").exists()  # no training data collected first
+
+
+def test_a_tokenizer_given_as_a_run_is_named_as_such(capsys, tokenized):
+    msg = fails(capsys, "eval", "--agent", str(tokenized["tokenizer"]), "--task", "pointnav", "--episodes", "1")
+    assert "is a tokenizer file (entl tokenizer train), not a run's checkpoint" in msg and "train it again" not in msg

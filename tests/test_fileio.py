@@ -42,3 +42,34 @@ def test_a_value_json_cannot_hold_is_still_refused(tmp_path):
     with pytest.raises(TypeError):
         atomic_write_json(tmp_path / "x.json", {"a": object()})
     assert not (tmp_path / "x.json").exists()
+
+
+def test_a_torn_log_line_is_left_out_and_a_truncated_log_is_rewritten_whole(tmp_path):
+    from entl.fileio import read_jsonl, truncate_jsonl
+
+    log = tmp_path / "metrics.jsonl"
+    assert read_jsonl(log) == []
+    log.write_text('{"step": 1}\n{"step": 2}\n[3]\n{"step": 3, "frames": 30}\n{"step": 4, "spl')
+    assert read_jsonl(log) == [{"step": 1}, {"step": 2}, {"step": 3, "frames": 30}]
+    truncate_jsonl(log, 2)
+    assert read_jsonl(log) == [{"step": 1}, {"step": 2}] and log.read_text().endswith("}\n")
+    log.write_text('{"frames": 10}\n{"frames": 20}\n{"frames": 3')
+    truncate_jsonl(log, 15, key="frames")  # PPO's log counts frames
+    assert read_jsonl(log) == [{"frames": 10}]
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_a_writer_that_fails_leaves_neither_a_file_nor_its_temporary(tmp_path):
+    from entl.fileio import atomic_path
+
+    target = tmp_path / "fig.png"
+    target.write_bytes(b"old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            assert tmp.suffix == ".png" and tmp.parent == tmp_path  # writers pick the format by the suffix
+            tmp.write_bytes(b"half")
+            raise RuntimeError("killed")
+    assert target.read_bytes() == b"old" and list(tmp_path.iterdir()) == [target]
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(b"new")
+    assert target.read_bytes() == b"new" and list(tmp_path.iterdir()) == [target]

@@ -14,27 +14,25 @@ def check_choice(name: str, value, valid) -> None:
         raise ValueError(f"unknown {name} {value!r}; valid: {', '.join(map(str, valid))}")
 
 
-def positive_int(text: str) -> int:
-    """argparse type of a count or interval (threads, steps between logs, repeats): a whole number
-    ≥ 1. argparse names the flag in the error: ``argument --threads: must be at least 1, got 0``."""
+def _whole_number(text: str, low: int, said: str) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be {said}, got {value}")
     return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type of a count or interval (threads, steps between logs, repeats): a whole number
+    ≥ 1. argparse names the flag in the error: ``argument --threads: must be at least 1, got 0``."""
+    return _whole_number(text, 1, "at least 1")
 
 
 def non_negative_int(text: str) -> int:
     """argparse type of a cap where 0 means none (``--max-frames 0``: all): a whole number ≥ 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
-    return value
+    return _whole_number(text, 0, "0 or more")
 
 
 def non_negative_float(text: str) -> float:

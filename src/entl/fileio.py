@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -81,3 +82,39 @@ def to_json(obj, indent: int | None = 2) -> str:
 
 def atomic_write_json(path: str | os.PathLike, obj) -> None:
     atomic_write_text(path, to_json(obj))
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike):
+    """A temporary name beside ``path`` for a writer that takes a file name (a figure, an image,
+    a GIF), moved onto ``path`` when the block ends; removed if it raises. The name keeps the
+    suffix: such writers choose the format by it."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.stem}.tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def read_jsonl(path: str | os.PathLike) -> list[dict]:
+    """The records of a JSON-lines log (``metrics.jsonl``), without a line that does not parse:
+    the last one, where a kill cut it short."""
+    out = []
+    for ln in Path(path).read_text().splitlines() if Path(path).exists() else []:
+        try:
+            rec = json.loads(ln)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(rec, dict):
+            out.append(rec)
+    return out
+
+
+def truncate_jsonl(path: str | os.PathLike, upto: float, key: str = "step") -> None:
+    """Keep the records of a log whose ``key`` is at most ``upto`` (those written after the
+    checkpoint a killed run resumes from go, and a torn last line), rewriting it atomically."""
+    if Path(path).exists():
+        keep = [r for r in read_jsonl(path) if isinstance(r.get(key), (int, float)) and r[key] <= upto]
+        atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in keep))

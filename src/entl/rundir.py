@@ -65,3 +65,14 @@ def run_tokenizer(run: str | Path, given: str | None, recorded: str | None) -> s
         raise EntlError(f"the tokenizer {run} was trained with ({path}) is missing; put it back at that path "
                         "(`entl eval` also takes its new path: --tokenizer FILE)")
     return path
+
+
+def agent_source(checkpoint: str | Path, step: int | None, tokenizer=None, **settings) -> dict:
+    """What an evaluation result records of its agent, beside its name: the checkpoint (path and
+    step; PPO's step is its frames), the tokenizer (path and hash) and the settings it acts with
+    (those left at their defaults, None, are left out)."""
+    out = {"checkpoint": str(Path(checkpoint).resolve()), "step": None if step is None else int(step)}
+    if tokenizer is not None:
+        out["tokenizer_hash"] = tokenizer.hash
+    out.update({k: v for k, v in settings.items() if v is not None})
+    return out

@@ -190,6 +190,8 @@ def test_rgbd_resume_and_eval(tmp_path, capsys):
     assert main(args + ["--frames", "64"]) == 0
     assert main(args + ["--frames", "128", "--resume"]) == 0
     assert [json.loads(ln)["frames"] for ln in (run / "metrics.jsonl").read_text().splitlines()] == [32, 64, 96, 128]
+    # the resumed run's RNG and envs restart at frame 64: its config says so
+    assert [r["start_frame"] for r in json.loads((run / "config.json").read_text())["resumes"]] == [64]
     capsys.readouterr()
     assert main(["eval", "--agent", str(run), "--task", "objectnav", "--episodes", "1", "--quiet"]) == 0
     assert "ppo:rgbd" in capsys.readouterr().out
@@ -206,6 +208,7 @@ def test_lstm_policy_trains_resumes_and_carries_its_state_between_steps(tmp_path
     assert main(args + ["--frames", "64", "--resume"]) == 0
     config = json.loads((run / "config.json").read_text())
     assert config["policy"] == "MultiInputLstmPolicy" and config["train"]["policy"] == "lstm" and config["sb3_contrib"]
+    assert [r["start_frame"] for r in config["resumes"]] == [32]  # where its RNG and envs were reseeded
     assert [json.loads(ln)["frames"] for ln in (run / "metrics.jsonl").read_text().splitlines()] == [32, 64]
     capsys.readouterr()
     assert main(args[:4] + ["--policy", "cnn", "--out", str(run), "--frames", "96", "--resume", "--quiet"]) == 2

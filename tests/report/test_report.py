@@ -105,6 +105,15 @@ def test_parallel_evaluations_match_the_sequential_ones_and_are_saved(tokenized,
     here = run_eval(str(run), "pointnav", episodes=1, split="val", seed=0, progress=False, temperature=0.5)
     assert results["pointnav"]["per_episode"] == here["per_episode"]  # the same steps, in another process
     assert results["frames"]["examples"] and results["frames"]["ssim_1step"] > 0
+    # each result names its checkpoint, tokenizer and settings; frames decode in fp32 on any CPU
+    from entl.tokenizer import Tokenizer
+
+    src = results["pointnav"]["agent_source"]
+    assert src["checkpoint"] == str((run / "last.pt").resolve()) and src["step"] == 2 and src["temperature"] == 0.5
+    assert src["tokenizer_hash"] == Tokenizer.load(tokenized["tokenizer"]).hash
+    assert results["localization_head"]["agent_source"]["head_weight"] == 1.0
+    assert results["expert_pointnav"]["agent_source"] is None
+    assert results["frames"]["decode_precision"] == "fp32" and results["frames"]["seed"] == results["localization"]["seed"] == 0
     again = rep.evaluate_run(run, tmp_path / "rep", episodes=1, progress=False, temperature=0.5, workers=2)
     assert {k: v["per_episode"] for k, v in again.items() if "per_episode" in v} == \
         {k: v["per_episode"] for k, v in results.items() if "per_episode" in v}  # reused, not run again

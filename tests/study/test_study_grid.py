@@ -427,3 +427,27 @@ def test_a_study_continued_with_another_tokenizer_is_refused(tiny_inputs, tmp_pa
     with pytest.raises(EntlError, match="not the tokenizer this study's cells were trained on"):
         run_study(dataclasses.replace(config, tokenizer=str(tmp_path / "other.pt")))
     assert json.loads((out / "study_config.json").read_text())["tokenizer_hash"] == recorded
+
+
+def test_a_parallel_study_says_how_far_its_running_cells_are(tmp_path):
+    """With --jobs > 1 the cells print nothing: the study's line names each one's step, PPO's frames,
+    or its evaluations."""
+    from entl.study.runner import Study
+
+    p = dataclasses.replace(get_preset("smoke"), steps=40)
+    study = Study(StudyConfig(preset=p, out=str(tmp_path), rows=("entl", "ppo")))
+    run = tmp_path / "runs" / "entl" / "seed-0"
+    run.mkdir(parents=True)
+    assert study.cell_progress("entl", 0, 0) == "entl seed-0 step 0/40"
+    (run / "metrics.jsonl").write_text('{"step": 10, "split": "train"}\n{"step": 20, "split": "val"}\n{"step": 3')
+    assert study.cell_progress("entl", 0, 0) == "entl seed-0 step 20/40"
+    (run / "metrics.jsonl").write_text('{"step": 40, "split": "train"}\n')
+    (run / "eval").mkdir()
+    (run / "eval" / "pointnav-val.json").write_text("{}")
+    assert study.cell_progress("entl", 0, 0) == f"entl seed-0 evaluating (1/{len(eval_plan('entl'))} done)"
+    ppo = tmp_path / "runs" / "ppo" / "seed-1"
+    ppo.mkdir(parents=True)
+    (ppo / "metrics.jsonl").write_text('{"frames": 64}\n')
+    from entl.study.runner import ppo_frames
+
+    assert study.cell_progress("ppo", 1, 1) == f"ppo seed-1 frames 64/{ppo_frames(p)}"

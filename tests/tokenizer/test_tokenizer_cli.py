@@ -56,6 +56,7 @@ def test_bench_runs_small(capsys):
     result = json.loads(capsys.readouterr().out)
     assert result["quick_fp32_encode_fps"] > 0 and result["quick_bf16_decode_fps"] > 0
     assert result["machine"]["cores"] >= 1  # every benchmark says where it ran
+    assert result["options"]["frames"] == 2 and result["options"]["repeats"] == 1  # and what it timed
 
 
 def test_object_frames_one_per_category_alone_in_view():

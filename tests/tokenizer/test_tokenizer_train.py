@@ -91,3 +91,27 @@ def test_ctrl_c_saves_a_whole_step_and_resumes_exactly(dataset, tmp_path, tiny, 
     monkeypatch.setattr(Trainer, "train_step", real_step)
     assert Trainer(dataset, tmp_path / "b.pt", cfg, progress=False).step == 3
     assert train(dataset, tmp_path / "b.pt", cfg, progress=False)["hash"] == straight["hash"]
+
+
+def test_resume_refuses_another_precision_and_records_its_own(trained, dataset, tiny):
+    """--precision auto is bf16 on one CPU and fp32 on another: continuing in the other would make
+    another tokenizer under the same command."""
+    import torch
+
+    st = torch.load(ckpt_path(trained), weights_only=False)
+    assert st["precision"] in ("fp32", "bf16")
+    other = "fp32" if st["precision"] == "bf16" else "bf16"
+    with pytest.raises(EntlError, match=f"trained in {st['precision']} .* --precision {st['precision']}"):
+        train(dataset, trained, tiny, precision=other, progress=False)
+    assert torch.load(trained, weights_only=False)["meta"]["precision"] == st["precision"]
+
+
+def test_a_resumed_run_logs_each_step_once(dataset, tmp_path, tiny):
+    cfg = replace(tiny, steps=8)
+    out = tmp_path / "b.pt"
+    train(dataset, out, replace(cfg, steps=4), progress=False, log_every=1)
+    with open(log_dir(out) / "metrics.jsonl", "a") as f:  # logged by a run killed after its checkpoint
+        f.write('{"step": 5, "rec": 1.0}\n{"step": 6, "re')
+    train(dataset, out, cfg, progress=False, log_every=1)
+    logs = [json.loads(line) for line in (log_dir(out) / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in logs] == list(range(1, 9)) and logs[4]["rec"] != 1.0

@@ -31,7 +31,7 @@ from entl.model import tokens as tk
 from entl.model.model import NO_TOKEN
 from entl.model.stream import FrameStream
 from entl.precision import autocast
-from entl.rundir import holds, run_tokenizer
+from entl.rundir import agent_source, holds, run_tokenizer
 
 START_POSE = (tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS)  # "no previous pose" row of each table
 START_ACTION = tk.NUM_ACTIONS
@@ -360,6 +360,7 @@ class Agent:
         if pose_sensor not in ("none", "gt"):
             raise ValueError(f"unknown pose sensor {pose_sensor!r}; valid: none, gt")
         self.policy, self.tokenizer, self.pose_sensor, self.name = policy, tokenizer, pose_sensor, name
+        self.source = None  # what evaluation results record of it (from_checkpoint: its checkpoint and settings)
 
     @classmethod
     def from_checkpoint(cls, run: str | Path, *, pose_sensor: str = "none", temperature: float = 0.0,
@@ -387,7 +388,9 @@ class Agent:
             raise EntlError(f"{path} does not hold a compatible ENTL model ({type(exc).__name__}: {exc}); "
                             f"retrain it with this version of entl") from exc
         tok_path = run_tokenizer(run, tokenizer, state["train_config"].get("tokenizer"))
-        tok = Tokenizer.load(tok_path)
+        # fp32 decoding: the future-frame SSIM then does not depend on whether the CPU runs bf16
+        # (tokens are encoded in fp32 either way)
+        tok = Tokenizer.load(tok_path, precision="fp32")
         if tok.vocab_size != config.vocab_size or math.prod(tok.grid) != config.image_tokens:
             raise EntlError(f"tokenizer {tok_path} ({tok.vocab_size} codes, grid {tok.grid}) does not match the model "
                             f"({config.vocab_size} codes, {config.image_tokens} tokens)")
@@ -407,7 +410,10 @@ class Agent:
             name += f"+thw{heading_weight:g}"
         if stop_gate is not None:
             name += f"+gate{stop_gate:g}"
-        return cls(policy, tok, pose_sensor=pose_sensor, name=name)
+        agent = cls(policy, tok, pose_sensor=pose_sensor, name=name)
+        agent.source = agent_source(path, state["step"], tok, temperature=temperature, precision=precision,
+                                    head_weight=head_weight, heading_weight=heading_weight, stop_gate=stop_gate)
+        return agent
 
     # -- env-facing API ----------------------------------------------------------------------
     def reset(self, goal=None, task: str | None = None, start_pose=None) -> None:
@@ -469,6 +475,7 @@ class _EvalAdapter:
 
     def __init__(self, agent: Agent, task: str):
         self.agent, self.task, self.name = agent, task, agent.name + ("+gt-pose" if agent.pose_sensor == "gt" else "")
+        self.source = None if agent.source is None else {**agent.source, "pose_sensor": agent.pose_sensor}
 
     def seed_episode(self, seed: int) -> None:
         self.agent.policy.rng.manual_seed(seed)

@@ -25,7 +25,7 @@ import torch
 from entl.baselines.models import KINDS, NO_ACTION, BaselineConfig, build_model
 from entl.errors import EntlError
 from entl.model import tokens as tk
-from entl.rundir import run_kind, run_tokenizer
+from entl.rundir import agent_source, run_kind, run_tokenizer
 
 
 class _Policy:
@@ -165,4 +165,7 @@ def load_baseline(run: str | Path, task: str, *, seed: int = 0, pose_sensor: str
         raise EntlError(f"tokenizer {tok_path} ({tok.vocab_size} codes, grid {tok.grid}) does not match the model "
                         f"({config.vocab_size} codes, {config.image_tokens} tokens); pass the run's own --tokenizer")
     policy = POLICIES[kind](model, temperature=temperature, seed=seed)
-    return BaselineAgent(policy, tok, task, name=f"{kind}:{(run if run.is_dir() else run.parent).name}")
+    name = f"{kind}:{(run if run.is_dir() else run.parent).name}" + (f"+T{temperature:g}" if temperature > 0 else "")
+    agent = BaselineAgent(policy, tok, task, name=name)
+    agent.source = agent_source(path, state["step"], tok, temperature=temperature)
+    return agent

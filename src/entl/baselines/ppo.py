@@ -40,9 +40,9 @@ import numpy as np
 
 from entl.baselines.ppo_env import OBS_KINDS, SUCCESS_BONUS, TIME_PENALTY, make_vec_env, policy_observation
 from entl.errors import EntlError, check_choice
-from entl.fileio import atomic_write_json
+from entl.fileio import atomic_write_json, truncate_jsonl
 from entl.machine import describe
-from entl.rundir import check_run_out
+from entl.rundir import agent_source, check_run_out
 
 KIND = "ppo"
 TASKS = ("pointnav", "objectnav")
@@ -147,13 +147,6 @@ def saved_frames(path: Path) -> int | None:
         return None
 
 
-def _truncate_ppo_metrics(path: Path, frames: int) -> None:
-    """Drop log lines past ``frames`` (written after the checkpoint a killed run resumes from)."""
-    if path.exists():
-        keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["frames"] <= frames]
-        path.write_text("".join(ln + "\n" for ln in keep))
-
-
 def _callbacks(cfg: PPOTrainConfig, out: Path):
     """Metrics, checkpoints and the progress bar as one SB3 callback (imports SB3 lazily)."""
     from stable_baselines3.common.callbacks import BaseCallback
@@ -246,8 +239,9 @@ def train(cfg: PPOTrainConfig, *, resume: bool = False) -> dict:
     device = cfg.device if cfg.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu")
     algo = algorithm(cfg.policy)
 
-    model = None
+    model, resumes = None, []
     if resume:
+        resumes = saved.get("resumes", [])
         try:
             model = algo.load(last, device=device)
         except Exception as exc:
@@ -256,6 +250,8 @@ def train(cfg: PPOTrainConfig, *, resume: bool = False) -> dict:
     start = int(model.num_timesteps) if model is not None else 0
     if start >= cfg.frames:
         return {}
+    if start:  # a resumed run reseeds its RNG and envs from here: where and how it went on is part of its result
+        resumes = [*resumes, {"start_frame": start, "device": device, "machine": describe()["cpu"]}]
     set_random_seed(cfg.seed + start)  # python, numpy, torch: minibatch order and action sampling
     vec = make_vec_env(cfg.task, cfg.obs, cfg.seed, cfg.envs, start_frame=start, **cfg.env_kwargs())
     try:
@@ -269,7 +265,7 @@ def train(cfg: PPOTrainConfig, *, resume: bool = False) -> dict:
                     "observation": {k: list(s.shape) for k, s in vec.observation_space.spaces.items()},
                     "device": device, "threads": torch.get_num_threads(),
                     "params": sum(p.numel() for p in model.policy.parameters()),
-                    "stable_baselines3": stable_baselines3.__version__, "machine": describe()}
+                    "stable_baselines3": stable_baselines3.__version__, "machine": describe(), "resumes": resumes}
         if cfg.policy == "lstm":
             import sb3_contrib
 
@@ -277,7 +273,7 @@ def train(cfg: PPOTrainConfig, *, resume: bool = False) -> dict:
         atomic_write_json(out / "config.json", resolved)
         metrics_path = out / "metrics.jsonl"
         if resume:
-            _truncate_ppo_metrics(metrics_path, start)
+            truncate_jsonl(metrics_path, start, key="frames")  # rollouts logged after the checkpoint go
         else:  # a fresh run in a directory left by a run that never reached a checkpoint
             metrics_path.unlink(missing_ok=True)
         callback = _callbacks(cfg, out)
@@ -390,5 +386,8 @@ def load_ppo(run: str | Path, task: str, *, seed: int = 0, pose_sensor: str = "n
         raise EntlError(f"{path} is not a readable SB3 PPO model ({type(exc).__name__}: "
                         f"{str(exc).splitlines()[0][:160] if str(exc) else ''}); retrain it") from exc
     train_cfg = config.get("train", {})
-    return PPOAgent(model.policy, task, config.get("obs", "rgb"), int(train_cfg.get("resolution", 64)),
-                    name=f"ppo:{run_dir.name}", temperature=temperature, seed=seed)
+    agent = PPOAgent(model.policy, task, config.get("obs", "rgb"), int(train_cfg.get("resolution", 64)),
+                     name=f"ppo:{run_dir.name}" + (f"+T{temperature:g}" if temperature > 0 else ""),
+                     temperature=temperature, seed=seed)
+    agent.source = agent_source(path, saved_frames(path), None, temperature=temperature)
+    return agent

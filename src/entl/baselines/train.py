@@ -25,7 +25,7 @@ import torch
 
 from entl.baselines.models import KINDS, BaselineConfig, build_model, configure_optimizer
 from entl.errors import EntlError, check_choice
-from entl.fileio import atomic_write_json
+from entl.fileio import atomic_write_json, truncate_jsonl
 from entl.machine import describe
 from entl.precision import autocast, resolve_device, warn_if_emulated
 from entl.rundir import check_run_out
@@ -38,7 +38,6 @@ from entl.train.trainer import (
     lr_factor,
     replan_lr,
     resumed_config,
-    truncate_metrics,
 )
 
 
@@ -211,7 +210,7 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
     atomic_write_json(out / "config.json", resolved)
     metrics_path = out / "metrics.jsonl"
     if resume:
-        truncate_metrics(metrics_path, tr.step)
+        truncate_jsonl(metrics_path, tr.step)
     else:  # a fresh run in a directory left by a run that never reached a checkpoint
         metrics_path.unlink(missing_ok=True)
     from tqdm import tqdm

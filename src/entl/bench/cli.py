@@ -61,7 +61,10 @@ def _add_arguments(module_name: str, parser) -> None:
 def _run(module, args) -> int:
     from entl.machine import describe, summary
 
-    result = {**module.run(args), "machine": describe()}
+    # every option it ran with: sizes, repeats and inputs change the figures as much as the machine
+    options = {k: v for k, v in sorted(vars(args).items()) if k not in ("func", "json", "command", "bench")
+               and not callable(v)}
+    result = {**module.run(args), "options": options, "machine": describe()}
     if args.json:
         print(to_json(result))
     else:

@@ -101,7 +101,9 @@ def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0
         if len(examples) < keep_examples:
             examples.append({"context": rgb[c], "truth": target, "pred_reseed": dec_reseed, "pred_noreseed": dec_open})
     out = {"task": "frames", "split": split, "noise": "none",  # the expert's trajectories, noise-free
-           "episodes": len(rows["pred1"]), "context": context, "horizon": HORIZON, "agent": getattr(agent, "name", "agent")}
+           "seed": seed, "episodes": len(rows["pred1"]), "context": context, "horizon": HORIZON,
+           "agent": getattr(agent, "name", "agent"), "agent_source": getattr(agent, "source", None),
+           "decode_precision": tok.precision}
     names = {"pred1": "ssim_1step", "reseed": "ssim_5step_reseed", "noreseed": "ssim_5step_noreseed",
              "rep1": "repeat_last_ssim", "rep1_tok": "repeat_last_tokenized_ssim", "ceil1": "tokenizer_ssim",
              "rep5": "repeat_last_ssim_5step", "rep5_tok": "repeat_last_tokenized_ssim_5step",

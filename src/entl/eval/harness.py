@@ -86,7 +86,8 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
     reached = [r["distance_to_goal"] for r in rows if r["distance_to_goal"] is not None]
     dist, dist_ci = mean_ci(reached) if reached else (float("nan"), float("nan"))
     return {
-        "task": task, "split": split, "agent": getattr(agent, "name", str(agent)), "noise": noise,
+        "task": task, "split": split, "agent": getattr(agent, "name", str(agent)),
+        "agent_source": getattr(agent, "source", None), "noise": noise,
         "seed": seed, "episodes": len(rows),
         "success": sr, "success_ci95": sr_ci, "success_wilson95": list(wilson_interval(int(s.sum()), len(s))),
         "spl": sp, "spl_ci95": sp_ci,

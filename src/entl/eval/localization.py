@@ -81,8 +81,8 @@ def evaluate_localization(agent, split: str = "val", episodes: int = 20, seed: i
     m, ci = mean_ci(errs)
     dm, dci = mean_ci(dr_errs)
     cm, cci = mean_ci(compass_errs)
-    return {"task": "localization", "split": split, "noise": noise, "episodes": len(errs), "steps": steps,
-            "agent": getattr(agent, "name", "agent"),
+    return {"task": "localization", "split": split, "noise": noise, "seed": seed, "episodes": len(errs), "steps": steps,
+            "agent": getattr(agent, "name", "agent"), "agent_source": getattr(agent, "source", None),
             "error_mean": m, "error_ci95": ci, "error_std": _std(errs),
             "dead_reckoning_error_mean": dm, "dead_reckoning_error_ci95": dci,
             "dead_reckoning_error_std": _std(dr_errs),

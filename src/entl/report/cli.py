@@ -39,6 +39,7 @@ def add_parser(sub) -> None:
                    help="probability per step of a random motion in the collected tours (DART)")
     d.add_argument("--keep-clear", type=float, default=defaults.keep_clear, metavar="M",
                    help="the expert of the collected tours keeps M metres clear of walls and objects (0 = off)")
+    d.add_argument("--quiet", action="store_true", help="no progress bars (the stage lines and timings stay)")
     d.set_defaults(func=_demo)
 
 

@@ -46,6 +46,8 @@ class DemoConfig:
     0.7 0.35, 1.0 0.35); the report evaluates on set ``seed``, shows the greedy agent too"""
     episodes: int = 20
     seed: int = 0
+    quiet: bool = False
+    """no progress bars (the stages' own ``--quiet``; the stage lines and timings stay)"""
 
     def __post_init__(self):
         # here, not in the stage that reads them after half an hour of collection and tokenizer training
@@ -80,11 +82,12 @@ def run_demo(cfg: DemoConfig) -> Path:
             raise EntlError(f"demo stage failed (exit {code}); see the message above, fix it and re-run `entl demo`")
 
     w = str(cfg.workers)
+    q = ["--quiet"] if cfg.quiet else []
     how = ["--noise", cfg.noise, "--perturb", str(cfg.perturb), "--keep-clear", str(cfg.keep_clear)]
     _stage("collect train", log, lambda: ok(entl(["collect", "--split", "train", "--frames", str(cfg.train_frames),
-                                                 "--workers", w, "--out", str(train_dir), "--seed", str(cfg.seed), *how])))
+                                                 "--workers", w, "--out", str(train_dir), "--seed", str(cfg.seed), *how, *q])))
     _stage("collect val", log, lambda: ok(entl(["collect", "--split", "val", "--frames", str(cfg.val_frames),
-                                               "--workers", w, "--out", str(val_dir), "--seed", str(cfg.seed), *how])))
+                                               "--workers", w, "--out", str(val_dir), "--seed", str(cfg.seed), *how, *q])))
     if tok.exists():  # a finished tokenizer is kept: its views and the run are made from it
         from entl.tokenizer.checkpoint import TOKENIZER_FORMAT, load_checked
 
@@ -95,9 +98,9 @@ def run_demo(cfg: DemoConfig) -> Path:
     else:
         _stage("tokenizer", log, lambda: ok(entl(["tokenizer", "train", "--data", str(train_dir), "--out", str(tok),
                                                  "--preset", "quick", "--steps", str(cfg.tokenizer_steps),
-                                                 "--seed", str(cfg.seed)])))
-    _stage("tokenize", log, lambda: (ok(entl(["tokenizer", "encode", "--tokenizer", str(tok), "--data", str(train_dir)])),
-                                     ok(entl(["tokenizer", "encode", "--tokenizer", str(tok), "--data", str(val_dir)]))))
+                                                 "--seed", str(cfg.seed), *q])))
+    _stage("tokenize", log, lambda: [ok(entl(["tokenizer", "encode", "--tokenizer", str(tok), "--data", str(d), *q]))
+                                     for d in (train_dir, val_dir)])
     _stage("tokenizer eval", log, lambda: ok(entl(["tokenizer", "eval", "--tokenizer", str(tok), "--data", str(val_dir),
                                                    "--json", str(out / "tokenizer_eval.json")])))
     if not _finished(run, cfg.train_steps):
@@ -106,10 +109,10 @@ def run_demo(cfg: DemoConfig) -> Path:
                                                    "--tokenizer", str(tok), "--preset", "entl-tiny", "--out", str(run),
                                                    "--steps", str(cfg.train_steps), "--batch-size", str(cfg.batch_size),
                                                    "--lr", str(cfg.lr),
-                                                   "--seed", str(cfg.seed), "--data-seed", str(cfg.seed), *resume])))
+                                                   "--seed", str(cfg.seed), "--data-seed", str(cfg.seed), *resume, *q])))
     _stage("evaluate + report", log, lambda: ok(entl(["report", str(run), "--out", str(rep),
                                                       "--episodes", str(cfg.episodes), "--seed", str(cfg.seed),
-                                                      "--temperature", str(cfg.temperature), "--workers", w])))
+                                                      "--temperature", str(cfg.temperature), "--workers", w, *q])))
     total = round(time.time() - started, 1)
     machine = describe()
     path = out / "demo_timings.json"

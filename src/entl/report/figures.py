@@ -1,11 +1,13 @@
-"""Pictures for the report: training curves, a rollout map, a future-frame grid, a video."""
+"""Pictures for the report: training curves, a rollout map, a future-frame grid, a video.
+Each is written whole or not at all (a killed report leaves no half picture beside report.md)."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
+
+from entl.fileio import atomic_path, read_jsonl
 
 
 def _plt():
@@ -22,7 +24,7 @@ def training_curves(run: Path, path: Path) -> Path | None:
     log = Path(run) / "metrics.jsonl"
     if not log.exists():
         return None
-    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    rows = read_jsonl(log)  # a torn last line (a killed run) is left out, not an error
     plt = _plt()
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.4))
     for ax, key in zip(axes, ("loss", "pose", "action", "frame")):
@@ -37,7 +39,8 @@ def training_curves(run: Path, path: Path) -> Path | None:
         ax.grid(alpha=0.3)
         ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
     return path
 
@@ -76,7 +79,8 @@ def rollout_figure(top: np.ndarray, scale: dict, path_xz: np.ndarray, goal_xz, f
         a.imshow(frames[i])
         a.set_title(f"t={i}", fontsize=8)
         a.axis("off")
-    fig.savefig(path, dpi=100)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
     return path
 
@@ -105,7 +109,8 @@ def frame_grid(examples: list[dict], path: Path) -> Path | None:
                 a.set_xticks([])
                 a.set_yticks([])
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
     return path
 
@@ -115,5 +120,6 @@ def video(frames: list[np.ndarray], path: Path, fps: int = 8, scale: int = 4) ->
     import imageio.v2 as imageio
 
     big = [np.repeat(np.repeat(f, scale, 0), scale, 1) for f in frames]
-    imageio.mimsave(path, big, duration=1000 / fps, loop=0)  # milliseconds per frame (imageio's Pillow plugin)
+    with atomic_path(path) as tmp:  # duration: milliseconds per frame (imageio's Pillow plugin)
+        imageio.mimsave(tmp, big, duration=1000 / fps, loop=0)
     return path

@@ -26,6 +26,7 @@ import re
 import time
 from pathlib import Path
 
+from entl.fileio import atomic_path, read_jsonl
 from entl.machine import summary as machine_summary
 from entl.study.presets import ABLATION_ROWS, BASELINE_ROWS, DATA_ROW, ENCODER_ROWS, ROWS, SCALING_ROWS, eval_options, has_ppo
 
@@ -467,12 +468,10 @@ def _save(fig, path, legend: bool = False) -> Path:
     import matplotlib.pyplot as plt
 
     fig.tight_layout(rect=(0, 0, 0.87, 1) if legend else None)
-    path = Path(path)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
-    tmp.replace(path)
-    return path
+    return Path(path)
 
 
 def experience_frames(r: dict) -> float | None:
@@ -642,18 +641,6 @@ def _current(row: str, name: str, result: dict, preset=None) -> bool:
     return result["study"].get("options", {}) == eval_options(row, task)
 
 
-def read_log(path: Path) -> list[dict]:
-    """A run's ``metrics.jsonl``, without a last line a kill left half-written (the trainer drops it
-    when the run resumes)."""
-    out = []
-    for ln in path.read_text().splitlines() if path.exists() else []:
-        try:
-            out.append(json.loads(ln))
-        except json.JSONDecodeError:
-            continue
-    return out
-
-
 def load_cell(row: str, cell_dir: Path, preset=None) -> dict | None:
     """One cell's record (None for a directory that is no cell); ``preset``: the study's, which
     decides which evaluation results are current (:func:`_current`)."""
@@ -662,7 +649,7 @@ def load_cell(row: str, cell_dir: Path, preset=None) -> dict | None:
         return None
     config = _read_json(cell_dir / "config.json") or {}
     log_path = cell_dir / "metrics.jsonl"
-    log = read_log(log_path)
+    log = read_jsonl(log_path)
     ppo_frames = max((r.get("frames", 0) for r in log), default=None) if config.get("kind") == "ppo" and log else None
     results = {p.stem: r for p in sorted((cell_dir / "eval").glob("*.json"))
                if (r := _read_json(p)) is not None and _current(row, p.stem, r, preset)}

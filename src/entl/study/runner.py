@@ -41,13 +41,14 @@ from pathlib import Path
 
 from entl.data.store import not_a_dataset
 from entl.errors import EntlError
-from entl.fileio import atomic_write_json
+from entl.fileio import atomic_path, atomic_write_json
 from entl.machine import describe
 from entl.study.aggregate import PLOTS, build_study, cell_name, load_cells, machines_by_invocation, render_markdown
 from entl.study.presets import POSE_HEAD_LOCALIZATION, ROWS, StudyPreset, eval_options, eval_task, has_ppo, row_model
 from entl.study.record import FINGERPRINT, check_data, code_commit
 
 EVAL_SEED = 0  # one fixed episode set for every row, seed and study
+RUNNING_EVERY = 600  # seconds between the lines a parallel study prints of its running cells
 NAV = [("pointnav", "val"), ("pointnav", "shift"), ("objectnav", "val"), ("objectnav", "shift")]
 PUBLISH_BEGIN, PUBLISH_END = "<!-- entl-study:begin -->", "<!-- entl-study:end -->"
 
@@ -245,12 +246,12 @@ class Study:
             self._say(f"== tokenizer ({p.tokenizer_preset}, {p.tokenizer_steps} steps) -> {self.tok} ==")
             self._entl(["tokenizer", "train", "--data", str(self.train_dir), "--out", str(self.tok), "--preset",
                         p.tokenizer_preset, "--steps", str(p.tokenizer_steps), "--seed", "0", *self.threads,
-                        *(["--no-progress"] if self.cfg.quiet else [])], "tokenizer training")
+                        *self.quiet], "tokenizer training")
             self._check_tokenizer()
         latents = ["--latents"] if any("latents" in ROWS[r].args for r in self.cfg.rows) else []
         for d in (self.train_dir, self.val_dir):  # a no-op when the view exists
             self._entl(["tokenizer", "encode", "--tokenizer", str(self.tok), "--data", str(d), *latents,
-                        *self.threads], f"tokenizing {d}")
+                        *self.threads, *self.quiet], f"tokenizing {d}")
         # a study continued from its record on another machine collects its data again: say whether
         # they are the bytes its earlier cells trained on (decoding them takes half a minute for 120k frames)
         self._say(f"== data fingerprint ({FINGERPRINT}) ==")
@@ -332,6 +333,7 @@ class Study:
         ctx = multiprocessing.get_context("spawn")
         self._say(f"== {len(cells)} cells, {self.cfg.jobs} at a time (one process each, no progress bars) ==")
         queue, running, failed = list(enumerate(cells, 1)), {}, []
+        said = time.time()
         try:
             while queue or running:
                 while queue and not failed and len(running) < self.cfg.jobs:
@@ -359,6 +361,10 @@ class Study:
                     self._say(f"== {row} {cell_name(m, d)} done ({done}/{len(cells)}){self._time_left()} ==")
                     self._keep_record()
                 self._session_update()
+                if time.time() - said >= RUNNING_EVERY and running:  # the cells print nothing themselves
+                    said = time.time()
+                    self._say("== running: " + "; ".join(self.cell_progress(*cell) for _, _, cell in running.values())
+                              + " ==")
         except BaseException:  # Ctrl-C or a kill: stop the cells now; their checkpoints are on disk
             for proc, _, _ in running.values():
                 proc.join(5)  # a Ctrl-C reached them too: let them exit on their own
@@ -369,6 +375,21 @@ class Study:
         if failed:
             raise EntlError(f"{len(failed)} cell(s) failed: {', '.join(failed)}; see the messages above, fix the "
                             "cause and re-run the same `entl study` command (finished cells are kept)")
+
+    def cell_progress(self, row: str, m: int, d: int) -> str:
+        """``entl-tiny seed-0 step 800/1600`` (PPO: frames) from the cell's log, or its evaluations."""
+        from entl.fileio import read_jsonl
+
+        kind = ROWS[row].kind
+        run = self.out / "runs" / row / cell_name(m, d)
+        log = read_jsonl(run / "metrics.jsonl")
+        key = "frames" if kind == "ppo" else "step"
+        done = max((r[key] for r in log if isinstance(r.get(key), (int, float))), default=0)
+        target = cell_target(self.p, kind)
+        if done < target:
+            return f"{row} {run.name} {key} {done}/{target}"
+        evals = len(list((run / "eval").glob("*.json"))) if (run / "eval").is_dir() else 0
+        return f"{row} {run.name} evaluating ({evals}/{len(eval_plan(kind, grid=m == d))} done)"
 
     def _keep_record(self) -> None:
         """``--record REC``: the study's record, brought up to date after each finished cell."""
@@ -555,7 +576,8 @@ def publish(study_md, target) -> Path:
     body = "\n".join("##" + ln if ln.startswith("#") else ln for ln in study_md.read_text().splitlines())
     for name in PLOTS:
         if study_md.with_name(name).exists():
-            shutil.copyfile(study_md.with_name(name), target.with_name(name))
+            with atomic_path(target.with_name(name)) as tmp:
+                shutil.copyfile(study_md.with_name(name), tmp)
     head, rest = text.split(PUBLISH_BEGIN, 1)
     _, tail = rest.split(PUBLISH_END, 1)
     tmp = target.with_name(target.name + ".tmp")

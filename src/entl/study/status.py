@@ -22,7 +22,8 @@ import time
 from pathlib import Path
 
 from entl.errors import EntlError
-from entl.study.aggregate import cell_name, read_log
+from entl.fileio import read_jsonl
+from entl.study.aggregate import cell_name
 from entl.study.presets import ROWS, StudyPreset, preset_from_dict, row_model
 from entl.study.runner import cell_target, eval_plan, eval_settings, evaluated, plan_cells, read_study_config, trained
 
@@ -31,7 +32,7 @@ ACTIVE_SECONDS = 600  # a run whose log changed this recently is taken to be tra
 
 def _log(run: Path) -> list[dict]:
     try:
-        return read_log(run / "metrics.jsonl")
+        return read_jsonl(run / "metrics.jsonl")
     except OSError:
         return []
 

@@ -5,7 +5,6 @@ Heavy imports (torch, zarr) happen inside the handlers so ``entl --help`` stays 
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from entl.errors import non_negative_int, positive_int
@@ -32,7 +31,7 @@ def add_parser(sub) -> None:
     t.add_argument("--quantizer", choices=("vq", "fsq"), help="override the preset's quantizer")
     _device_args(t)
     t.add_argument("--ckpt-every", type=positive_int, default=250, help="steps between checkpoints")
-    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
 
     e = tsub.add_parser("eval", help="PSNR, SSIM, codebook usage and the repeat-last baseline on held-out frames")
@@ -46,6 +45,7 @@ def add_parser(sub) -> None:
     c = tsub.add_parser("encode", help="write the dataset's tokenized view (a no-op if it is current)")
     _tok_data_args(c)
     c.add_argument("--batch-size", type=positive_int, help="frames per forward pass")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.add_argument("--latents", action="store_true",
                    help="also write the encoder's latents before quantization (float16; for "
                         "`entl train --frame-input latents`)")
@@ -70,6 +70,7 @@ def add_parser(sub) -> None:
     o.add_argument("--max-frames", type=non_negative_int, default=20000, help="cap on --data frames used (0: all)")
     o.add_argument("--seed", type=int, default=0)
     o.add_argument("--json", dest="json_out", metavar="OUT", help="also write the results to this JSON file")
+    o.add_argument("--quiet", action="store_true", help="no progress bars")
     o.set_defaults(func=cmd_probe)
 
 
@@ -113,7 +114,7 @@ def cmd_train(args) -> int:
     cfg = preset(args.preset).with_overrides(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                                              quantizer=args.quantizer)
     summary = train(args.data, args.out, cfg, seed=args.seed, device=args.device, precision=args.precision,
-                    ckpt_every=args.ckpt_every, progress=not args.no_progress)
+                    ckpt_every=args.ckpt_every, progress=not args.quiet)
     print(to_json(summary))
     return 0
 
@@ -139,7 +140,7 @@ def cmd_encode(args) -> int:
     tok = _load(args)
     kinds = ("tokens", "latents") if args.latents else ("tokens",)
     problems = [view_problem(args.data, tok.hash, kind) for kind in kinds]
-    paths = write_views(args.data, tok, kinds, batch_size=args.batch_size, progress=sys.stderr.isatty())
+    paths = write_views(args.data, tok, kinds, batch_size=args.batch_size, progress=not args.quiet)
     for problem, path in zip(problems, paths):
         print(f"{'wrote' if problem else 'up to date'}: {path}")
     return 0
@@ -163,7 +164,7 @@ def cmd_probe(args) -> int:
         check_output_file(args.json_out, "--json")  # before the classifiers train, not after
     inputs = [k.strip() for k in args.inputs.split(",") if k.strip()]
     result = object_probe(_load(args), args.data, args.val_data, inputs=inputs, epochs=args.epochs,
-                          max_frames=args.max_frames or None, seed=args.seed, progress=sys.stderr.isatty())
+                          max_frames=args.max_frames or None, seed=args.seed, progress=not args.quiet)
     if args.json_out:
         out = Path(args.json_out)
         out.parent.mkdir(parents=True, exist_ok=True)

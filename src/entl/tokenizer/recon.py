@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from entl.data import Dataset
+from entl.fileio import atomic_path
 from entl.tokenizer.frames import check_resolution, eval_episodes, read_frames
 
 
@@ -68,5 +69,6 @@ def write_recon_grid(tokenizer, data_dir: str | os.PathLike, out: str | os.PathL
     scale = scale or max(1, 128 // tokenizer.resolution)  # tiles at least 128 px so they can be seen
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    iio.imwrite(out, grid_image(originals, recons, scale))
+    with atomic_path(out) as tmp:
+        iio.imwrite(tmp, grid_image(originals, recons, scale))
     return out, names

@@ -24,6 +24,7 @@ import torch.nn.functional as F
 
 from entl.data import Dataset
 from entl.errors import EntlError
+from entl.fileio import truncate_jsonl
 from entl.precision import autocast, resolve_device, resolve_precision
 from entl.tokenizer.checkpoint import TRAIN_FORMAT, VERSION, atomic_save, load_checked
 from entl.tokenizer.config import TokenizerConfig
@@ -116,7 +117,7 @@ class Trainer:
     def _state(self) -> dict:
         return {
             "format": TRAIN_FORMAT, "version": VERSION, "config": self.cfg.to_dict(), "seed": self.seed,
-            "step": self.step, "dataset_checksum": self.checksum,
+            "step": self.step, "dataset_checksum": self.checksum, "precision": self.precision,
             "model": self.model.state_dict(), "opt": self.opt.state_dict(),
             "disc": self.disc.state_dict() if self.disc else None,
             "disc_opt": self.disc_opt.state_dict() if self.disc_opt else None,
@@ -144,6 +145,10 @@ class Trainer:
             raise EntlError(f"{path} was trained with --seed {st['seed']}, not {self.seed}; {hint}")
         if st["dataset_checksum"] != self.checksum:
             raise EntlError(f"{path} was trained on another version of {self.data}; {hint}")
+        # --precision auto is bf16 on one CPU and fp32 on another: the rest of the run would differ
+        if st.get("precision", self.precision) != self.precision:
+            raise EntlError(f"{path} was trained in {st['precision']} and this run would continue in {self.precision}; "
+                            f"resume with --precision {st['precision']}, or {hint}")
         try:
             self.model.load_state_dict(st["model"])
             self.opt.load_state_dict(st["opt"])
@@ -231,7 +236,10 @@ class Trainer:
             self._init_codebook(frames)
             logd = log_dir(self.out)
             logd.mkdir(parents=True, exist_ok=True)
-            writer = SummaryWriter(str(logd))
+            # what a killed run logged past its checkpoint is logged again from there: drop it (the
+            # JSON lines here, TensorBoard's by purge_step; 0 hides a dead run's that left no checkpoint)
+            truncate_jsonl(logd / "metrics.jsonl", self.step)
+            writer = SummaryWriter(str(logd), purge_step=self.step + 1 if self.step else 0)
             bar = tqdm(total=cfg.steps, initial=self.step, desc="tokenizer", unit="step",
                        disable=not self.progress, dynamic_ncols=True)
             try:
@@ -257,7 +265,7 @@ class Trainer:
             self.save_checkpoint()
         tok = Tokenizer(self.model, device=self.device)
         tok.save(self.out, meta={"data": str(self.data), "dataset_checksum": self.checksum, "seed": self.seed,
-                                 "steps": self.step})
+                                 "steps": self.step, "precision": self.precision})
         return {"out": str(self.out), "steps": self.step, "hash": tok.hash, **{f"last_{k}": v for k, v in logs.items()}}
 
 

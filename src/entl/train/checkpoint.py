@@ -49,6 +49,9 @@ def load_checkpoint(path: str | os.PathLike, resume: bool = True) -> dict:
     except Exception as exc:  # torch raises several types for truncated/garbled files
         raise EntlError(f"checkpoint {path} is damaged ({type(exc).__name__}: {str(exc)[:120]}); it was "
                         f"left untouched: {hint}") from exc
+    if isinstance(state, dict) and str(state.get("format", "")).startswith("entl-tokenizer"):
+        raise EntlError(f"{path} is a tokenizer file (entl tokenizer train), not a run's checkpoint; give the "
+                        "directory of a run of `entl train`")
     missing = [k for k in REQUIRED if not isinstance(state, dict) or k not in state]
     if missing:
         raise EntlError(f"checkpoint {path} is incomplete (missing {', '.join(missing)}); it was left "

@@ -29,7 +29,7 @@ import torch
 import torch.distributed as dist
 
 from entl.errors import EntlError, check_choice
-from entl.fileio import atomic_write_text
+from entl.fileio import atomic_write_text, truncate_jsonl
 from entl.machine import describe
 from entl.model import ENTL, ENTLConfig
 from entl.precision import autocast, resolve_device, resolve_precision, warn_if_emulated
@@ -420,20 +420,6 @@ def _prepare_run_dir(cfg: TrainConfig, resume: bool) -> Path:
     return out
 
 
-def truncate_metrics(path: Path, step: int) -> None:
-    """Drop log lines past ``step`` (written after the checkpoint a killed run resumes from), and
-    a line a kill left half-written."""
-    if path.exists():
-        keep = []
-        for ln in path.read_text().splitlines():
-            try:
-                if json.loads(ln)["step"] <= step:
-                    keep.append(ln)
-            except (json.JSONDecodeError, KeyError, TypeError):
-                pass
-        atomic_write_text(path, "".join(ln + "\n" for ln in keep))
-
-
 def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None = None,
           val_tokens: np.ndarray | None = None, given: set[str] | None = None) -> dict:
     """Train (or with ``resume`` continue ``cfg.out/last.pt``) up to ``cfg.steps``; return the last metrics.
@@ -459,7 +445,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
                     "params": tr.model.param_counts()["params"], "machine": describe()}
         atomic_write_text(out / "config.json", json.dumps(resolved, indent=2))
         if resume:
-            truncate_metrics(out / "metrics.jsonl", tr.step)
+            truncate_jsonl(out / "metrics.jsonl", tr.step)
         else:  # a fresh run in a directory left by a run that never reached a checkpoint
             (out / "metrics.jsonl").unlink(missing_ok=True)
         from torch.utils.tensorboard import SummaryWriter
