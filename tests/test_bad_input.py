@@ -172,6 +172,8 @@ def test_a_run_directory_of_another_kind_or_a_dataset_is_not_trained_into(capsys
     msg = fails(capsys, "baseline", "train", "--kind", "ppo", "--frames", "10", "--resume", "--out", str(entl_run))
     assert "holds an ENTL run" in msg and "without --resume" not in msg
     assert json.loads((ppo / "config.json").read_text()) == {"kind": "ppo"}  # untouched
+    assert "--window is for the behaviour-cloning kinds" in fails(capsys, "baseline", "train", "--kind", "ppo",
+                                                                 "--window", "8", "--out", str(tmp_path / "p2"))
     msg = fails(capsys, "eval", "--agent", str(ds), "--task", "pointnav", "--episodes", "1")
     assert "holds a dataset" in msg and "entl train --out" not in msg
 

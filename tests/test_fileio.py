@@ -1,6 +1,7 @@
 """Strict JSON on disk: a mean over no episodes or an interval over one is NaN in Python and
-``null`` in every file and printout the stages write, so that strict readers (jq, a browser)
-parse them."""
+``null`` in the results, records, configs and printouts the stages write, so that strict readers
+(jq, a browser) parse them (a training log's line keeps a NaN loss as the trainer saw it). Logs
+that a kill cut short, and writers that fail, leave nothing half-written behind."""
 
 import json
 import math

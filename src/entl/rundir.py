@@ -69,8 +69,8 @@ def run_tokenizer(run: str | Path, given: str | None, recorded: str | None) -> s
 
 def agent_source(checkpoint: str | Path, step: int | None, tokenizer=None, **settings) -> dict:
     """What an evaluation result records of its agent, beside its name: the checkpoint (path and
-    step; PPO's step is its frames), the tokenizer (path and hash) and the settings it acts with
-    (those left at their defaults, None, are left out)."""
+    step; PPO's step is its frames), the tokenizer's hash and the settings it acts with (those
+    that are None, left at the agent's own default, are left out)."""
     out = {"checkpoint": str(Path(checkpoint).resolve()), "step": None if step is None else int(step)}
     if tokenizer is not None:
         out["tokenizer_hash"] = tokenizer.hash

@@ -339,12 +339,12 @@ def test_every_row_trains_with_a_valid_command(preset, tmp_path):
         if spec.kind == "entl":
             assert args.preset == (spec.model or p.model)
     no_hst = parser.parse_args(study.train_argv("entl-no-hst", 0, 0, tmp_path / "x", resume=False))
-    assert no_hst.hst is False and no_hst.frame_loss_weight == 1.0
+    assert no_hst.hst is False and no_hst.frame_loss_weight is None  # left out: the config's 1.0
     assert parser.parse_args(study.train_argv("entl-no-frame-loss", 0, 0, tmp_path / "x", False)).frame_loss_weight == 0
     assert parser.parse_args(study.train_argv("entl-latents", 0, 0, tmp_path / "x", False)).frame_input == "latents"
     pixels = parser.parse_args(study.train_argv("entl-pixels", 0, 0, tmp_path / "x", False))
-    assert dict(pixels.set) == {"pixel_encoder": 16, "object_loss_weight": 1} and pixels.frame_input == "tokens"
-    assert parser.parse_args(study.train_argv("entl", 0, 0, tmp_path / "x", False)).frame_input == "tokens"
+    assert dict(pixels.set) == {"pixel_encoder": 16, "object_loss_weight": 1} and pixels.frame_input is None
+    assert parser.parse_args(study.train_argv("entl", 0, 0, tmp_path / "x", False)).frame_input is None  # tokens
 
 
 def test_gpu_preset_gives_ppo_twenty_times_entls_frames():

@@ -109,3 +109,32 @@ def test_tokens_and_latents_views_come_from_one_encoder_pass_and_match_separate_
     write_views(ds_copy, tok, ("tokens", "latents"), batch_size=16)  # only the missing latents
     assert sum(encoder_runs) == frames
     np.testing.assert_array_equal(load_view(ds_copy, tok.hash, "latents"), load_view(separate, tok.hash, "latents"))
+
+
+def test_a_predicted_frame_enters_a_latents_model_as_the_latents_of_its_decoded_image(tok, dataset, tmp_path,
+                                                                                      monkeypatch):
+    """Not as its codebook vectors, which lie outside the space the model was trained in; and an
+    evaluated agent decodes in fp32 even where ``auto`` would pick bf16."""
+    from entl.agent import Agent
+    from entl.data import Dataset
+    from entl.model import ENTL, ENTLConfig
+    from entl.train.checkpoint import save_checkpoint
+
+    cfg = ENTLConfig.preset("entl-tiny", d_model=32, n_heads=2, n_spatial=1, n_temporal=1, n_head_layers=1,
+                            vocab_size=tok.vocab_size, image_tokens=16, frame_features=tok.latent_dim)
+    tok_path = tmp_path / "tok.pt"
+    tok.save(tok_path)
+    save_checkpoint({"model": ENTL(cfg).state_dict(), "optimizer": {}, "scheduler": {}, "step": 0,
+                     "config": cfg.to_dict(), "train_config": {"tokenizer": str(tok_path)}, "rng": {},
+                     "data_position": 0}, tmp_path / "run" / "last.pt")
+    monkeypatch.setattr("entl.precision.cpu_has_native_bf16", lambda: True)
+    from entl.tokenizer import Tokenizer
+
+    assert Tokenizer.load(tok_path).precision == "bf16"  # what auto gives on such a CPU
+    agent = Agent.from_checkpoint(tmp_path / "run")
+    assert agent.tokenizer.precision == "fp32"
+    monkeypatch.undo()
+    tokens = tok.encode(Dataset(dataset).rgb(0, 1))
+    got = agent.policy.token_features(torch.as_tensor(tokens).view(-1))
+    want = tok.latents(tok.decode(tokens))[0].reshape(16, -1)
+    assert torch.allclose(got, want) and not torch.allclose(got, tok.code_latents(tokens)[0].reshape(16, -1))

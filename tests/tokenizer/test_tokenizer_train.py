@@ -93,17 +93,23 @@ def test_ctrl_c_saves_a_whole_step_and_resumes_exactly(dataset, tmp_path, tiny, 
     assert train(dataset, tmp_path / "b.pt", cfg, progress=False)["hash"] == straight["hash"]
 
 
-def test_resume_refuses_another_precision_and_records_its_own(trained, dataset, tiny):
+def test_resume_refuses_another_precision_and_records_its_own(trained, dataset, tiny, tmp_path):
     """--precision auto is bf16 on one CPU and fp32 on another: continuing in the other would make
-    another tokenizer under the same command."""
+    another tokenizer under the same command. A finished run has nothing to continue."""
+    import shutil
+
     import torch
 
-    st = torch.load(ckpt_path(trained), weights_only=False)
+    out = tmp_path / "t.pt"
+    shutil.copy(trained, out)
+    shutil.copy(ckpt_path(trained), ckpt_path(out))
+    st = torch.load(ckpt_path(out), weights_only=False)
     assert st["precision"] in ("fp32", "bf16")
     other = "fp32" if st["precision"] == "bf16" else "bf16"
     with pytest.raises(EntlError, match=f"trained in {st['precision']} .* --precision {st['precision']}"):
-        train(dataset, trained, tiny, precision=other, progress=False)
-    assert torch.load(trained, weights_only=False)["meta"]["precision"] == st["precision"]
+        train(dataset, out, replace(tiny, steps=tiny.steps + 2), precision=other, progress=False)
+    train(dataset, out, tiny, precision=other, progress=False)  # finished: saved again as it was
+    assert torch.load(out, weights_only=False)["meta"]["precision"] == st["precision"]
 
 
 def test_a_resumed_run_logs_each_step_once(dataset, tmp_path, tiny):

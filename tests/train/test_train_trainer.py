@@ -296,7 +296,8 @@ def test_a_resumed_command_refuses_settings_it_would_ignore(tiny_data, tmp_path,
     out = tmp_path / "r"
     assert main(cli_args(tiny_data, out, "--steps", "4", "--stop-at", "2", "--save-every", "2")) == 0
     capsys.readouterr()
-    for extra, said in ((["--lr", "1e-3"], "lr = 0.003"), (["--seed", "7"], "seed = 0"), (["--no-hst"], "--no-hst"),
+    for extra, said in ((["--lr", "1e-3"], "lr = 0.003"), (["--lr", "1e-4"], "lr = 0.003"),  # 1e-4: the default
+                        (["--seed", "7"], "seed = 0"), (["--no-hst"], "--no-hst"),
                         (["--window", "5"], "window = 6"), (["--grad-clip", "9"], "grad_clip = 1.0"),
                         (["--set", "d_model=64"], "--set")):
         assert main([*cli_args(tiny_data, out), "--resume", *extra]) == 2
@@ -317,3 +318,19 @@ def test_settings_that_train_wrongly_without_an_error_are_refused(tiny_data, tmp
     with pytest.raises(ValueError, match=f"{flag} {value}"):
         cfg(tiny_data, tmp_path / "r", **{field: value})
     assert not (tmp_path / "r").exists()
+
+
+def test_a_setting_is_compared_as_it_takes_effect(tiny_data, tmp_path):
+    """``--set d_model=X`` with the preset's own X, or a window of None against the preset's, differs
+    in nothing; another value does."""
+    from entl.model import ENTLConfig
+    from entl.train.trainer import _effective, check_resume_settings
+
+    base = ENTLConfig.preset("entl-tiny")
+    saved = cfg(tiny_data, tmp_path, model={}, window=None)
+    same = cfg(tiny_data, tmp_path, model={"d_model": base.d_model}, window=base.window)
+    check_resume_settings(saved, same, {"model", "window"}, _effective)
+    with pytest.raises(EntlError, match="--set"):
+        check_resume_settings(saved, cfg(tiny_data, tmp_path, model={"d_model": base.d_model * 2}), {"model"}, _effective)
+    with pytest.raises(EntlError, match="window"):
+        check_resume_settings(saved, cfg(tiny_data, tmp_path, window=base.window + 1), {"window"}, _effective)

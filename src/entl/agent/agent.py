@@ -397,9 +397,11 @@ class Agent:
         if config.frame_features and tok.latent_dim != config.frame_features:
             raise EntlError(f"{run} reads {config.frame_features} features per image token but the latents of "
                             f"tokenizer {tok_path} have {tok.latent_dim}")
-        # a predicted frame, known by its tokens only, enters as their codebook vectors
-        token_features = ((lambda tokens: tok.code_latents(tokens.view(1, *tok.grid))[0].reshape(config.image_tokens, -1))
-                          if config.frame_features else None)
+        # a predicted frame, known by its tokens only, enters as the encoder's latents of its decoded
+        # image: the space the model was trained in. Its codebook vectors lie elsewhere (on the cpu study's
+        # val frames: cosine -0.01 to the true latents, a quarter of their norm; these: cosine 0.99)
+        token_features = ((lambda tokens: tok.latents(tok.decode(tokens.view(1, *tok.grid)))[0]
+                           .reshape(config.image_tokens, -1)) if config.frame_features else None)
         policy = StreamingPolicy(model, temperature=temperature, seed=seed, precision=precision,
                                  head_weight=head_weight, token_features=token_features,
                                  heading_weight=heading_weight, stop_gate=stop_gate)

@@ -19,8 +19,9 @@ PPO_OPTIONS = ("task", "frames", "envs", "obs", "policy", "n_steps", "minibatche
                "resolution", "house_episodes")
 # options only the behaviour-cloning kinds read that name data (a ppo run given one would ignore it)
 DATA_OPTIONS = ("data", "tokenizer", "tokens", "val_data", "val_tokens")
-# the behaviour-cloning options that are BaselineTrainConfig fields of the same name: a resumed run
-# refuses one set to another value than its checkpoint's (entl.train.trainer.check_resume_settings)
+# the behaviour-cloning options that are BaselineTrainConfig fields of the same name: left out (None),
+# the config's default on a new run and the checkpoint's on a resumed one; given, a resumed run refuses
+# one that differs from its checkpoint's (entl.train.trainer.check_resume_settings)
 BC_SETTINGS = ("batch_size", "window", "seed", "data_seed", "data_frames", "precision", "lr", "warmup",
                "weight_decay", "grad_clip", "hst", "random_origin")
 
@@ -40,23 +41,23 @@ def add_parser(sub) -> None:
     t.add_argument("--steps", type=positive_int,
                    help="total steps (default 1000; a resumed run continues up to its own, or up to this)")
     t.add_argument("--stop-at", type=positive_int, help="stop after this step; the schedule still spans --steps")
-    t.add_argument("--batch-size", type=positive_int, default=8)
-    t.add_argument("--window", type=positive_int, default=16, help="frames per window (entl-tiny's by default)")
+    t.add_argument("--batch-size", type=positive_int, help="(default 8)")
+    t.add_argument("--window", type=positive_int, help="frames per window (default 16, entl-tiny's)")
     t.add_argument("--lr", type=float, help="learning rate (default 1e-4; ppo 2.5e-4)")
-    t.add_argument("--warmup", type=int, default=100, help="linear warmup steps before the cosine decay")
-    t.add_argument("--weight-decay", type=float, default=0.1)
-    t.add_argument("--grad-clip", type=float, default=1.0)
+    t.add_argument("--warmup", type=int, help="linear warmup steps before the cosine decay (default 100)")
+    t.add_argument("--weight-decay", type=float, help="(default 0.1)")
+    t.add_argument("--grad-clip", type=float, help="(default 1.0)")
     t.add_argument("--d-model", type=positive_int, help="model width (default 128)")
     t.add_argument("--layers", type=positive_int, help="LSTM / transformer layers (default 2 / 4)")
     t.add_argument("--next-frame-loss-weight", type=float,
                    help="decision-transformer: weight of the next-frame L2 loss (default 1; 0 = off)")
-    t.add_argument("--seed", type=int, default=0, help="model initialisation seed")
-    t.add_argument("--data-seed", type=int, default=0, help="data order and HST seed")
+    t.add_argument("--seed", type=int, help="model initialisation seed (default 0)")
+    t.add_argument("--data-seed", type=int, help="data order and HST seed (default 0)")
     t.add_argument("--data-frames", type=positive_int, metavar="N",
                    help="train on the first episodes of --data, whole, up to N frames (a smaller training set)")
-    t.add_argument("--precision", default="auto", choices=PRECISIONS, help=PRECISION_HELP)
-    t.add_argument("--no-hst", dest="hst", action="store_false", help="no hindsight relabelling")
-    t.add_argument("--no-random-origin", dest="random_origin", action="store_false",
+    t.add_argument("--precision", choices=PRECISIONS, help=PRECISION_HELP + " (default auto)")
+    t.add_argument("--no-hst", dest="hst", action="store_false", default=None, help="no hindsight relabelling")
+    t.add_argument("--no-random-origin", dest="random_origin", action="store_false", default=None,
                    help="PointNav goals relative to each window's first frame (default: a random earlier frame)")
     t.add_argument("--val-every", type=positive_int, help="steps between validations (default 200)")
     t.add_argument("--val-windows", type=positive_int, help="validation windows (default 64)")
@@ -84,7 +85,7 @@ def add_parser(sub) -> None:
     g.add_argument("--resolution", type=int, choices=(64, 128, 256), help="frame size (default 64)")
     g.add_argument("--house-episodes", type=int,
                    help="episodes per house before a worker builds the next (default 8; 1: a new house each)")
-    t.set_defaults(func=cmd_train, defaults={k: t.get_default(k) for k in BC_SETTINGS})
+    t.set_defaults(func=cmd_train)
 
 
 def cmd_train(args) -> int:
@@ -116,23 +117,18 @@ def _train_bc(args) -> int:
 
     model = {k: v for k, v in (("d_model", args.d_model), ("n_layers", args.layers),
                                ("next_frame_loss_weight", args.next_frame_loss_weight)) if v is not None}
-    # left out, these take the config's defaults on a new run and the checkpoint's on a resumed one
-    given = {k: getattr(args, k) for k in ("steps", "val_every", "val_windows", "log_every", "save_every")
+    given = {k: getattr(args, k) for k in ("steps", "val_every", "val_windows", "log_every", "save_every") + BC_SETTINGS
              if getattr(args, k) is not None}
+    if model:
+        given["model"] = model
     cfg = BaselineTrainConfig(
-        kind=args.kind, data=absolute(args.data), out=args.out, tokenizer=absolute(args.tokenizer), model=model,
-        stop_at=args.stop_at, batch_size=args.batch_size, window=args.window, seed=args.seed,
-        data_seed=args.data_seed, precision=args.precision, lr=1e-4 if args.lr is None else args.lr, warmup=args.warmup,
-        weight_decay=args.weight_decay, grad_clip=args.grad_clip, hst=args.hst, random_origin=args.random_origin,
-        data_frames=args.data_frames, val_data=absolute(args.val_data), device=args.device, quiet=args.quiet, **given)
+        kind=args.kind, data=absolute(args.data), out=args.out, tokenizer=absolute(args.tokenizer), stop_at=args.stop_at,
+        val_data=absolute(args.val_data), device=args.device, quiet=args.quiet, **given)
     tokens = np.load(args.tokens) if args.tokens else None
     val_tokens = np.load(args.val_tokens) if args.val_tokens else None
     if args.val_data and tokens is not None and val_tokens is None:
         raise ValueError("--val-data with --tokens needs --val-tokens")
-    # set on the command line: a resumed run refuses one that differs from its checkpoint's
-    changed = {k for k in BC_SETTINGS if getattr(args, k) != args.defaults[k]}
-    changed |= {"model"} if model else set()
-    m = train(cfg, resume=args.resume, tokens=tokens, val_tokens=val_tokens, given=set(given) | changed)
+    m = train(cfg, resume=args.resume, tokens=tokens, val_tokens=val_tokens, given=set(given))
     if m:
         print(f"entl baseline train: {args.kind} step {m['step']}, loss {m['loss']:.3f}, "
               f"action accuracy {m['action_acc']:.3f}; run in {args.out}")
@@ -146,6 +142,10 @@ def _train_ppo(args) -> int:
     if given:
         flag = "--" + given[0].replace("_", "-")
         raise ValueError(f"--kind ppo trains in the simulator and reads no dataset; drop {flag}")
+    unread = [o for o in BC_SETTINGS if o not in ("seed", "lr") and getattr(args, o) is not None]
+    if unread:  # they would be ignored
+        raise ValueError(f"--{unread[0].replace('_', '-')} is for the behaviour-cloning kinds; --kind ppo does not "
+                         "read it (see the ppo options)")
     opts = {o: getattr(args, o) for o in PPO_OPTIONS + ("lr", "save_every") if getattr(args, o) is not None}
     if args.resume and Path(args.out, "config.json").is_file():
         # a resumed run keeps its settings (as the BC kinds'); one given that differs would be ignored
@@ -155,7 +155,7 @@ def _train_ppo(args) -> int:
             if key in opts and key in saved and opts[key] != saved[key]:
                 raise ValueError(f"{args.out} was trained with --{key.replace('_', '-')} {saved[key]}; "
                                  f"resume it with the same value (or start a new --out)")
-    cfg = PPOTrainConfig(out=args.out, seed=args.seed, device=args.device, quiet=args.quiet, **opts)
+    cfg = PPOTrainConfig(out=args.out, seed=args.seed or 0, device=args.device, quiet=args.quiet, **opts)
     m = train(cfg, resume=args.resume)
     if m:
         sr = "n/a" if m.get("success_rate") is None else f"{m['success_rate']:.3f}"

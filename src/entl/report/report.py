@@ -144,7 +144,8 @@ def _success(x: dict) -> str:
     """Success ± its t-interval, then its Wilson interval (honest at 0 or n of n) where recorded."""
     s = _f(x["success"], x.get("success_ci95"))
     lo_hi = x.get("success_wilson95")
-    return s + (f" [{lo_hi[0]:.2f}, {lo_hi[1]:.2f}]" if lo_hi and lo_hi[0] == lo_hi[0] else "")
+    shown = lo_hi and lo_hi[0] is not None and lo_hi[0] == lo_hi[0]  # null on disk, NaN in memory: no episodes
+    return s + (f" [{lo_hi[0]:.2f}, {lo_hi[1]:.2f}]" if shown else "")
 
 
 def _f(x, ci=None, digits=3):

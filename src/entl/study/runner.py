@@ -378,6 +378,12 @@ class Study:
 
     def cell_progress(self, row: str, m: int, d: int) -> str:
         """``entl-tiny seed-0 step 800/1600`` (PPO: frames) from the cell's log, or its evaluations."""
+        try:
+            return self._cell_progress(row, m, d)
+        except Exception:  # a progress line must never stop the study
+            return f"{row} {cell_name(m, d)} ?"
+
+    def _cell_progress(self, row: str, m: int, d: int) -> str:
         from entl.fileio import read_jsonl
 
         kind = ROWS[row].kind

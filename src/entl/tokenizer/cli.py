@@ -149,8 +149,8 @@ def cmd_encode(args) -> int:
 def cmd_recon(args) -> int:
     from entl.tokenizer.recon import write_recon_grid
 
-    if Path(args.out).suffix.lower() != ".png":
-        raise ValueError(f"--out {args.out}: the grid is a PNG; give a file name ending in .png")
+    if Path(args.out).suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        raise ValueError(f"--out {args.out}: the grid is an image; give a file name ending in .png (or .jpg)")
     check_output_file(args.out, "--out")
     path, names = write_recon_grid(_load(args), args.data, args.out, n=args.n, split=args.split, objects=args.objects)
     print(path if not names else f"{path}: columns {', '.join(names)}")

@@ -143,8 +143,9 @@ class Tokenizer:
         """Integer tokens (N, h, w) -> float32 (N, h, w, F): each token's codebook vector as the
         decoder reads it (after the quantizer's output projection), with the shape of :meth:`latents`.
         Where the codebook has its own dimension and cosine distances (the VQ presets), no loss pulls
-        these towards the encoder's latents: a model trained on latents sees a frame known only by its
-        tokens somewhat off the inputs it was trained on."""
+        these towards the encoder's latents, and they lie far from them (on the cpu study's val frames:
+        cosine -0.01, a quarter of the norm): a model trained on latents reads a frame known only by its
+        tokens as ``latents(decode(tokens))`` instead (the streaming agent does)."""
         tokens = self._check_tokens(tokens)
         with torch.inference_mode():
             return self.model.quantizer.lookup(tokens.to(self.device)).float().permute(0, 2, 3, 1).cpu()

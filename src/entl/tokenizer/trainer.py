@@ -95,6 +95,7 @@ class Trainer:
         self.data, self.out, self.cfg, self.seed = Path(data), Path(out), cfg, seed
         self.device = resolve_device(device)
         self.precision = resolve_precision(precision, self.device)
+        self.trained_precision = None  # a resumed checkpoint's (older ones do not record it)
         self.ckpt_every, self.log_every, self.progress = ckpt_every, log_every, progress
         self.ds = Dataset(self.data)
         check_resolution(self.ds, cfg.resolution)
@@ -146,7 +147,9 @@ class Trainer:
         if st["dataset_checksum"] != self.checksum:
             raise EntlError(f"{path} was trained on another version of {self.data}; {hint}")
         # --precision auto is bf16 on one CPU and fp32 on another: the rest of the run would differ
-        if st.get("precision", self.precision) != self.precision:
+        # (a finished run has no rest: it is saved again as it was)
+        self.trained_precision = st.get("precision")
+        if int(st["step"]) < self.cfg.steps and st.get("precision", self.precision) != self.precision:
             raise EntlError(f"{path} was trained in {st['precision']} and this run would continue in {self.precision}; "
                             f"resume with --precision {st['precision']}, or {hint}")
         try:
@@ -265,7 +268,7 @@ class Trainer:
             self.save_checkpoint()
         tok = Tokenizer(self.model, device=self.device)
         tok.save(self.out, meta={"data": str(self.data), "dataset_checksum": self.checksum, "seed": self.seed,
-                                 "steps": self.step, "precision": self.precision})
+                                 "steps": self.step, "precision": self.trained_precision or self.precision})
         return {"out": str(self.out), "steps": self.step, "hash": tok.hash, **{f"last_{k}": v for k, v in logs.items()}}
 
 

@@ -29,7 +29,7 @@ import torch
 import torch.distributed as dist
 
 from entl.errors import EntlError, check_choice
-from entl.fileio import atomic_write_text, truncate_jsonl
+from entl.fileio import atomic_write_text, to_json, truncate_jsonl
 from entl.machine import describe
 from entl.model import ENTL, ENTLConfig
 from entl.precision import autocast, resolve_device, resolve_precision, warn_if_emulated
@@ -99,11 +99,12 @@ class WindowTrainingConfig:
 
 
 # What a resumed run takes from its command rather than its checkpoint: where it reads and
-# writes, how long it runs, and how often it logs. Seeds, schedule shape, model and data order
-# come from the checkpoint. ALWAYS_FROM_COMMAND are taken even where the command left them at
-# their defaults (paths may move; --stop-at belongs to one invocation).
+# writes (a moved --extra-data too: the data identity check judges it), how long it runs, and how
+# often it logs. Seeds, schedule shape, model and data order come from the checkpoint.
+# ALWAYS_FROM_COMMAND are taken even where the command left them at their defaults (paths may
+# move; --stop-at belongs to one invocation).
 RESUMABLE = frozenset({"steps", "stop_at", "out", "device", "quiet", "val_every", "log_every", "save_every",
-                       "keep_every", "data", "val_data", "tokenizer", "val_windows", "compile"})
+                       "keep_every", "data", "val_data", "tokenizer", "val_windows", "compile", "extra_data"})
 ALWAYS_FROM_COMMAND = frozenset({"stop_at", "out", "device", "quiet", "data", "val_data", "tokenizer", "compile"})
 # the flag that sets a config field, where it is not --field-name
 FLAGS = {"model": "--set", "hst": "--no-hst", "random_origin": "--no-random-origin"}
@@ -220,7 +221,13 @@ class TrainConfig(WindowTrainingConfig):
 
 
 def _effective(cfg: TrainConfig, name: str):
-    return Trainer.window_for(cfg) if name == "window" else getattr(cfg, name)
+    """A setting as it takes effect: a window of None is the preset's, ``--set`` overrides are
+    the model config they make (``--set d_model=128`` on entl-tiny changes nothing)."""
+    if name == "window":
+        return Trainer.window_for(cfg)
+    if name == "model":
+        return ENTLConfig.preset(cfg.preset, **cfg.model).to_dict()
+    return getattr(cfg, name)
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
@@ -443,7 +450,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
                     "threads": torch.get_num_threads(),
                     "windows": len(tr.data), "data_frames_used": tr.data.frames_used,
                     "params": tr.model.param_counts()["params"], "machine": describe()}
-        atomic_write_text(out / "config.json", json.dumps(resolved, indent=2))
+        atomic_write_text(out / "config.json", to_json(resolved))
         if resume:
             truncate_jsonl(out / "metrics.jsonl", tr.step)
         else:  # a fresh run in a directory left by a run that never reached a checkpoint
