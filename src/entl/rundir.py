@@ -76,3 +76,13 @@ def agent_source(checkpoint: str | Path, step: int | None, tokenizer=None, **set
         out["tokenizer_hash"] = tokenizer.hash
     out.update({k: v for k, v in settings.items() if v is not None})
     return out
+
+
+def check_run_tokenizer(run: str | Path, tok_path: str, tokenizer, state: dict) -> None:
+    """Refuse a tokenizer other than the one the run's checkpoint ``state`` was trained with (by
+    its hash, where the checkpoint records one): another tokenizer of the same grid and codebook
+    size loads and runs, but feeds the model codes that mean other things."""
+    want = state.get("tokenizer_hash")
+    if want and tokenizer.hash != want:
+        raise EntlError(f"tokenizer {tok_path} (hash {tokenizer.hash[:12]}) is not the one {run} was trained with "
+                        f"(hash {want[:12]}); give the run's own tokenizer")

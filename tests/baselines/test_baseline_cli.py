@@ -120,3 +120,17 @@ def test_a_resumed_baseline_refuses_settings_it_would_ignore(runs, tokenized, tm
     assert torch.load(run / "last.pt", weights_only=False)["step"] == 3  # nothing trained
     assert main([*args, "--steps", "4", "--d-model", "32", "--layers", "2"]) == 0  # the run's own values
     assert torch.load(run / "last.pt", weights_only=False)["step"] == 4
+
+
+def test_a_baseline_refuses_a_tokenizer_other_than_its_runs(runs, tokenized, tmp_path):
+    from entl.tokenizer import Tokenizer
+
+    other = Tokenizer.load(tokenized["tokenizer"])
+    with torch.no_grad():
+        next(other.model.parameters()).add_(0.01)  # same grid and codebook size, other weights
+    other._hash = None
+    other.save(tmp_path / "other.pt")
+    assert torch.load(runs["il-lstm"] / "last.pt", weights_only=False)["tokenizer_hash"] == \
+        Tokenizer.load(tokenized["tokenizer"]).hash
+    with pytest.raises(EntlError, match="is not the one"):
+        load_baseline(runs["il-lstm"], "pointnav", tokenizer=str(tmp_path / "other.pt"))

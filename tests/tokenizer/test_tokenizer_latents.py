@@ -138,3 +138,22 @@ def test_a_predicted_frame_enters_a_latents_model_as_the_latents_of_its_decoded_
     got = agent.policy.token_features(torch.as_tensor(tokens).view(-1))
     want = tok.latents(tok.decode(tokens))[0].reshape(16, -1)
     assert torch.allclose(got, want) and not torch.allclose(got, tok.code_latents(tokens)[0].reshape(16, -1))
+
+
+def test_an_agent_refuses_a_tokenizer_other_than_its_runs(tok, tmp_path):
+    """Another tokenizer of the same grid and codebook size loaded and ran, on codes that mean other things."""
+    from entl.agent import Agent
+    from entl.model import ENTL, ENTLConfig
+    from entl.train.checkpoint import save_checkpoint
+
+    cfg = ENTLConfig.preset("entl-tiny", d_model=32, n_heads=2, n_spatial=1, n_temporal=1, n_head_layers=1,
+                            vocab_size=tok.vocab_size, image_tokens=16)
+    tok_path = tmp_path / "tok.pt"
+    tok.save(tok_path)
+    state = {"model": ENTL(cfg).state_dict(), "optimizer": {}, "scheduler": {}, "step": 0, "config": cfg.to_dict(),
+             "train_config": {"tokenizer": str(tok_path)}, "rng": {}, "data_position": 0}
+    save_checkpoint({**state, "tokenizer_hash": tok.hash}, tmp_path / "run" / "last.pt")
+    assert Agent.from_checkpoint(tmp_path / "run").source["tokenizer_hash"] == tok.hash
+    save_checkpoint({**state, "tokenizer_hash": "0" * 64}, tmp_path / "run" / "last.pt")
+    with pytest.raises(EntlError, match=r"is not the one .* was trained with \(hash 000000000000\)"):
+        Agent.from_checkpoint(tmp_path / "run")

@@ -31,7 +31,7 @@ from entl.model import tokens as tk
 from entl.model.model import NO_TOKEN
 from entl.model.stream import FrameStream
 from entl.precision import autocast
-from entl.rundir import agent_source, holds, run_tokenizer
+from entl.rundir import agent_source, check_run_tokenizer, holds, run_tokenizer
 
 START_POSE = (tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS)  # "no previous pose" row of each table
 START_ACTION = tk.NUM_ACTIONS
@@ -391,6 +391,7 @@ class Agent:
         # fp32 decoding: the future-frame SSIM then does not depend on whether the CPU runs bf16
         # (tokens are encoded in fp32 either way)
         tok = Tokenizer.load(tok_path, precision="fp32")
+        check_run_tokenizer(run, tok_path, tok, state)
         if tok.vocab_size != config.vocab_size or math.prod(tok.grid) != config.image_tokens:
             raise EntlError(f"tokenizer {tok_path} ({tok.vocab_size} codes, grid {tok.grid}) does not match the model "
                             f"({config.vocab_size} codes, {config.image_tokens} tokens)")

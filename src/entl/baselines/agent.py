@@ -25,7 +25,7 @@ import torch
 from entl.baselines.models import KINDS, NO_ACTION, BaselineConfig, build_model
 from entl.errors import EntlError
 from entl.model import tokens as tk
-from entl.rundir import agent_source, run_kind, run_tokenizer
+from entl.rundir import agent_source, check_run_tokenizer, run_kind, run_tokenizer
 
 
 class _Policy:
@@ -160,6 +160,7 @@ def load_baseline(run: str | Path, task: str, *, seed: int = 0, pose_sensor: str
                         f"{str(exc).splitlines()[0][:160]}); retrain it with this version of entl") from exc
     tok_path = run_tokenizer(run, tokenizer, state["train_config"].get("tokenizer"))
     tok = Tokenizer.load(tok_path)
+    check_run_tokenizer(run, tok_path, tok, state)
     h, w = tok.grid
     if tok.vocab_size > config.vocab_size or h * w != config.image_tokens:
         raise EntlError(f"tokenizer {tok_path} ({tok.vocab_size} codes, grid {tok.grid}) does not match the model "

@@ -89,7 +89,7 @@ class BaselineTrainer:
             tokens = load_tokens(cfg.data, cfg.tokenizer)
         kw = dict(window=cfg.window, hst=cfg.hst, random_origin=cfg.random_origin)
         self.data = WindowDataset.from_dir(cfg.data, tokens, max_frames=cfg.data_frames, **kw)
-        self.data_identity = data_identity(self.data)
+        self.data_identity = data_identity(self.data, cfg.tokenizer)
         self.val = None
         if cfg.val_data:
             if val_tokens is None:

@@ -157,15 +157,22 @@ def replan_lr(opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.Lambda
         g["lr"] = base * f(sched.last_epoch)
 
 
-def data_identity(data: WindowDataset) -> dict:
+def data_identity(data: WindowDataset, tokenizer: str | None = None) -> dict:
     """What a checkpoint records of its training data, for :func:`check_same_data`: the window
     count (the data order is a function of it) and a digest of the image tokens (another
-    tokenizer with the same grid and vocabulary gives as many windows, but other inputs)."""
+    tokenizer with the same grid and vocabulary gives as many windows, but other inputs); with
+    the ``tokenizer`` file that made them, its hash, by which an agent of the run checks the
+    tokenizer it is given (:func:`entl.rundir.check_run_tokenizer`)."""
     import hashlib
 
     # of the values, whatever the dtype they came in (a view's int16, a --tokens .npy's int64)
     digest = hashlib.blake2b(np.ascontiguousarray(data.tokens, dtype=np.int64).tobytes(), digest_size=16).hexdigest()
-    return {"data_windows": len(data), "data_tokens": digest}
+    out = {"data_windows": len(data), "data_tokens": digest}
+    if tokenizer:
+        from entl.tokenizer import Tokenizer
+
+        out["tokenizer_hash"] = Tokenizer.load(tokenizer).hash
+    return out
 
 
 def check_same_data(state: dict, now: dict) -> None:
@@ -302,7 +309,7 @@ class Trainer:
                                                features=[load_tokens(cfg.val_data, cfg.tokenizer, "latents")]
                                                if latents else None)
         self.model_config = self.resolve_model_config(cfg, self.data)
-        self.data_identity = data_identity(self.data)  # once: a digest of every token
+        self.data_identity = data_identity(self.data, cfg.tokenizer)  # once: a digest of every token
         torch.manual_seed(cfg.seed)
         random.seed(cfg.seed)
         self.model = ENTL(self.model_config).to(self.device)
