@@ -150,9 +150,10 @@ def _train_ppo(args) -> int:
     if args.resume and Path(args.out, "config.json").is_file():
         # a resumed run keeps its settings (as the BC kinds'); one given that differs would be ignored
         saved = {"policy": "cnn", **read_config(args.out).get("train", {})}  # runs from before --policy: cnn
+        asked = {**opts, **({"seed": args.seed} if args.seed is not None else {})}
         for key in ("task", "obs", "policy", "envs", "n_steps", "minibatches", "epochs", "noise", "resolution", "lr",
-                    "house_episodes"):
-            if key in opts and key in saved and opts[key] != saved[key]:
+                    "house_episodes", "seed"):
+            if key in asked and key in saved and asked[key] != saved[key]:
                 raise ValueError(f"{args.out} was trained with --{key.replace('_', '-')} {saved[key]}; "
                                  f"resume it with the same value (or start a new --out)")
     cfg = PPOTrainConfig(out=args.out, seed=args.seed or 0, device=args.device, quiet=args.quiet, **opts)
