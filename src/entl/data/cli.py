@@ -49,6 +49,7 @@ def add_parser(sub) -> None:
     i.set_defaults(func=_info)
     v = dsub.add_parser("verify", help="check checksums and structure; non-zero exit names bad shards")
     v.add_argument("dir")
+    v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_verify)
 
 
@@ -88,7 +89,7 @@ def _info(args) -> int:
 def _verify(args) -> int:
     from entl.data.verify import verify
 
-    problems = verify(args.dir)
+    problems = verify(args.dir, progress=not args.quiet)
     for line in problems:
         print(f"{args.dir}/{line}", file=sys.stderr)
     if problems:

@@ -30,13 +30,16 @@ def info(root: str | Path) -> dict:
     }
 
 
-def verify(root: str | Path) -> list[str]:
+def verify(root: str | Path, progress: bool = False) -> list[str]:
     """Check every shard of the manifest: present, checksum as recorded, arrays consistent and
-    readable. Returns one line per problem (empty when the dataset is intact)."""
+    readable (every chunk decoded: half a minute for 120k frames, hence ``progress``). Returns one
+    line per problem (empty when the dataset is intact)."""
+    from tqdm import tqdm
+
     root = Path(root)
     m = read_manifest(root)
     problems = []
-    for s in m["shards"]:
+    for s in tqdm(m["shards"], desc="verify", unit="shard", disable=not progress, dynamic_ncols=True):
         path = root / s["name"]
         if not path.exists():
             problems.append(f"{s['name']}: missing")

@@ -53,15 +53,18 @@ def _array_hash(arr) -> str:
     return h.hexdigest()
 
 
-def dataset_fingerprint(root, known: dict | None = None) -> dict:
+def dataset_fingerprint(root, known: dict | None = None, progress: bool = False) -> dict:
     """Per shard of the dataset at ``root``: its stored checksum and a sha256 of each array's decoded
     values (independent of the compressor's bytes). A shard whose stored checksum is in ``known``
     takes its array hashes from there instead of decoding again."""
+    from tqdm import tqdm
+
     from entl.data.store import read_manifest, read_shard
 
     root, known = Path(root), known or {}
     shards = {}
-    for entry in read_manifest(root)["shards"]:
+    for entry in tqdm(read_manifest(root)["shards"], desc=f"fingerprint {root.name}", unit="shard",
+                      disable=not progress, dynamic_ncols=True):
         old = known.get(entry["name"])
         if old and old.get("checksum") == entry["checksum"]:
             shards[entry["name"]] = old
@@ -88,7 +91,7 @@ def compare_fingerprints(old: dict, new: dict) -> list[str]:
     return diffs
 
 
-def check_data(out, datasets: dict) -> list[str]:
+def check_data(out, datasets: dict, progress: bool = False) -> list[str]:
     """Fingerprint ``datasets`` ({split: dir}) against ``out``'s record of them: the first call writes
     the record, later ones (on this machine or another) return where the data differ from it. The
     record keeps the data the study's first cells trained on; it is never overwritten."""
@@ -97,7 +100,7 @@ def check_data(out, datasets: dict) -> list[str]:
         old = json.loads(path.read_text()) if path.exists() else None
     except ValueError:
         old = None  # damaged: fingerprinted afresh
-    new = {split: dataset_fingerprint(d, (old or {}).get(split)) for split, d in datasets.items()}
+    new = {split: dataset_fingerprint(d, (old or {}).get(split), progress) for split, d in datasets.items()}
     if old is None:
         atomic_write_json(path, new)
         return []

@@ -255,7 +255,7 @@ class Study:
         # a study continued from its record on another machine collects its data again: say whether
         # they are the bytes its earlier cells trained on (decoding them takes half a minute for 120k frames)
         self._say(f"== data fingerprint ({FINGERPRINT}) ==")
-        differ = check_data(self.out, {"train": self.train_dir, "val": self.val_dir})
+        differ = check_data(self.out, {"train": self.train_dir, "val": self.val_dir}, progress=not self.cfg.quiet)
         if differ:
             self.session["data_differs"] = differ
             self._say(f"entl study: the data here differ from those the study's earlier cells trained on "
