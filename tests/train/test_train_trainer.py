@@ -334,3 +334,20 @@ def test_a_setting_is_compared_as_it_takes_effect(tiny_data, tmp_path):
         check_resume_settings(saved, cfg(tiny_data, tmp_path, model={"d_model": base.d_model * 2}), {"model"}, _effective)
     with pytest.raises(EntlError, match="window"):
         check_resume_settings(saved, cfg(tiny_data, tmp_path, window=base.window + 1), {"window"}, _effective)
+    # --set without --preset is over the run's own preset, not the parser's default one
+    big = cfg(tiny_data, tmp_path, preset="entl-50m", model={"dropout": 0.1})
+    check_resume_settings(big, cfg(tiny_data, tmp_path, model={"dropout": 0.1}), {"model"}, _effective)
+    with pytest.raises(EntlError, match=r"model = \{'dropout': 0.1\}.*\(\{'dropout': 0.2\}\)"):  # the field that differs
+        check_resume_settings(big, cfg(tiny_data, tmp_path, model={"dropout": 0.2}), {"model"}, _effective)
+
+
+def test_a_run_resumed_on_its_tokens_keeps_its_tokenizer_hash():
+    """Resumed with --tokens (the same values), a run trained with --tokenizer still records which
+    tokenizer made them, so its agents keep checking it."""
+    from entl.train.trainer import check_same_data
+
+    state = {"data_windows": 3, "data_tokens": "d", "tokenizer_hash": "h"}
+    assert check_same_data(state, {"data_windows": 3, "data_tokens": "d"})["tokenizer_hash"] == "h"
+    assert check_same_data(state, {"data_windows": 3, "data_tokens": "d", "tokenizer_hash": "h2"})["tokenizer_hash"] == "h2"
+    with pytest.raises(EntlError, match="other image tokens"):
+        check_same_data(state, {"data_windows": 3, "data_tokens": "e"})

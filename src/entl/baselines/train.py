@@ -137,7 +137,7 @@ class BaselineTrainer:
         if s["config"] != self.model_config.to_dict():
             raise EntlError(f"checkpoint model config {s['config']} differs from this run's "
                             f"{self.model_config.to_dict()}; resume with the settings it was started with")
-        check_same_data(s, self.data_identity)
+        self.data_identity = check_same_data(s, self.data_identity)
         self.model.load_state_dict(s["model"])
         self.opt.load_state_dict(s["optimizer"])
         self.sched.load_state_dict(s["scheduler"])

@@ -75,8 +75,8 @@ def add_parser(sub) -> None:
                         "2-core CPU, 0.93x for entl-50m on another; measure with `entl bench train --compile`)")
     p.add_argument("--resume", action="store_true",
                    help="continue RUN/last.pt up to --steps, with the run's own settings (of those above only "
-                        "the paths, --steps, --stop-at, --compile and the logging and saving intervals may be given "
-                        "anew; another value of any other is refused)")
+                        "the paths (--extra-data too), --steps, --stop-at, --compile and the logging and saving "
+                        "intervals may be given anew; another value of any other is refused)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 

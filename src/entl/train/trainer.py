@@ -114,12 +114,17 @@ def check_resume_settings(saved, cfg, given, effective=getattr) -> None:
     """Refuse a resumed command whose ``given`` options (those set on its command line) other than
     :data:`RESUMABLE` differ from the checkpoint's settings ``saved``: the run keeps its own, so
     the option would be ignored without a word. ``effective(config, name)``: the value a setting
-    has in effect (a window of None is the preset's)."""
+    has in effect (a window of None is the preset's), judged on the checkpoint's settings with the
+    given ones in place: ``--set`` without ``--preset`` is over the run's own preset."""
+    asked = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in given if hasattr(saved, k)})
     for name in sorted(set(given) - RESUMABLE):
         if not hasattr(saved, name):
             continue
-        old, new = effective(saved, name), effective(cfg, name)
+        old, new = effective(saved, name), effective(asked, name)
         if old != new:
+            if isinstance(old, dict) and isinstance(new, dict):  # a model config: the fields that differ
+                old, new = ({k: d.get(k) for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)}
+                            for d in (old, new))
             flag = FLAGS.get(name, "--" + name.replace("_", "-"))
             raise EntlError(f"{cfg.out} was trained with {name} = {old!r}, and this command gives {flag} ({new!r}): "
                             "a resumed run keeps its seeds, schedule, model and data; leave the option out to "
@@ -175,9 +180,10 @@ def data_identity(data: WindowDataset, tokenizer: str | None = None) -> dict:
     return out
 
 
-def check_same_data(state: dict, now: dict) -> None:
+def check_same_data(state: dict, now: dict) -> dict:
     """Refuse to resume ``state`` on other data than it was trained on (``now``: this run's
-    :func:`data_identity`; checks what the checkpoint records)."""
+    :func:`data_identity`; checks what the checkpoint records). Returns the identity the resumed
+    run records: ``now``, with the checkpoint's tokenizer hash where its tokens came as ``--tokens``."""
     if "data_windows" in state and int(state["data_windows"]) != now["data_windows"]:
         raise EntlError(f"the checkpoint was trained on {int(state['data_windows'])} windows, but --data now gives "
                         f"{now['data_windows']} (the data changed); resume with the run's own data, or start a "
@@ -185,6 +191,7 @@ def check_same_data(state: dict, now: dict) -> None:
     if "data_tokens" in state and state["data_tokens"] != now["data_tokens"]:
         raise EntlError("the checkpoint was trained on other image tokens than --data's tokenized view gives now "
                         "(another --tokenizer or --tokens); resume with the run's own tokenizer, or start a new --out")
+    return {**({"tokenizer_hash": state["tokenizer_hash"]} if "tokenizer_hash" in state else {}), **now}
 
 
 @dataclass
@@ -362,7 +369,7 @@ class Trainer:
         if saved != now:
             diff = {k: (v, now.get(k)) for k, v in saved.items() if now.get(k) != v}
             raise EntlError(f"checkpoint model config differs from this run's (checkpoint, now): {diff}")
-        check_same_data(s, self.data_identity)
+        self.data_identity = check_same_data(s, self.data_identity)
         self.model.load_state_dict(s["model"])
         self.opt.load_state_dict(s["optimizer"])
         self.sched.load_state_dict(s["scheduler"])
