@@ -1,6 +1,6 @@
 """Strict JSON on disk: a mean over no episodes or an interval over one is NaN in Python and
 ``null`` in the results, records, configs and printouts the stages write, so that strict readers
-(jq, a browser) parse them (a training log's line keeps a NaN loss as the trainer saw it). Logs
+(jq, a browser) parse them; a training log's line holds a diverged step's NaN loss as ``null``. Logs
 that a kill cut short, and writers that fail, leave nothing half-written behind."""
 
 import json
@@ -74,3 +74,28 @@ def test_a_writer_that_fails_leaves_neither_a_file_nor_its_temporary(tmp_path):
     with atomic_path(target) as tmp:
         tmp.write_bytes(b"new")
     assert target.read_bytes() == b"new" and list(tmp_path.iterdir()) == [target]
+
+
+def test_a_diverged_loss_is_logged_as_null_and_the_curves_skip_it(tmp_path):
+    from entl.baselines.train import _log as baseline_log
+    from entl.fileio import read_jsonl
+    from entl.report.figures import training_curves
+    from entl.train.trainer import _log as entl_log
+
+    class Board:  # TensorBoard keeps the float as it is
+        def __init__(self):
+            self.scalars = []
+
+        def add_scalar(self, tag, value, step):
+            self.scalars.append((tag, value, step))
+
+    board, log = Board(), tmp_path / "metrics.jsonl"
+    with open(log, "w") as f:
+        entl_log(f, board, {"step": 1, "split": "train", "loss": 2.0, "pose": 1.0, "action": 0.5, "frame": 0.5})
+        entl_log(f, board, {"step": 2, "split": "train", "loss": float("nan"), "pose": float("inf"),
+                           "action": 0.4, "frame": 0.4})
+        baseline_log(f, {"step": 3, "split": "train", "loss": float("nan")})
+    lines = log.read_text().splitlines()
+    assert [_strict(ln)["loss"] for ln in lines] == [2.0, None, None] and _strict(lines[1])["pose"] is None
+    assert len(read_jsonl(log)) == 3 and math.isnan(dict(((t, st), v) for t, v, st in board.scalars)["train/loss", 2])
+    assert training_curves(tmp_path, tmp_path / "curves.png").stat().st_size > 0

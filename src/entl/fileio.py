@@ -80,6 +80,11 @@ def to_json(obj, indent: int | None = 2) -> str:
     return json.dumps(json_safe(obj), indent=indent, allow_nan=False)
 
 
+def jsonl_line(record) -> str:
+    """One line of a JSON-lines log: strict JSON (a NaN loss is ``null``), newline-terminated."""
+    return to_json(record, indent=None) + "\n"
+
+
 def atomic_write_json(path: str | os.PathLike, obj) -> None:
     atomic_write_text(path, to_json(obj))
 
@@ -117,4 +122,4 @@ def truncate_jsonl(path: str | os.PathLike, upto: float, key: str = "step") -> N
     checkpoint a killed run resumes from go, and a torn last line), rewriting it atomically."""
     if Path(path).exists():
         keep = [r for r in read_jsonl(path) if isinstance(r.get(key), (int, float)) and r[key] <= upto]
-        atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in keep))
+        atomic_write_text(path, "".join(jsonl_line(r) for r in keep))

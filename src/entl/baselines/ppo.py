@@ -40,7 +40,7 @@ import numpy as np
 
 from entl.baselines.ppo_env import OBS_KINDS, SUCCESS_BONUS, TIME_PENALTY, make_vec_env, policy_observation
 from entl.errors import EntlError, check_choice
-from entl.fileio import atomic_write_json, truncate_jsonl
+from entl.fileio import atomic_write_json, jsonl_line, truncate_jsonl
 from entl.machine import describe
 from entl.rundir import agent_source, check_run_out
 
@@ -203,7 +203,7 @@ def _callbacks(cfg: PPOTrainConfig, out: Path):
             self.t0, self.frames0 = now, self.num_timesteps
             m.update({k.split("/", 1)[1]: float(v) for k, v in self.model.logger.name_to_value.items()
                       if k.startswith("train/")})
-            self.log.write(json.dumps(m) + "\n")
+            self.log.write(jsonl_line(m))
             self.log.flush()
             self.last = m
             if m["success_rate"] is not None:

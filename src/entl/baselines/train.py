@@ -15,7 +15,6 @@ tokenizer paths, the model config), ``metrics.jsonl`` (one JSON object per logge
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +24,7 @@ import torch
 
 from entl.baselines.models import KINDS, BaselineConfig, build_model, configure_optimizer
 from entl.errors import EntlError, check_choice
-from entl.fileio import atomic_write_json, truncate_jsonl
+from entl.fileio import atomic_write_json, jsonl_line, truncate_jsonl
 from entl.machine import describe
 from entl.precision import autocast, resolve_device, warn_if_emulated
 from entl.rundir import check_run_out
@@ -247,5 +246,5 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
 
 
 def _log(f, metrics: dict) -> None:
-    f.write(json.dumps(metrics) + "\n")
+    f.write(jsonl_line(metrics))
     f.flush()

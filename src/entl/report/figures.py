@@ -29,7 +29,8 @@ def training_curves(run: Path, path: Path) -> Path | None:
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.4))
     for ax, key in zip(axes, ("loss", "pose", "action", "frame")):
         for split, style in (("train", "-"), ("val", "o-")):
-            pts = [(r["step"], r[key]) for r in rows if r.get("split") == split and key in r]
+            # a diverged step's loss is logged as null: no point, not a break in the figure
+            pts = [(r["step"], r[key]) for r in rows if r.get("split") == split and isinstance(r.get(key), (int, float))]
             if pts:
                 s, v = zip(*pts)
                 ax.plot(s, v, style, label=split, markersize=3)

@@ -11,7 +11,6 @@ Logs go to ``<out>.logs/`` (TensorBoard events and ``metrics.jsonl``).
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import signal
@@ -24,7 +23,7 @@ import torch.nn.functional as F
 
 from entl.data import Dataset
 from entl.errors import EntlError
-from entl.fileio import truncate_jsonl
+from entl.fileio import jsonl_line, truncate_jsonl
 from entl.precision import autocast, resolve_device, resolve_precision
 from entl.tokenizer.checkpoint import TRAIN_FORMAT, VERSION, atomic_save, load_checked
 from entl.tokenizer.config import TokenizerConfig
@@ -253,7 +252,7 @@ class Trainer:
                         if self.step % self.log_every == 0 or self.step == cfg.steps:
                             for k, v in logs.items():
                                 writer.add_scalar(f"tokenizer/{k}", v, self.step)
-                            jsonl.write(json.dumps({"step": self.step, **logs}) + "\n")
+                            jsonl.write(jsonl_line({"step": self.step, **logs}))
                             jsonl.flush()
                             bar.set_postfix(rec=f"{logs['rec']:.4f}", psnr=f"{logs['psnr']:.1f}",
                                             use=f"{logs['batch_usage']:.2f}")

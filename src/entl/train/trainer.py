@@ -16,7 +16,6 @@ of torch threads (CPU reductions split by thread; ``config.json`` records the co
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import random
@@ -29,7 +28,7 @@ import torch
 import torch.distributed as dist
 
 from entl.errors import EntlError, check_choice
-from entl.fileio import atomic_write_text, to_json, truncate_jsonl
+from entl.fileio import atomic_write_text, jsonl_line, to_json, truncate_jsonl
 from entl.machine import describe
 from entl.model import ENTL, ENTLConfig
 from entl.precision import autocast, resolve_device, resolve_precision, warn_if_emulated
@@ -516,7 +515,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
 
 
 def _log(f, writer, metrics: dict) -> None:
-    f.write(json.dumps(metrics) + "\n")
+    f.write(jsonl_line(metrics))
     f.flush()
     split = metrics["split"]
     for k, v in metrics.items():
