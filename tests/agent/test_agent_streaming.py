@@ -21,6 +21,12 @@ def random_model(window=8, seed=0, **kw):
     return model.eval()
 
 
+def pose_gap(a, b) -> float:
+    """Largest difference of two pose logits (3, bins): x and y over every bin, the heading over
+    its 100 (the rest of its row is -inf padding)."""
+    return max(float((a[:2] - b[:2]).abs().max()), float((a[2, :tk.HEADING_BINS] - b[2, :tk.HEADING_BINS]).abs().max()))
+
+
 def test_cached_steps_equal_recompute_over_100_steps():
     policy = StreamingPolicy(random_model(window=8))
     policy.reset(tk.pointnav_goal(np.array([2.0, -1.0])))
@@ -33,7 +39,7 @@ def test_cached_steps_equal_recompute_over_100_steps():
         worst = max(worst, float((ref["action"] - policy.last["action_logits"]).abs().max()),
                     float((ref["frame"] - policy.next_frame_logits()).abs().max()))
         if t > 0:
-            worst = max(worst, float((ref["pose"][:2] - policy.last["pose_logits"][:2]).abs().max()))
+            worst = max(worst, pose_gap(ref["pose"], policy.last["pose_logits"]))
     assert worst <= 1e-4
     assert policy.stream.frames == 7  # slid: the next frame sees these 7 and itself (window 8)
 
@@ -55,7 +61,7 @@ def test_a_model_that_reads_pixels_streams_them(encoder):
         worst = max(worst, float((ref["action"] - policy.last["action_logits"]).abs().max()),
                     float((ref["frame"] - policy.next_frame_logits()).abs().max()))
         if t > 0:
-            worst = max(worst, float((ref["pose"][:2] - policy.last["pose_logits"][:2]).abs().max()))
+            worst = max(worst, pose_gap(ref["pose"], policy.last["pose_logits"]))
     assert worst <= 1e-4
     history = [dict(h) for h in policy.history]
     history[-1]["rgb"] = torch.zeros_like(history[-1]["rgb"])
@@ -81,7 +87,7 @@ def test_deferred_action_slots_equal_recompute():
         if t % 7 == 1:  # the no-cache agent's step (the benchmark's baseline) computes the same
             step = policy.recompute_step()
             worst = max(worst, float((step["action"] - policy.last["action_logits"]).abs().max()),
-                        float((step["pose"][:2] - policy.last["pose_logits"][:2]).abs().max()))
+                        pose_gap(step["pose"], policy.last["pose_logits"]))
         if t in (12, 29):
             taken = int(policy.history[-1]["action"])
             other = (taken + 1) % tk.NUM_ACTIONS

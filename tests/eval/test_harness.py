@@ -35,7 +35,7 @@ def test_expert_objectnav_and_random_pointnav():
     assert evaluate(RandomAgent(0), "pointnav", "val", episodes=5, progress=False)["success"] <= 0.2
 
 
-def test_a_stop_without_a_path_on_the_grid_is_counted_not_averaged(monkeypatch):
+def test_a_position_without_a_path_on_the_grid_is_counted_not_averaged(monkeypatch):
     import numpy as np
 
     import entl.envs.tasks as tasks
@@ -54,9 +54,31 @@ def test_a_stop_without_a_path_on_the_grid_is_counted_not_averaged(monkeypatch):
     monkeypatch.setattr(tasks.PointNavEnv, "_geodesic",
                         lambda env: np.inf if env.steps > 0 and agent.episode == 0 else geodesic(env))
     r = evaluate(agent, "pointnav", "val", episodes=3, seed=3, progress=False, max_steps=3)
-    assert r["per_episode"][0]["distance_to_goal"] is None and r["no_path_at_stop"] == 1
+    assert r["per_episode"][0]["distance_to_goal"] is None and r["no_path_at_end"] == 1
     rest = [e["distance_to_goal"] for e in r["per_episode"][1:]]
-    assert None not in rest and r["distance_to_goal"] == pytest.approx(sum(rest) / 2)
+    assert None not in rest and r["distance_to_goal_end"] == pytest.approx(sum(rest) / 2)
+    # every episode timed out: none has a distance at its stop
+    assert np.isnan(r["distance_to_goal"]) and r["no_path_at_stop"] == 0
+    from entl.eval.harness import format_table
+
+    assert format_table(r).splitlines()[1].endswith("–")  # no distance at a stop to show
+
+
+def test_the_distance_at_stop_leaves_out_the_episodes_that_never_stopped():
+    class StopsOnOdd:  # stops at once in episodes 1 and 3, turns until the step limit in the others
+        name, episode = "stops-on-odd", -1
+
+        def reset(self, env, obs, info):
+            self.episode += 1
+
+        def act(self, obs, info):
+            return 6 if self.episode % 2 else 2
+
+    r = evaluate(StopsOnOdd(), "pointnav", "val", episodes=4, seed=3, progress=False, max_steps=3)
+    d = [e["distance_to_goal"] for e in r["per_episode"]]
+    assert [e["outcome"] for e in r["per_episode"]] == ["timeout", "stopped", "timeout", "stopped"]
+    assert r["distance_to_goal"] == pytest.approx((d[1] + d[3]) / 2)
+    assert r["distance_to_goal_end"] == pytest.approx(sum(d) / 4) != r["distance_to_goal"]
 
 
 class _Fixed:

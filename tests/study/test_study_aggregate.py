@@ -337,8 +337,8 @@ def test_points_that_share_a_frame_count_are_spread_evenly_in_log_space():
 
 
 def test_a_result_with_other_settings_than_the_studys_is_left_out(tmp_path):
-    """Evaluated after 800 steps where the study trains to 1600, or greedy where it samples: the
-    runner redoes it, and until then the tables show it as not run."""
+    """Evaluated after 800 steps where the study trains to 1600, greedy where it samples, or by hand
+    outside the study: the runner redoes it, and until then the tables show it as not run."""
     import dataclasses
 
     from entl.study.aggregate import load_cells
@@ -355,6 +355,8 @@ def test_a_result_with_other_settings_than_the_studys_is_left_out(tmp_path):
                         ("objectnav-val", {k: v for k, v in eval_settings(p, "entl", "objectnav", "val", p.steps).items()
                                            if k != "temperature"})):
         (ev / f"{name}.json").write_text(json.dumps({"success": 0.9, "spl": 0.8, "study": study}))
+    # a hand-run `entl eval --json` (100 greedy episodes) put in the cell: not the study's, and redone
+    (ev / "objectnav-shift.json").write_text(json.dumps({"success": 0.9, "spl": 0.8, "episodes": 100}))
     assert set(load_cells(tmp_path)[0]["results"]) == {"pointnav-val"}
 
 

@@ -114,9 +114,11 @@ def test_claims_on_a_small_study():
     assert got[("PointNav", ("entl-pixels",))] == "on the mean"  # 0.933 ± 0.19, SPL 0.84 ± 0.17
     assert ("localization", ("entl-pixels",)) not in got  # not evaluated: no line
     assert got[("ENTL", ("entl-data-20k", "ppo"))] == "not run yet"
-    assert got[("ObjectNav", ("entl", "il-lstm"))] == "yes"  # +0.25 and +0.1 in every seed
-    assert got[("ObjectNav", ("entl", "decision-transformer"))] == "yes"
-    assert got[("ObjectNav", ("entl-motion", "decision-transformer"))] == "val: yes; shift: no"
+    # +0.25 and +0.1 in every seed, but these results hold no episodes: no sign test backs a "yes"
+    assert got[("ObjectNav", ("entl", "il-lstm"))] == "on the seeds; the episodes do not pair"
+    assert got[("ObjectNav", ("entl", "decision-transformer"))] == "on the seeds; the episodes do not pair"
+    assert got[("ObjectNav", ("entl-motion", "decision-transformer"))] == \
+        "val: on the seeds; the episodes do not pair; shift: no"
     assert got[("localization", ("entl",))] == "no"  # the agent's estimate: 1.0x dead reckoning
     assert got[("localization head", ("entl",))] == "yes"  # the pose head alone: 0.375x
     assert ("localization head", ("entl-motion",)) not in got  # not evaluated: no line
@@ -127,6 +129,17 @@ def test_claims_on_a_small_study():
     assert "## The paper's claims on this benchmark" in md
     assert md.index("The paper's claims") < md.index("## Table 1: PointNav")
     assert "PPO had 20.5× the frames" in md
+
+
+def test_a_claim_decided_on_fewer_seeds_than_the_study_runs_says_so():
+    # seed 2 of `entl` has no PointNav result yet: two seeds decide it, for now
+    cells = [*(cell("entl", k, pn=0.95) for k in range(2)), cell("entl", 2, loc=0.1, ssim=0.75)]
+    study = build_study(cells, rows=["entl"], seeds=3, preset={"tokenizer_preset": "quick"})
+    got = {c["claim"].split(" ")[0]: c["verdict"] for c in claims(study)}
+    assert got["PointNav"] == "so far (2 of 3 seeds): yes"
+    assert got["localization"] == "so far (1 of 3 seeds): on the mean"  # 0.25x, one seed: no interval
+    full = build_study([cell("entl", k, pn=0.95) for k in range(3)], rows=["entl"], seeds=3)
+    assert [c["verdict"] for c in claims(full)] == ["yes"]
 
 
 def test_the_ppo_claim_names_a_budget_below_twenty_times():

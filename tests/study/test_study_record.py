@@ -103,6 +103,21 @@ def test_a_study_continues_from_its_record_without_redoing_finished_cells(tiny_i
     timings = json.loads((again / "timings.json").read_text())["sessions"]
     assert len(timings) == 2 and "data_differs" not in timings[-1]
 
+    # a carried cell that the plan asks more of has no checkpoint: it trains again from scratch, and
+    # the results of the training that is gone are set aside, not mixed with the new one's
+    cell = again / "runs" / "entl" / "seed-0"
+    (cell / "eval" / "frames-val.json").unlink()  # as a plan that grew by an evaluation
+    before = {p.name for p in (cell / "eval").glob("*.json")}
+    calls.clear()
+    fake_eval.clear()
+    run_study(_config(tiny_inputs, again))
+    trained = _trainings(calls)
+    assert len(trained) == 1 and "--resume" not in trained[0] and trained[0][trained[0].index("--out") + 1] == str(cell)
+    assert {p.name for p in (cell / "eval-before-retrain").glob("*.json")} == before | {"cell.json"}
+    from entl.study.runner import eval_plan
+
+    assert len(fake_eval) == len(eval_plan("entl")) and {c[0] for c in fake_eval} == {str(cell)}
+
     # an export replaces an earlier record, and nothing else
     assert export_study(again, rec)["left_out"] == []
     assert not (tmp_path / "rec.old").exists() and not (tmp_path / "rec.tmp").exists()

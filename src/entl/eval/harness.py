@@ -82,9 +82,14 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
         r["spl"] = float(t)
     sr, sr_ci = mean_ci(s)
     sp, sp_ci = mean_ci(terms)
-    # the mean over the episodes whose stop has a path on the grid; the others are counted
-    reached = [r["distance_to_goal"] for r in rows if r["distance_to_goal"] is not None]
-    dist, dist_ci = mean_ci(reached) if reached else (float("nan"), float("nan"))
+    # at the stop: over the episodes that called Stop (a timeout never stopped); at the end: over
+    # every episode (Habitat's "distance to goal"); each over the episodes whose position has a
+    # path on the grid, the others counted
+    stopped = [r for r in rows if r["outcome"] != "timeout"]
+    at_stop = [r["distance_to_goal"] for r in stopped if r["distance_to_goal"] is not None]
+    at_end = [r["distance_to_goal"] for r in rows if r["distance_to_goal"] is not None]
+    dist, dist_ci = mean_ci(at_stop) if at_stop else (float("nan"), float("nan"))
+    end, end_ci = mean_ci(at_end) if at_end else (float("nan"), float("nan"))
     return {
         "task": task, "split": split, "agent": getattr(agent, "name", str(agent)),
         "agent_source": getattr(agent, "source", None), "noise": noise,
@@ -92,7 +97,8 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
         "success": sr, "success_ci95": sr_ci, "success_wilson95": list(wilson_interval(int(s.sum()), len(s))),
         "spl": sp, "spl_ci95": sp_ci,
         "distance_to_goal": dist, "distance_to_goal_ci95": dist_ci,
-        "no_path_at_stop": len(rows) - len(reached),
+        "no_path_at_stop": len(stopped) - len(at_stop),
+        "distance_to_goal_end": end, "distance_to_goal_end_ci95": end_ci, "no_path_at_end": len(rows) - len(at_end),
         "mean_steps": float(np.mean([r["steps"] for r in rows])),
         "outcomes": {k: sum(r["outcome"] == k for r in rows) for k in OUTCOMES},
         "pinned_timeouts": sum(pinned(r) for r in rows),
@@ -125,8 +131,9 @@ def _draw_map(env, trace: dict, path: Path, title: str) -> None:
 
 
 def _distance(geodesic: float) -> float | None:
-    """Geodesic distance at the stop; None where the agent stands in a pocket that the
-    inflated grid does not connect to the goal (it squeezed past an obstacle the grid closes)."""
+    """Geodesic distance where the episode ended (its Stop, or the step limit); None where the
+    agent stands in a pocket that the inflated grid does not connect to the goal (it squeezed
+    past an obstacle the grid closes)."""
     return float(geodesic) if np.isfinite(geodesic) else None
 
 
@@ -134,6 +141,8 @@ def format_table(result: dict) -> str:
     """A short human-readable table of one result."""
     def cell(k):
         v, ci = result[k], result.get(k + "_ci95")
+        if v is None or v != v:  # no episode to average (e.g. none stopped: no distance at a stop)
+            return "–"
         return f"{v:.3f} ± {ci:.3f}" if ci == ci and ci is not None else f"{v:.3f}"
     w = max(12, len(result["agent"]))
     head = f"{'agent':<{w}} {'task':<10} {'split':<6} {'noise':<10} {'eps':>4}  {'success':<15} {'spl':<15} dist@stop (m)"

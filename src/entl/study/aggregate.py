@@ -630,9 +630,12 @@ def _current(row: str, name: str, result: dict, preset=None) -> bool:
     study's ``preset``, evaluated with the settings its runner records now (episodes, temperature,
     the step trained to, the row's agent options); without, with the agent options the row now has
     (e.g. a Stop gate). Any other describes another agent or run, and shows as not run until the
-    study evaluates it again."""
-    if row not in ROWS or "study" not in result:
+    study evaluates it again; so does, with the preset, a result the study did not write (a hand-run
+    ``entl eval`` put in ``eval/``: the runner would redo it too)."""
+    if row not in ROWS:
         return True
+    if "study" not in result:
+        return preset is None
     task, split = name.rsplit("-", 1)
     if preset is not None:
         from entl.study.runner import cell_target, eval_settings

@@ -79,9 +79,23 @@ def episode_text(test: dict | None) -> str:
 
 def with_episodes(verdict: str, test: dict | None) -> str:
     """A seeds' ``yes`` on a difference of successes that the episodes do not resolve (or that they
-    resolve the other way: more episodes worse than better): said so."""
-    if verdict == "yes" and test is not None and (test["p"] >= P_EPISODES or test["better"] <= test["worse"]):
+    resolve the other way: more episodes worse than better), or that no sign test backs (the seeds'
+    results hold no episodes, or not the same ones): said so."""
+    if verdict != "yes":
+        return verdict
+    if test is None:
+        return "on the seeds; the episodes do not pair"
+    if test["p"] >= P_EPISODES or test["better"] <= test["worse"]:
         return "on the seeds, not the episodes"
+    return verdict
+
+
+def so_far(verdict: str, seeds: int | None, *summaries) -> str:
+    """``verdict``, marked as decided on fewer seeds than the study runs where a figure behind it
+    has fewer (a study still running: the rest may change it)."""
+    have = [x["n"] for x in summaries if x]
+    if seeds and have and min(have) < seeds and not verdict.startswith("not run"):
+        return f"so far ({min(have)} of {seeds} seeds): {verdict}"
     return verdict
 
 
@@ -128,7 +142,7 @@ def claims(study: dict) -> list[dict]:
     """One entry per (claim, rows compared): ``claim``, ``rows``, ``measured`` (text) and ``verdict``."""
     from entl.study.aggregate import fmt
 
-    res, preset, notes = study["results"], study.get("preset", {}), study.get("notes", {})
+    res, preset, notes, seeds = study["results"], study.get("preset", {}), study.get("notes", {}), study.get("seeds")
 
     def m(row, metric):  # a row's summary of a metric over its seeds, None if none
         return (res.get(row) or {}).get("metrics", {}).get(metric)
@@ -140,7 +154,7 @@ def claims(study: dict) -> list[dict]:
         vs, vp = threshold_verdict(s, 0.9), threshold_verdict(p, 0.8)
         verdict = vs if vs == vp else f"success: {vs}; SPL: {vp}"
         out.append({"claim": "PointNav `val`: success ≥ 0.9 and SPL ≥ 0.8", "rows": [r],
-                    "measured": f"success {fmt(s)}, SPL {fmt(p)}", "verdict": verdict})
+                    "measured": f"success {fmt(s)}, SPL {fmt(p)}", "verdict": so_far(verdict, seeds, s, p)})
     ppo_rows = [r for r in PPO_ROWS if r in study["rows"]]
     for ref in ppo_rows if DATA_ROW in study["rows"] else ():
         ppo, subset = notes.get("ppo_frames"), (res.get(DATA_ROW) or {}).get("data_frames")
@@ -154,7 +168,8 @@ def claims(study: dict) -> list[dict]:
                     "rows": [DATA_ROW, ref],
                     "measured": f"val {fmt(diffs['val'])}{episode_text(episode_test(res, DATA_ROW, ref, 'pointnav_val'))}, "
                                 f"shift {fmt(diffs['shift'])}",
-                    "verdict": verdict if _run(res, DATA_ROW) and _run(res, ref) else "not run yet"})
+                    "verdict": so_far(verdict, seeds, *diffs.values()) if _run(res, DATA_ROW) and _run(res, ref)
+                    else "not run yet"})
     for r in (x for x in nav if _run(res, x)):
         for base in ("il-lstm", "decision-transformer"):
             if base not in study["rows"]:
@@ -166,8 +181,9 @@ def claims(study: dict) -> list[dict]:
                                  "`shift` (paired differences)",
                         "rows": [r, base], "measured": f"val {fmt(diffs['val'])}{episode_text(tests['val'])}, "
                                                        f"shift {fmt(diffs['shift'])}{episode_text(tests['shift'])}",
-                        "verdict": verdicts["val"] if verdicts["val"] == verdicts["shift"]
-                        else f"val: {verdicts['val']}; shift: {verdicts['shift']}"})
+                        "verdict": so_far(verdicts["val"] if verdicts["val"] == verdicts["shift"]
+                                          else f"val: {verdicts['val']}; shift: {verdicts['shift']}",
+                                          seeds, *diffs.values())})
     for r in (x for x in nav if _run(res, x)):
         for ratio_key, error_key, estimate in (("localization_ratio", "localization_error", "the agent's estimate"),
                                                ("pose_head_ratio", "pose_head_error", "the pose head alone")):
@@ -175,7 +191,7 @@ def claims(study: dict) -> list[dict]:
             if ratio:
                 out.append({"claim": f"localization error ≤ 0.5× dead reckoning (stochastic motion; {estimate})",
                             "rows": [r], "measured": f"{fmt(ratio)}× ({fmt(m(r, error_key))} m)",
-                            "verdict": threshold_verdict(ratio, 0.5, at_most=True)})
+                            "verdict": so_far(threshold_verdict(ratio, 0.5, at_most=True), seeds, ratio)})
     tok = preset.get("tokenizer_preset", "?")
     for r in (x for x in nav if _run(res, x)):
         gap, above = m(r, "ssim_gap_closed"), m(r, "ssim_over_raw_repeat_last")
@@ -184,7 +200,7 @@ def claims(study: dict) -> list[dict]:
             out.append({"claim": f"1-step SSIM closes ≥ 50% of the gap (tokenized repeat-last → tokenizer ceiling) "
                                  f"and beats the raw repeat-last, tokenizer `{tok}` (the paper's: `base`-sized)",
                         "rows": [r], "measured": f"gap closed {fmt(gap)}; over raw repeat-last {fmt(above)}",
-                        "verdict": vg if vg == va else f"gap: {vg}; over raw: {va}"})
+                        "verdict": so_far(vg if vg == va else f"gap: {vg}; over raw: {va}", seeds, gap, above)})
     return out
 
 
@@ -198,8 +214,9 @@ def render_claims(study: dict) -> list[str]:
              "seeds (*yes*), on the mean only, or not; a comparison of two rows is their paired difference, seed by "
              "seed on the same episodes (*yes*: the interval lies above 0, or for a claim of ≥ at or above it). "
              "The seeds share one fixed episode set, so a row *above* another in success also needs a sign test over "
-             "those episodes (p < 0.05, more of them better than worse), else \"on the seeds, not the episodes\". "
-             "Missing cells decide nothing.", ""]
+             "those episodes (p < 0.05, more of them better than worse), else \"on the seeds, not the episodes\" "
+             "(\"the episodes do not pair\" where the results hold no common episodes to test). Missing cells decide "
+             "nothing: a verdict on fewer seeds than the study runs says \"so far\".", ""]
     if not rows:
         return lines + ["No claim can be checked yet: its rows have not run.", ""]
     # a target's text once, on the first of its rows

@@ -290,6 +290,8 @@ class Study:
         if not trained(run, kind, target) and not cell_evaluated(self.p, row, run, grid=m == d):
             resume = (run / ("last.zip" if kind == "ppo" else "last.pt")).exists()
             self._say(f"== {where}: {'resume' if resume else 'train'} (model seed {m}, data seed {d}) ==")
+            if not resume:
+                info = self._set_aside(run, where, info)
             t = time.time()
             try:
                 self._entl(self.train_argv(row, m, d, run, resume), f"training {row} {run.name}")
@@ -301,6 +303,23 @@ class Study:
             self.progress(trained=1)
         for task, split in eval_plan(kind, grid=m == d):
             self.run_eval(run, row, task, split, target, where, info, info_path)
+
+    def _set_aside(self, run: Path, where: str, info: dict) -> dict:
+        """Before a cell trains from scratch, move the results it holds (a cell carried from a record
+        without its checkpoint, retrained because the evaluation plan grew) to ``eval-before-retrain/``:
+        they are of the training whose checkpoint is gone, and a result of it kept beside those of the
+        new one would mix two models in one cell. Returns the cell's info for the new training."""
+        old = sorted((run / "eval").glob("*.json")) if (run / "eval").is_dir() else []
+        if not old:
+            return info
+        aside = run / "eval-before-retrain"
+        aside.mkdir(exist_ok=True)
+        for path in old:
+            path.replace(aside / path.name)
+        atomic_write_json(aside / "cell.json", info)
+        self._say(f"== {where}: its {len(old)} earlier result(s), of a training whose checkpoint is gone, moved "
+                  f"to {aside} ==")
+        return {k: v for k, v in info.items() if k not in ("train_seconds", "eval_seconds")}
 
     def run_eval(self, run: Path, row: str, task: str, split: str, target: int, where: str, info: dict,
                  info_path: Path) -> None:
