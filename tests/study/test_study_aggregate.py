@@ -175,6 +175,10 @@ def test_markdown_says_when_a_figure_covers_fewer_seeds_than_its_row():
     wall = render_markdown(build_study(timed, rows=["entl"], seeds=3, preset={"name": "cpu"})).split("## Wall time")[1]
     row = next(ln for ln in wall.splitlines() if ln.startswith("| ENTL"))
     assert "| 3 | 170.0 ± " in row and "| 200.0 ± " in row and row.count("(n = 2)") == 1
+    # a clock below its steps' own time lost a killed training's time: left out, not averaged
+    timed[2] = timed[2] | {"train_seconds": 20.0}
+    study = build_study(timed, rows=["entl"], seeds=3, preset={"name": "cpu"})
+    assert study["results"]["entl"]["train_seconds"]["values"] == [100.0, 300.0]
 
 
 def test_a_cell_still_training_is_not_counted(tmp_path):

@@ -162,6 +162,10 @@ def aggregate_rows(cells: list[dict], rows) -> dict:
     """Per row: n grid seeds, frames, params, every metric summarised over its grid cells, and
     the per-seed values."""
     out = {}
+    def clock(c):  # below the steps' own time: a training killed before it recorded its time, left out
+        t, steps = c.get("train_seconds"), c.get("step_seconds")
+        return None if t is not None and steps and t < CLOCK_SHORT * steps else t
+
     for row in rows:
         grid = _grid(cells, row)
         per_seed = [{"seed": c["model_seed"], "frames": c.get("frames"), "metrics": cell_metrics(c.get("results", {})),
@@ -174,7 +178,7 @@ def aggregate_rows(cells: list[dict], rows) -> dict:
             "n_seeds": len(grid), "frames": frames["mean"] if frames else None,
             "params": params["mean"] if params else None,
             "data_frames": data_frames["mean"] if data_frames else None,
-            "train_seconds": summarize([c.get("train_seconds") for c in grid]),
+            "train_seconds": summarize([clock(c) for c in grid]),
             "step_seconds": summarize([c.get("step_seconds") for c in grid]),
             "metrics": {m: summarize([s["metrics"][m] for s in per_seed])
                         for m in (*METRICS, *RATIOS, *GAPS, *DIFFERENCES, *OUTCOME_METRICS)},
@@ -417,8 +421,9 @@ def render_markdown(study: dict, plots: bool = True) -> str:
 
     lines += ["Per seed: the training steps' own time, summed from each run's step log (what the recipe "
               "costs), and the study's clock around each training, which also counts start-up, validation, "
-              "checkpoints and the steps redone after an interruption (a training killed before it could "
-              "record its time is missing from it).", ""]
+              "checkpoints and the steps redone after an interruption. A seed whose clock is below its steps' "
+              "own time lost the time of a training killed before it could record it, and is left out of the "
+              "clock (n = k).", ""]
     lines += _table(["row", "seeds", "training steps (s per seed)", "study clock (s per seed)"],
                     [[label(r), str(res[r]["n_seeds"]), timed(r, "step_seconds"), timed(r)] for r in study["rows"]])
     if plots:
@@ -602,6 +607,9 @@ def _read_json(path: Path):
         return json.loads(path.read_text())
     except (OSError, ValueError):
         return None
+
+
+CLOCK_SHORT = 0.98  # a study clock below this share of the steps' own time (an estimate from the log) is short
 
 
 def step_seconds(log: list[dict], config: dict) -> float | None:
