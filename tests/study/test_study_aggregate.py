@@ -124,6 +124,9 @@ def test_a_study_across_machines_says_what_its_cells_did_not_share():
         "precisions": {"bf16": 1, "fp32": 1}, "code": ["a" * 40, "b" * 40], "data_differs": [2]}))
     assert "Precision: bf16 in 1 cell(s), fp32 in 1 cell(s)" in md
     assert "the commits `aaaaaaa`, `bbbbbbb`" in md and "invocation(s) 2 differ" in md
+    md = render_markdown(build_study(cells, rows=["entl"], seeds=2, notes={
+        "precisions": {"bf16": 5, "fp32": 2}, "precision_rows": {"bf16": {"entl": 5}, "fp32": {"entl-no-hst": 2}}}))
+    assert "Precision: bf16 in 5 cell(s), fp32 in 2 cell(s) (`entl-no-hst` ×2) (a machine" in md
     machines = [{"machine": "Xeon, 2 cores, amx", "invocations": [1, 3], "seconds": 7200},
                 {"machine": "AMD EPYC, 2 cores, avx512_bf16", "invocations": [2], "seconds": 1800}]
     md = render_markdown(build_study(cells, rows=["entl"], seeds=2, notes={"machines": machines}))

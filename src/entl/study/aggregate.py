@@ -456,7 +456,11 @@ def _provenance(notes: dict) -> list[str]:
             + (". Cells that ran on different CPUs are not timed alike." if len(machines) > 1 else "."))
     precisions = notes.get("precisions") or {}
     if len(precisions) > 1:
-        out.append("Precision: " + ", ".join(f"{p} in {n} cell(s)" for p, n in sorted(precisions.items()))
+        # the cells of the less common precisions, by row: a difference between rows may be theirs
+        by_row, common = notes.get("precision_rows") or {}, max(precisions, key=precisions.get)
+        which = {p: " (" + ", ".join(f"`{r}` ×{n}" for r, n in by_row[p].items()) + ")"
+                 for p in precisions if p != common and by_row.get(p)}
+        out.append("Precision: " + ", ".join(f"{p} in {n} cell(s){which.get(p, '')}" for p, n in sorted(precisions.items()))
                    + " (a machine without native bf16 trains in fp32; each cell's `config.json` says which).")
     if len(notes.get("code") or []) > 1:
         out.append("Code: the invocations ran the commits " + ", ".join(f"`{c[:7]}`" for c in notes["code"])

@@ -561,6 +561,8 @@ def write_study(out) -> Path:
     cells = load_cells(out)
     # a study continued on other machines or code: what its cells did not share
     notes["precisions"] = dict(Counter(c["precision"] for c in cells if c.get("precision")))
+    notes["precision_rows"] = {pr: dict(Counter(c["row"] for c in cells if c.get("precision") == pr))
+                               for pr in notes["precisions"]}
     notes["code"] = list(dict.fromkeys(s["code"] for s in sessions if s.get("code")))
     notes["machines"] = machines_by_invocation(sessions)
     notes["data_differs"] = [i for i, s in enumerate(sessions, 1) if s.get("data_differs")]
