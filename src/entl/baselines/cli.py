@@ -58,7 +58,8 @@ def add_parser(sub) -> None:
     t.add_argument("--precision", choices=PRECISIONS, help=PRECISION_HELP + " (default auto)")
     t.add_argument("--no-hst", dest="hst", action="store_false", default=None, help="no hindsight relabelling")
     t.add_argument("--no-random-origin", dest="random_origin", action="store_false", default=None,
-                   help="PointNav goals relative to each window's first frame (default: a random earlier frame)")
+                   help="PointNav goals relative to each window's first frame (default: a random earlier frame). "
+                        "An ablation only: the agent keeps goals relative to the episode's start")
     t.add_argument("--val-every", type=positive_int, help="steps between validations (default 200)")
     t.add_argument("--val-windows", type=positive_int, help="validation windows (default 64)")
     t.add_argument("--log-every", type=positive_int, help="steps between metrics lines (default 10)")

@@ -59,7 +59,9 @@ def add_parser(sub) -> None:
     p.add_argument("--no-hst", dest="hst", action="store_false", default=None,
                    help="ablation: no hindsight relabelling")
     p.add_argument("--no-random-origin", dest="random_origin", action="store_false", default=None,
-                   help="poses relative to each window's first frame (default: a random earlier frame)")
+                   help="poses relative to each window's first frame (default: a random earlier frame). An "
+                        "ablation only: the agent keeps poses relative to the episode's start, which after a "
+                        "window's length of steps such a model never saw")
     p.add_argument("--frame-loss-weight", type=float, help="(default 1.0)")
     p.add_argument("--pose-loss-weight", type=float, help="(default 1.0)")
     p.add_argument("--action-loss-weight", type=float, help="(default 1.0)")
