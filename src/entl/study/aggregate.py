@@ -521,7 +521,10 @@ def plot_success_vs_frames(study: dict, path) -> Path:
     panels = ((lambda r: r["frames"], "training frames (window frames seen; env steps for PPO)"),
               (experience_frames, "frames of experience (training-set frames; env steps for PPO)"))
     shown = [row for row, r in study["results"].items() if r["metrics"].get("pointnav_val_success")]
-    style = {row: dict(color=f"C{i % 10}", marker=MARKERS[i % len(MARKERS)]) for i, row in enumerate(shown)}
+    # tab20's dark shades first, then its light ones: a full study shows 13 rows, past tab10's ten
+    colours = plt.get_cmap("tab20").colors
+    style = {row: dict(color=colours[(2 * i) % 20 + (i // 10) % 2], marker=MARKERS[i % len(MARKERS)])
+             for i, row in enumerate(shown)}
     for ax, (x_of, xlabel) in zip(axes, panels):
         points = [(row, s, x) for row, r in study["results"].items()
                   if (s := r["metrics"].get("pointnav_val_success")) and (x := x_of(r))]
