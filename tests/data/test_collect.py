@@ -244,3 +244,38 @@ def test_a_republished_shard_replaces_the_old_one_whole(tmp_path, monkeypatch, m
     entry = read_shard_entry(root, 0)
     assert entry["frames"] == n and entry["checksum"] != first["checksum"]  # the new shard, published whole
     assert (root / "shard-00000.zarr.stale").is_dir()  # the old one, aside; the next collect run removes it
+
+
+def test_a_damaged_manifest_or_settings_file(reference, tmp_path):
+    """A torn manifest is written again from the shards by the collect command the error names; torn
+    settings are a clear error wherever the dataset is opened."""
+    import shutil
+
+    root = tmp_path / "m"
+    shutil.copytree(reference, root)
+    (root / "manifest.json").write_text('{"shards": [')
+    with pytest.raises(EntlError, match="re-run"):
+        Dataset(root)
+    collect(root, frames=10**6, max_shards=3, **KW)
+    assert checksums(root) == checksums(reference) and Dataset(root).frames == Dataset(reference).frames
+
+    root = tmp_path / "s"
+    shutil.copytree(reference, root)
+    (root / "collection.json").write_text('{"split": "tr')
+    for opener in (Dataset, info):
+        with pytest.raises(EntlError, match="collection.json is damaged"):
+            opener(root)
+
+
+def test_settings_under_which_no_episode_succeeds_stop_with_a_message(tmp_path, monkeypatch):
+    from entl.data import collect as collect_mod
+
+    calls = []
+    monkeypatch.setattr(collect_mod, "_episode", lambda *a: calls.append(1))  # every episode empty
+    with pytest.raises(EntlError, match="50 episodes in a row came back empty.*split=train"):
+        collect(tmp_path, frames=10, **KW)
+    assert len(calls) == collect_mod.MAX_FAILED
+    for bad, kw in (("--episodes-per-shard", dict(KW, episodes_per_shard=0)),
+                    ("max_shards", dict(KW, max_shards=0))):
+        with pytest.raises(ValueError, match=bad):
+            collect(tmp_path / "b", frames=10, **kw)

@@ -153,3 +153,15 @@ def test_a_seeded_first_reset_replaces_the_constructors_seed():
     assert not np.array_equal(second["pose"], first["pose"])
     fresh.close()
     e.close()
+
+
+def test_close_closes_the_hidden_render_window_and_others_still_render():
+    a, b = make_env("pointnav", split="val", seed=0), make_env("pointnav", split="val", seed=0)
+    first, _ = a.reset(seed=4)
+    window = a.world.shadow_window
+    a.close()
+    a.close()  # twice is harmless
+    assert a.world.shadow_window is None and window.context is None
+    again, _ = b.reset(seed=4)  # the other env's GL context still renders the same frame
+    assert np.array_equal(first["rgb"], again["rgb"])
+    b.close()

@@ -62,6 +62,9 @@ def _collect(args) -> int:
         for flag, value, default in (("--temperature", args.temperature, 0.5), ("--expert-prob", args.expert_prob, 0.0)):
             if value != default:
                 raise ValueError(f"{flag} is for --policy runs; the expert's tours take no {flag}")
+    if not (args.policy or args.explore) and args.max_steps != 300:
+        raise ValueError("--max-steps is for --policy and --explore episodes; a tour runs until it has seen "
+                         "its house's objects")
     policy = policy_settings(args.policy, args.temperature, args.expert_prob, args.max_steps) if args.policy else None
     explore = explore_settings(args.explore, args.max_steps) if args.explore else None
     m = collect(args.out, args.frames, workers=args.workers, split=args.split, resolution=args.resolution,

@@ -28,6 +28,7 @@ from entl.fileio import atomic_write_json
 FORMAT = 3  # 2: expert_action array, perturb setting; 3: MoveAhead perturbations run to a wall
 READABLE_FORMATS = (2, 3)  # the arrays are the same; only how perturbed tours were driven changed
 EPISODES_PER_SHARD = 2
+MAX_FAILED = 50  # empty episodes in a row after which the settings, not the houses, are at fault
 # settings that define a collection; a rerun must match them (``frames`` may grow)
 KEYS = ("format", "split", "resolution", "noise", "perturb", "seed", "episodes_per_shard", "min_episode_len")
 # and those of a policy-driven collection (``--policy``) or of the exploring expert
@@ -149,8 +150,13 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
     started = time.time()
     buf = EpisodeBuffer()
     j = 0
-    attempt = 0
+    attempt = failed = 0
     while len(buf.episode_ends) < settings["episodes_per_shard"]:
+        if failed >= MAX_FAILED:
+            # settings under which no episode can succeed would otherwise retry seeds for ever
+            raise EntlError(f"{failed} episodes in a row came back empty (no reachable goal, or none reached "
+                            f"within the step limit) under these settings: {_described(settings)}; check "
+                            "--max-steps, --explore and --split")
         seed = _episode_seed(settings, shard, attempt)
         attempt += 1
         rng = np.random.default_rng(seed)
@@ -159,7 +165,9 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
         world.load(randomize_appearance(spec) if settings.get("randomize_appearance") else spec)
         ep = _episode(world, rng, settings, seed)
         if ep is None:
+            failed += 1
             continue  # a house with nothing reachable to see: the next seed replaces it
+        failed = 0
         buf.add_episode(ep, scene_seed=world.spec.seed, episode_seed=seed, target_order=ep["target_order"])
         j += 1
         if on_episode is not None:
@@ -170,6 +178,10 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
              | {"categories": settings["categories"], "shard": shard})
     entry = publish_shard(root, shard, buf, attrs, extra={"started": started, "seconds": time.time() - started})
     return entry
+
+
+def _described(settings: dict) -> str:
+    return ", ".join(f"{k}={settings[k]}" for k in ("split", "expert", "task", "max_steps", "noise") if k in settings)
 
 
 def _worker_shard(root: str, settings: dict, shard: int) -> dict:
@@ -230,6 +242,10 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
         raise ValueError(f"--frames must be positive, got {frames}")
     if workers <= 0:
         raise ValueError(f"--workers must be positive, got {workers}")
+    if episodes_per_shard <= 0:
+        raise ValueError(f"--episodes-per-shard must be positive, got {episodes_per_shard}")
+    if max_shards is not None and max_shards <= 0:
+        raise ValueError(f"max_shards must be positive, got {max_shards}")
     if policy and explore and explore["task"] != "pointnav":
         raise ValueError("a policy drives PointNav episodes only; use --explore pointnav with --policy")
     root = Path(out)
@@ -288,12 +304,14 @@ def collect(out: str | os.PathLike, frames: int, workers: int = 1, split: str = 
     n, total = prefix()
     shards = [entries[i] for i in range(n)]
     old = root / MANIFEST
-    if old.is_file():
-        previous = json.loads(old.read_text())
-        if previous.get("shards") == shards:
-            # nothing new: the manifest stays as it was, byte for byte, so the tokenized views
-            # keyed by its checksum stay valid (a new collect_seconds would make them stale)
-            return previous
+    try:
+        previous = json.loads(old.read_text()) if old.is_file() else {}
+    except (OSError, ValueError):
+        previous = {}  # damaged: written again from the shards on disk, which hold every entry
+    if isinstance(previous, dict) and previous.get("shards") == shards:
+        # nothing new: the manifest stays as it was, byte for byte, so the tokenized views
+        # keyed by its checksum stay valid (a new collect_seconds would make them stale)
+        return previous
     manifest = {
         "shards": shards,
         "frames": sum(s["frames"] for s in shards),

@@ -223,6 +223,21 @@ def read_manifest(root: Path) -> dict:
     return m
 
 
+def read_settings(root: Path) -> dict:
+    """``root``'s collection settings ({} where it has none); a damaged file is a clear error."""
+    path = Path(root) / SETTINGS
+    if not path.exists():
+        return {}
+    try:
+        settings = json.loads(path.read_text())
+        if not isinstance(settings, dict):
+            raise ValueError("not an object")
+    except ValueError:
+        raise EntlError(f"{path} is damaged (not JSON): the collection's settings are lost; collect the "
+                        "dataset again into a new directory") from None
+    return settings
+
+
 class Dataset:
     """Read access to a collected dataset directory.
 
@@ -238,7 +253,7 @@ class Dataset:
         if not (self.root / SETTINGS).exists():
             raise EntlError(f"{self.root} is incomplete (no {SETTINGS}); re-run the `entl collect` command that "
                             "made it")
-        self.settings = json.loads((self.root / SETTINGS).read_text())
+        self.settings = read_settings(self.root)
         from entl.data.collect import READABLE_FORMATS
 
         if self.settings.get("format") not in READABLE_FORMATS:

@@ -7,14 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
-from entl.data.store import FRAME_ARRAYS, OPTIONAL_FRAME_ARRAYS, SETTINGS, _tree_checksum, read_manifest, read_shard
+from entl.data.store import FRAME_ARRAYS, OPTIONAL_FRAME_ARRAYS, _tree_checksum, read_manifest, read_settings, read_shard
 
 
 def info(root: str | Path) -> dict:
     """Summary of a dataset: frames, episodes, shards, episode lengths, settings, bytes on disk."""
     root = Path(root)
     m = read_manifest(root)
-    settings = json.loads((root / SETTINGS).read_text()) if (root / SETTINGS).exists() else {}
+    settings = read_settings(root)
     lengths = []
     for s in m["shards"]:
         ends = np.asarray(read_shard(root / s["name"])["episode_ends"][...])

@@ -94,6 +94,9 @@ class NavEnv(gym.Env):
         })
         self._last_rgb = None
 
+    def close(self) -> None:
+        self.world.close()
+
     # -- episode -----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is None:  # the constructor's seed seeds the first reset only, and only an unseeded one

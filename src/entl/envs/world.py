@@ -97,6 +97,14 @@ class HouseWorld(MiniWorldEnv):
             raise
         self.load(self._spec)
 
+    def close(self) -> None:
+        """Also close the hidden window MiniWorld renders in (its own ``close`` leaves it, and its GL
+        context, open until the process ends)."""
+        super().close()
+        if getattr(self, "shadow_window", None) is not None:
+            self.shadow_window.close()
+            self.shadow_window = None
+
     # -- scene -------------------------------------------------------------------------------
     @property
     def keep_clear(self) -> float:
