@@ -165,3 +165,25 @@ def test_close_closes_the_hidden_render_window_and_others_still_render():
     again, _ = b.reset(seed=4)  # the other env's GL context still renders the same frame
     assert np.array_equal(first["rgb"], again["rgb"])
     b.close()
+
+
+def test_envs_side_by_side_render_their_own_houses():
+    """MiniWorld draws every world's walls from one GL display list per process: two envs stepped
+    in turn (a gymnasium SyncVectorEnv does this) each render their own house, as they do alone."""
+    def frames(env, seed):
+        obs, _ = env.reset(seed=seed)
+        out = [obs["rgb"]]
+        for a in (2, 0, 2):
+            out.append(env.step(a)[0]["rgb"])
+        return out
+
+    alone = [frames(e, s) for e, s in ((make_env("pointnav", split="val"), 1), (make_env("pointnav", split="val"), 2))]
+    vec = gym.vector.SyncVectorEnv([lambda: make_env("pointnav", split="val")] * 2)
+    obs, _ = vec.reset(seed=[1, 2])
+    together = [obs["rgb"]]
+    for a in (2, 0, 2):
+        together.append(vec.step(np.array([a, a]))[0]["rgb"])
+    assert not np.array_equal(alone[0][0], alone[1][0])  # two houses
+    for k in range(2):
+        assert all(np.array_equal(t[k], f) for t, f in zip(together, alone[k]))
+    vec.close()

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import weakref
 
 import numpy as np
 
@@ -36,6 +37,10 @@ TURN = 30.0        # degrees per rotation
 TILT = 30.0        # degrees per camera tilt, clamped to ±MAX_TILT
 MAX_TILT = 30.0
 AGENT_RADIUS = 0.2
+# MiniWorld compiles a scene's walls and static objects into GL display list 1, and the hidden
+# windows of a process share their lists: the world that compiled it last owns what every world
+# draws. Each world recompiles it before rendering when another has taken it over.
+_STATIC_OWNER = {"world": lambda: None}
 CAM_HEIGHT = 0.75  # a low camera keeps floor objects in view within the 1.5 m goal radius
 FOV = 60.0         # vertical = horizontal field of view at square resolutions
 NOISE_PROFILES = ("none", "stochastic")
@@ -252,6 +257,27 @@ class HouseWorld(MiniWorldEnv):
                 walls = self.occupancy.walls
                 out[idx, k] = ~segments_cross(pts[idx], np.repeat(self.object_xz[i][None], len(idx), 0), walls)
         return out
+
+    def _render_static(self):
+        super()._render_static()
+        _STATIC_OWNER["world"] = weakref.ref(self)
+
+    def _own_static(self) -> None:
+        if _STATIC_OWNER["world"]() is not self:  # another world's scene is in the shared list
+            self.shadow_window.switch_to()
+            self._render_static()
+
+    def render_obs(self, frame_buffer=None):
+        self._own_static()
+        return super().render_obs(frame_buffer)
+
+    def render_top_view(self, *args, **kwargs):
+        self._own_static()
+        return super().render_top_view(*args, **kwargs)
+
+    def render_depth(self, frame_buffer=None):
+        self._own_static()
+        return super().render_depth(frame_buffer)
 
     def render_rgb(self) -> np.ndarray:
         return self.render_obs()
