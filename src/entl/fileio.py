@@ -61,6 +61,24 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     os.replace(tmp, path)
 
 
+def fsync_tree(path: str | os.PathLike) -> None:
+    """Flush every file and directory under ``path`` to disk: a directory written file by file
+    (a zarr store) and then renamed into place holds its data after a power loss, not empty files."""
+    for dirpath, _, files in os.walk(path):
+        for name in files:
+            with open(os.path.join(dirpath, name), "rb") as f:
+                os.fsync(f.fileno())
+        fsync_dir(dirpath)
+
+
+def fsync_dir(path: str | os.PathLike) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def json_safe(obj):
     """``obj`` with every non-finite float (NaN, ±inf) replaced by None, recursively through
     dicts, lists and tuples; numpy scalars become Python numbers."""

@@ -279,3 +279,18 @@ def test_settings_under_which_no_episode_succeeds_stop_with_a_message(tmp_path, 
                     ("max_shards", dict(KW, max_shards=0))):
         with pytest.raises(ValueError, match=bad):
             collect(tmp_path / "b", frames=10, **kw)
+
+
+def test_a_shard_is_on_disk_before_it_is_published(tmp_path, monkeypatch):
+    """Every file of a shard, and its directories, are fsynced under the temporary name (a power
+    loss after the rename cannot leave empty files in a published shard)."""
+    import entl.fileio as fileio
+
+    synced, real = [], os.fsync
+    monkeypatch.setattr(fileio.os, "fsync", lambda fd: synced.append(os.readlink(f"/proc/self/fd/{fd}")) or real(fd))
+    collect(tmp_path, frames=10**6, max_shards=1, **KW)
+    shard = tmp_path / "shard-00000.zarr"
+    files = {str(p.relative_to(shard)) for p in shard.rglob("*")}
+    tmp = str(shard) + ".tmp"
+    done = {os.path.relpath(p, tmp) for p in synced if p.startswith(tmp + os.sep)}
+    assert files and files <= done and str(tmp_path) in synced

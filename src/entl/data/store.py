@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from entl.errors import EntlError
+from entl.fileio import fsync_dir, fsync_tree
 
 FRAME_ARRAYS = ("rgb", "action", "expert_action", "pose", "visible", "target")
 # in a shard only when every one of its episodes has them
@@ -156,6 +157,7 @@ def publish_shard(root: str | os.PathLike, index: int, buf: EpisodeBuffer, attrs
         **(extra or {}),
     }
     (tmp / "entl-shard.json").write_text(json.dumps(entry))  # lets resume trust a published shard
+    fsync_tree(tmp)  # on disk before it is published: a power loss leaves a whole shard or none
     if final.exists():  # moved aside whole before it is deleted: a kill never leaves half a shard at final
         stale = final.with_name(final.name + ".stale")
         shutil.rmtree(stale, ignore_errors=True)
@@ -164,6 +166,7 @@ def publish_shard(root: str | os.PathLike, index: int, buf: EpisodeBuffer, attrs
         shutil.rmtree(stale)
     else:
         os.rename(tmp, final)
+    fsync_dir(root)  # the rename itself
     return entry
 
 
