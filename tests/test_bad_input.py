@@ -147,6 +147,8 @@ def test_settings_that_would_be_ignored_or_misread(capsys, tmp_path):
     for flag in ("--steps", "--window", "--batch-size", "--joint-window"):
         assert "must be at least 1" in fails(capsys, "-parse", "bench", "train", flag, "0")
     assert "must be at least 1" in fails(capsys, "-parse", "bench", "sim", "--steps", "-5")
+    assert "names no input" in fails(capsys, "tokenizer", "probe", "--tokenizer", "t.pt", "--data", str(tmp_path),
+                                     "--val-data", str(tmp_path), "--inputs", ",")
     # --max-steps with the tours, which run until they have seen their house
     assert "--max-steps is for --policy and --explore" in fails(capsys, "collect", "--frames", "10", "--out",
                                                                 str(tmp_path / "tours"), "--max-steps", "50")

@@ -39,6 +39,7 @@ def test_dataset_contents(reference):
     assert ep["action"][-1] == 6 and (ep["action"][:-1] != 6).all()  # Stop ends the tour
     assert ep["visible"][-1].any()                                    # ... in view of its last target
     assert ep["pose"].shape[1] == 4
+    assert ds.rgb(5, 5).shape == (0, 64, 64, 3)  # an empty range keeps the frame shape
     out = info(reference)
     assert out["frames"] == ds.frames and out["episodes"] == 3 and out["shards"] == 3
     assert out["min_episode_len"] >= 100

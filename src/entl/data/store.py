@@ -318,7 +318,7 @@ class Dataset:
             a, b = max(start, lo), min(stop, hi)
             if a < b:
                 out.append(self._read(i, lambda: np.asarray(shard["rgb"][a - lo:b - lo])))
-        return np.concatenate(out) if out else np.zeros((0,) * 4, np.uint8)
+        return np.concatenate(out) if out else np.zeros((0, self.resolution, self.resolution, 3), np.uint8)
 
     def _read(self, i: int, read):
         """``read()`` of shard ``i``'s data, a decoding failure named by its shard."""
