@@ -120,6 +120,9 @@ def test_sampling_is_seeded_and_config_is_checked():
         policy.reset(tk.no_goal())
         runs.append([policy.step(np.full(S, t % VOCAB)) for t in range(15)])
     assert runs[0] == runs[1]
+    for kind, Policy in (("il-lstm", LSTMPolicy), ("decision-transformer", DTPolicy)):
+        with pytest.raises(ValueError, match=f"ObjectNav goal category {C} is out of range"):
+            Policy(random_model(kind)).reset(tk.objectnav_goal(config(kind).num_categories))
     with pytest.raises(ValueError, match="il-lstm, decision-transformer"):
         config("ppo")
     with pytest.raises(EntlError, match="unknown baseline config fields"):

@@ -138,7 +138,14 @@ def test_the_report_states_the_frames_the_run_learnt_from(tmp_path):
     (data / "manifest.json").write_text(json.dumps({"frames": 121_350}))
     (run / "config.json").write_text(json.dumps({"train": {"steps": 10, "batch_size": 2, "window": 4, "data": str(data)},
                                                  "data_frames_used": 18_804, "params": 1000}))
-    assert "training data 18804 frames" in rep.write_report(run, out, {}).read_text()
+    text = rep.write_report(run, out, {}).read_text()
+    assert "training data 18804 frames" in text and "10 steps of batch 2" in text and "80 window frames" in text
+    # stopped early (--stop-at): the steps its checkpoint reached, and the frames of those
+    import torch
+
+    torch.save({"step": 6, "model": {}}, run / "last.pt")
+    text = rep.write_report(run, out, {}).read_text()
+    assert "6 steps (of a 10-step schedule) of batch 2" in text and "48 window frames" in text
 
 
 def test_saved_results_survive_a_kill_and_a_damaged_one_is_evaluated_again(tmp_path):

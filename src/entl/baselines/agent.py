@@ -39,7 +39,12 @@ class _Policy:
         self.reset(tk.no_goal())
 
     def _goal(self, goal_tokens) -> torch.Tensor:
-        return torch.as_tensor(np.asarray(goal_tokens), dtype=torch.long).view(1, 1, tk.GOAL_LEN)
+        goal = torch.as_tensor(np.asarray(goal_tokens), dtype=torch.long).view(1, 1, tk.GOAL_LEN)
+        n = self.model.config.num_categories  # the goal embedding clamps: category n would read as n - 1
+        if int(goal[0, 0, 0]) == tk.TASK_OBJECTNAV and not 0 <= int(goal[0, 0, 1]) < n:
+            raise ValueError(f"ObjectNav goal category {int(goal[0, 0, 1])} is out of range: the model knows "
+                             f"{n} categories (0-{n - 1})")
+        return goal
 
     def _choose(self, logits: torch.Tensor) -> int:
         if self.temperature <= 0:
@@ -93,7 +98,6 @@ class DTPolicy(_Policy):
         with torch.inference_mode():
             out = self.model(batch)
         self.last["action_logits"] = lg = out["action"][0, -1].float()
-        self.last["next_frame"] = out["next_frame"][0, -1].float()
         a = self._choose(lg) if action is None else int(action)
         self.steps[-1]["action"] = torch.tensor(a)
         return a

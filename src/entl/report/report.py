@@ -42,10 +42,10 @@ def _load_cached(out: Path, name: str, settings: dict) -> dict | None:
             return None
         # saved with example arrays (older reports: where the file is): without them it is not the same result
         if saved.pop("_examples", arrays.exists()):
-            z = np.load(arrays)
-            n = len({k.split("/")[0] for k in z.files})
-            saved["examples"] = [{k: z[f"{i}/{k}"] for k in ("context", "truth", "pred_reseed", "pred_noreseed")}
-                                 for i in range(n)]
+            with np.load(arrays) as z:
+                n = len({k.split("/")[0] for k in z.files})
+                saved["examples"] = [{k: z[f"{i}/{k}"] for k in ("context", "truth", "pred_reseed", "pred_noreseed")}
+                                     for i in range(n)]
     except Exception:  # missing, or damaged by a kill (JSON, zip, arrays): evaluated again
         return None
     return saved
@@ -137,6 +137,13 @@ def _evaluate_parallel(out: Path, todo: dict, workers: int, results: dict, progr
         except BaseException:  # a failed evaluation or Ctrl-C: start none of those still waiting
             for fut in running:
                 fut.cancel()
+            # those already running finish anyway (the pool waits for them): their results are kept
+            for fut, name in running.items():
+                if not fut.cancelled():
+                    try:
+                        results[name] = _save_result(out, name, todo[name][0], fut.result())
+                    except Exception:  # failed too, or its worker went with the interrupt
+                        pass
             raise
 
 
@@ -162,7 +169,12 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
     run, out = Path(run), Path(out)
     cfg = json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else {}
     train = cfg.get("train", {})
-    seen = train.get("steps", 0) * train.get("batch_size", 0) * (train.get("window") or cfg.get("model", {}).get("window", 0))
+    from entl.train.checkpoint import checkpoint_step
+
+    # the steps trained, which --stop-at leaves short of the schedule's length (train.steps)
+    steps = checkpoint_step(run / "last.pt") or train.get("steps", 0)
+    schedule = f" (of a {train['steps']}-step schedule)" if steps and train.get("steps") not in (None, steps) else ""
+    seen = steps * train.get("batch_size", 0) * (train.get("window") or cfg.get("model", {}).get("window", 0))
     data_frames = cfg.get("data_frames_used")  # what the run learnt from (--data-frames, --extra-data)
     if data_frames is None and train.get("data") and (Path(train["data"]) / "manifest.json").exists():
         data_frames = json.loads((Path(train["data"]) / "manifest.json").read_text())["frames"]
@@ -173,7 +185,7 @@ def write_report(run: Path, out: Path, results: dict, extra_figures: dict | None
     r = results
     lines = [f"# ENTL report: `{run}`", "",
              f"Model preset `{train.get('preset', '?')}` ({cfg.get('params', 0) / 1e6:.2f}M parameters), "
-             f"{train.get('steps', '?')} steps of batch {train.get('batch_size', '?')}; "
+             f"{steps or '?'} steps{schedule} of batch {train.get('batch_size', '?')}; "
              f"training data {data_frames or '?'} frames of expert tours (`train` houses), {seen} window frames seen. "
              "Evaluation on unseen `val` houses; every figure is a mean ± 95% interval over episodes "
              "(success also with its 95% Wilson interval [low, high]). "
@@ -251,22 +263,24 @@ def rollout_media(run: Path, out: Path, seed: int = 0, temperature: float = 0.0)
 
     agent = Agent.from_checkpoint(run, temperature=temperature, seed=seed)
     env = make_env("pointnav", "val", seed=None)
-    obs, info = env.reset(seed=episode_seed("val", seed, 0))
-    agent.as_eval_agent("pointnav").seed_episode(episode_seed("val", seed, 0))  # the table's episode 0, as drawn
-    agent.reset(obs["goal"], "pointnav")
-    frames, path = [obs["rgb"]], [env.world.agent_xz()]
-    while True:
-        obs, _, term, trunc, info = env.step(agent.act(obs))
-        frames.append(obs["rgb"])
-        path.append(env.world.agent_xz())
-        if term or trunc:
-            break
-    top, scale = env.world.render_top_view(env.world.vis_fb, render_agent=True, return_scale=True)
+    try:
+        obs, info = env.reset(seed=episode_seed("val", seed, 0))
+        agent.as_eval_agent("pointnav").seed_episode(episode_seed("val", seed, 0))  # the table's episode 0, as drawn
+        agent.reset(obs["goal"], "pointnav")
+        frames, path = [obs["rgb"]], [env.world.agent_xz()]
+        while True:
+            obs, _, term, trunc, info = env.step(agent.act(obs))
+            frames.append(obs["rgb"])
+            path.append(env.world.agent_xz())
+            if term or trunc:
+                break
+        top, scale = env.world.render_top_view(env.world.vis_fb, render_agent=True, return_scale=True)
+    finally:
+        env.close()
     title = f"PointNav val episode 0: {'success' if info['success'] else 'failure'}, {len(frames) - 1} steps, SPL " \
             f"{info['success'] * info['shortest_path_length'] / max(info['path_length'], info['shortest_path_length']):.2f}"
     fig = figures.rollout_figure(top, scale, np.array(path), env.goal_xz, frames, out / "rollout.png", title)
     vid = figures.video(frames, out / "agent.gif")
-    env.close()
     return {"rollout": fig, "video": vid}
 
 
