@@ -113,7 +113,8 @@ def test_a_resumed_baseline_refuses_settings_it_would_ignore(runs, tokenized, tm
             str(tokenized["tokenizer"]), "--out", str(run), "--window", "8", "--batch-size", "2", "--quiet", "--resume"]
     for extra, said in ((["--lr", "1e-3"], "lr = 0.0001"), (["--d-model", "64"], "'d_model': 32"),
                         (["--layers", "3"], "'n_layers': 2"), (["--data-seed", "1"], "data_seed = 0"),
-                        (["--batch-size", "8"], "batch_size = 2")):  # 8: the default, not the run's
+                        (["--batch-size", "8"], "batch_size = 2"),  # 8: the default, not the run's
+                        (["--random-origin"], "random_origin = False, and this command gives --random-origin")):
         assert main([*args, "--steps", "4", *extra]) == 2
         err = capsys.readouterr().err
         assert said in err and "leave the option out" in err

@@ -57,9 +57,9 @@ def add_parser(sub) -> None:
                    help="train on the first episodes of --data, whole, up to N frames (a smaller training set)")
     t.add_argument("--precision", choices=PRECISIONS, help=PRECISION_HELP + " (default auto)")
     t.add_argument("--no-hst", dest="hst", action="store_false", default=None, help="no hindsight relabelling")
-    t.add_argument("--no-random-origin", dest="random_origin", action="store_false", default=None,
-                   help="PointNav goals relative to each window's first frame (default: a random earlier frame). "
-                        "An ablation only: the agent keeps goals relative to the episode's start")
+    t.add_argument("--random-origin", dest="random_origin", action="store_true", default=None,
+                   help="PointNav goals relative to a random earlier frame of the episode, as ENTL trains "
+                        "(default: the window's first frame; a baseline sees no pose from which to place another)")
     t.add_argument("--val-every", type=positive_int, help="steps between validations (default 200)")
     t.add_argument("--val-windows", type=positive_int, help="validation windows (default 64)")
     t.add_argument("--log-every", type=positive_int, help="steps between metrics lines (default 10)")

@@ -54,6 +54,10 @@ class BaselineTrainConfig(WindowTrainingConfig):
     """BaselineConfig overrides (``d_model``, ``n_layers``, ...)"""
     window: int = 16
     """frames per window (entl-tiny's)"""
+    random_origin: bool = field(default=False, kw_only=True)
+    """PointNav goals relative to a random earlier frame of the episode, as ENTL trains. Off by default:
+    ENTL places that origin from its pose tokens, a baseline sees no pose, so its goals are relative to
+    the window's first frame, the first its memory holds (at evaluation, the episode's start)"""
 
     def __post_init__(self):
         super().__post_init__()

@@ -106,7 +106,7 @@ RESUMABLE = frozenset({"steps", "stop_at", "out", "device", "quiet", "val_every"
                        "keep_every", "data", "val_data", "tokenizer", "val_windows", "compile", "extra_data"})
 ALWAYS_FROM_COMMAND = frozenset({"stop_at", "out", "device", "quiet", "data", "val_data", "tokenizer", "compile"})
 # the flag that sets a config field, where it is not --field-name
-FLAGS = {"model": "--set", "hst": "--no-hst", "random_origin": "--no-random-origin"}
+FLAGS = {"model": "--set", "hst": "--no-hst"}
 
 
 def check_resume_settings(saved, cfg, given, effective=getattr) -> None:
@@ -125,6 +125,8 @@ def check_resume_settings(saved, cfg, given, effective=getattr) -> None:
                 old, new = ({k: d.get(k) for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)}
                             for d in (old, new))
             flag = FLAGS.get(name, "--" + name.replace("_", "-"))
+            if name == "random_origin":  # ENTL's flag turns it off, the baselines' on
+                flag = "--random-origin" if new else "--no-random-origin"
             raise EntlError(f"{cfg.out} was trained with {name} = {old!r}, and this command gives {flag} ({new!r}): "
                             "a resumed run keeps its seeds, schedule, model and data; leave the option out to "
                             "continue it, or train a new --out with it")
