@@ -37,15 +37,15 @@ TURN = 30.0        # degrees per rotation
 TILT = 30.0        # degrees per camera tilt, clamped to ±MAX_TILT
 MAX_TILT = 30.0
 AGENT_RADIUS = 0.2
-# MiniWorld compiles a scene's walls and static objects into GL display list 1, and the hidden
-# windows of a process share their lists: the world that compiled it last owns what every world
-# draws. Each world recompiles it before rendering when another has taken it over.
-_STATIC_OWNER = {"world": lambda: None}
 CAM_HEIGHT = 0.75  # a low camera keeps floor objects in view within the 1.5 m goal radius
 FOV = 60.0         # vertical = horizontal field of view at square resolutions
 NOISE_PROFILES = ("none", "stochastic")
 # DESIGN §1's fixed "stochastic" profile; deliberately not a setting, so no result tunes it.
 STOCHASTIC = {"step_std": 0.025, "drift_std": 0.01, "turn_std": 2.0}
+# MiniWorld compiles a scene's walls and static objects into GL display list 1, and the hidden
+# windows of a process share their lists: the world that compiled it last owns what every world
+# draws. Each world recompiles it before rendering when another has taken it over.
+_STATIC_OWNER = {"world": lambda: None}
 
 
 class _StaticBox(Box):
