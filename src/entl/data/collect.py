@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from entl.data.store import MANIFEST, SETTINGS, EpisodeBuffer, publish_shard, read_shard_entry
+from entl.data.store import MANIFEST, SETTINGS, EpisodeBuffer, publish_shard, read_settings, read_shard_entry
 from entl.envs.house import CATEGORY_NAMES, SPLITS
 from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json
@@ -202,13 +202,7 @@ def check_settings(root: Path, settings: dict) -> None:
             raise EntlError(f"{root} is not empty ({', '.join(others[:3])}{', ...' if len(others) > 3 else ''}) and "
                             "holds no collection; give an empty or new --out directory")
         return
-    try:
-        old = json.loads(path.read_text())
-        if not isinstance(old, dict):
-            raise ValueError("not an object")
-    except ValueError:
-        raise EntlError(f"{path} is damaged (not JSON): the collection's settings are lost, so it cannot be "
-                        f"resumed; collect into another --out directory (or delete {root})") from None
+    old = read_settings(root, f"it cannot be resumed: collect into another --out directory (or delete {root})")
 
     def shown(k, v):  # a setting absent from one collection (the other kind's, or an optional one)
         return f"no {k}" if v is None else f"{k}={v!r}"

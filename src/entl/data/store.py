@@ -226,8 +226,9 @@ def read_manifest(root: Path) -> dict:
     return m
 
 
-def read_settings(root: Path) -> dict:
-    """``root``'s collection settings ({} where it has none); a damaged file is a clear error."""
+def read_settings(root: Path, advice: str = "collect the dataset again into a new directory") -> dict:
+    """``root``'s collection settings ({} where it has none); a damaged file is a clear error that
+    ends with ``advice``."""
     path = Path(root) / SETTINGS
     if not path.exists():
         return {}
@@ -236,8 +237,7 @@ def read_settings(root: Path) -> dict:
         if not isinstance(settings, dict):
             raise ValueError("not an object")
     except ValueError:
-        raise EntlError(f"{path} is damaged (not JSON): the collection's settings are lost; collect the "
-                        "dataset again into a new directory") from None
+        raise EntlError(f"{path} is damaged (not JSON): the collection's settings are lost; {advice}") from None
     return settings
 
 
