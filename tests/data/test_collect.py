@@ -266,6 +266,8 @@ def test_a_damaged_manifest_or_settings_file(reference, tmp_path):
     for opener in (Dataset, info):
         with pytest.raises(EntlError, match="collection.json is damaged"):
             opener(root)
+    with pytest.raises(EntlError, match="collection.json is damaged.*cannot be resumed"):
+        collect(root, frames=10**6, max_shards=3, **KW)
 
 
 def test_settings_under_which_no_episode_succeeds_stop_with_a_message(tmp_path, monkeypatch):
