@@ -179,6 +179,9 @@ def test_a_run_directory_of_another_kind_or_a_dataset_is_not_trained_into(capsys
     assert json.loads((ppo / "config.json").read_text()) == {"kind": "ppo"}  # untouched
     assert "--window is for the behaviour-cloning kinds" in fails(capsys, "baseline", "train", "--kind", "ppo",
                                                                  "--window", "8", "--out", str(tmp_path / "p2"))
+    for flag in ("--no-hst", "--no-random-origin", "--random-origin"):  # named as given
+        assert f"{flag} is for the behaviour-cloning kinds" in fails(capsys, "baseline", "train", "--kind", "ppo",
+                                                                     flag, "--out", str(tmp_path / "p2"))
     msg = fails(capsys, "eval", "--agent", str(ds), "--task", "pointnav", "--episodes", "1")
     assert "holds a dataset" in msg and "entl train --out" not in msg
 

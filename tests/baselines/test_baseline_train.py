@@ -33,8 +33,9 @@ def test_few_steps_lower_the_loss_and_write_the_run(token_data, tmp_path, kind):
     config = json.loads((run / "config.json").read_text())
     assert config["kind"] == kind and config["model"]["kind"] == kind and config["model"]["window"] == 8
     assert config["train"]["data"] == str(token_data["data"]) and config["params"] > 0
-    # a baseline sees no pose: its PointNav goals are relative to the window's first frame
-    assert config["train"]["random_origin"] is False
+    # a baseline sees no pose: il-lstm's PointNav goals are relative to the window's first frame, the first
+    # its memory holds; the decision transformer's context slides past the goal's origin, so a random earlier one
+    assert config["train"]["random_origin"] is (kind == "decision-transformer")
     state = torch.load(run / "last.pt", weights_only=True)
     assert state["kind"] == kind and state["step"] == 30 and state["data_position"] == 120
     assert not list(run.glob("*.tmp"))

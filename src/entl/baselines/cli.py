@@ -7,6 +7,7 @@ Heavy imports (torch, Stable-Baselines3) happen inside the handler so ``entl --h
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from entl.errors import positive_int
@@ -57,9 +58,10 @@ def add_parser(sub) -> None:
                    help="train on the first episodes of --data, whole, up to N frames (a smaller training set)")
     t.add_argument("--precision", choices=PRECISIONS, help=PRECISION_HELP + " (default auto)")
     t.add_argument("--no-hst", dest="hst", action="store_false", default=None, help="no hindsight relabelling")
-    t.add_argument("--random-origin", dest="random_origin", action="store_true", default=None,
-                   help="PointNav goals relative to a random earlier frame of the episode, as ENTL trains "
-                        "(default: the window's first frame; a baseline sees no pose from which to place another)")
+    t.add_argument("--random-origin", dest="random_origin", action=argparse.BooleanOptionalAction, default=None,
+                   help="PointNav goals relative to a random earlier frame of the episode, as ENTL trains, or "
+                        "(--no-random-origin) to the window's first frame (default: on for decision-transformer, "
+                        "whose context slides past the episode's start; off for il-lstm, whose memory holds it)")
     t.add_argument("--val-every", type=positive_int, help="steps between validations (default 200)")
     t.add_argument("--val-windows", type=positive_int, help="validation windows (default 64)")
     t.add_argument("--log-every", type=positive_int, help="steps between metrics lines (default 10)")
@@ -145,8 +147,10 @@ def _train_ppo(args) -> int:
         raise ValueError(f"--kind ppo trains in the simulator and reads no dataset; drop {flag}")
     unread = [o for o in BC_SETTINGS if o not in ("seed", "lr") and getattr(args, o) is not None]
     if unread:  # they would be ignored
-        raise ValueError(f"--{unread[0].replace('_', '-')} is for the behaviour-cloning kinds; --kind ppo does not "
-                         "read it (see the ppo options)")
+        name, value = unread[0], getattr(args, unread[0])
+        flag = "--" + ("no-" if value is False else "") + name.replace("_", "-")  # --no-hst, --no-random-origin
+        raise ValueError(f"{flag} is for the behaviour-cloning kinds; --kind ppo does not read it (see the ppo "
+                         "options)")
     opts = {o: getattr(args, o) for o in PPO_OPTIONS + ("lr", "save_every") if getattr(args, o) is not None}
     if args.resume and Path(args.out, "config.json").is_file():
         # a resumed run keeps its settings (as the BC kinds'); one given that differs would be ignored

@@ -54,14 +54,18 @@ class BaselineTrainConfig(WindowTrainingConfig):
     """BaselineConfig overrides (``d_model``, ``n_layers``, ...)"""
     window: int = 16
     """frames per window (entl-tiny's)"""
-    random_origin: bool = field(default=False, kw_only=True)
-    """PointNav goals relative to a random earlier frame of the episode, as ENTL trains. Off by default:
-    ENTL places that origin from its pose tokens, a baseline sees no pose, so its goals are relative to
-    the window's first frame, the first its memory holds (at evaluation, the episode's start)"""
+    random_origin: bool | None = field(default=None, kw_only=True)
+    """PointNav goals relative to a random earlier frame of the episode (as ENTL trains) rather than to
+    the window's first frame. Default (None): by kind. ``il-lstm`` off: its goal's origin is the first
+    frame its memory holds, the window's first in training and the episode's start at evaluation.
+    ``decision-transformer`` on: its context slides, so at evaluation the episode's start, the goal's
+    origin, is an earlier frame than its context's first once the episode outgrows the window"""
 
     def __post_init__(self):
         super().__post_init__()
         check_choice("baseline kind", self.kind, KINDS)
+        if self.random_origin is None:
+            self.random_origin = self.kind == "decision-transformer"
         if self.window < 1:
             raise ValueError("--window must be ≥ 1")
 
