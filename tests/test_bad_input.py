@@ -150,8 +150,9 @@ def test_settings_that_would_be_ignored_or_misread(capsys, tmp_path):
     assert "names no input" in fails(capsys, "tokenizer", "probe", "--tokenizer", "t.pt", "--data", str(tmp_path),
                                      "--val-data", str(tmp_path), "--inputs", ",")
     # --max-steps with the tours, which run until they have seen their house
-    assert "--max-steps is for --policy and --explore" in fails(capsys, "collect", "--frames", "10", "--out",
-                                                                str(tmp_path / "tours"), "--max-steps", "50")
+    for steps in ("50", "300"):  # 300, the default, given is refused too
+        assert "--max-steps is for --policy and --explore" in fails(capsys, "collect", "--frames", "10", "--out",
+                                                                    str(tmp_path / "tours"), "--max-steps", steps)
     # a collection's root given where one of its splits is meant
     (tmp_path / "coll" / "train").mkdir(parents=True)
     (tmp_path / "coll" / "train" / "manifest.json").write_text(json.dumps({"shards": []}))
@@ -217,7 +218,8 @@ def test_counts_paths_and_flags_checked_before_the_work(capsys, tmp_path):
                                                       "--data", str(tmp_path), "--out", str(tmp_path / "r.txt"))
     assert not list(tmp_path.glob("*.tmp"))
     # the expert's tours read no policy settings; a negative temperature was a greedy policy
-    for flag, value in (("--temperature", "2"), ("--expert-prob", "0.5")):
+    for flag, value in (("--temperature", "2"), ("--temperature", "0.5"), ("--expert-prob", "0.5"),
+                        ("--expert-prob", "0")):
         assert f"{flag} is for --policy runs" in fails(capsys, "collect", "--frames", "10", "--out",
                                                        str(tmp_path / "c"), flag, value)
     from entl.data.collect import policy_settings

@@ -249,7 +249,8 @@ def test_a_republished_shard_replaces_the_old_one_whole(tmp_path, monkeypatch, m
 
 def test_a_damaged_manifest_or_settings_file(reference, tmp_path):
     """A torn manifest is written again from the shards by the collect command the error names; torn
-    settings are a clear error wherever the dataset is opened."""
+    settings are read from a published shard's attributes, and written again by the collect run that
+    resumes it; with no shard to read them from they are a clear error wherever they are read."""
     import shutil
 
     root = tmp_path / "m"
@@ -263,8 +264,17 @@ def test_a_damaged_manifest_or_settings_file(reference, tmp_path):
     root = tmp_path / "s"
     shutil.copytree(reference, root)
     (root / "collection.json").write_text('{"split": "tr')
+    settings = json.loads((reference / "collection.json").read_text())
+    assert Dataset(root).settings == settings and info(root)["frames"] == Dataset(reference).frames
+    collect(root, frames=10**6, max_shards=3, **KW)
+    assert json.loads((root / "collection.json").read_text()) == settings
+    assert checksums(root) == checksums(reference)
+
+    for shard in root.glob("shard-*.zarr"):  # no published shard left to hold them
+        (shard / "entl-shard.json").unlink()
+    (root / "collection.json").write_text('{"split": "tr')
     for opener in (Dataset, info):
-        with pytest.raises(EntlError, match="collection.json is damaged"):
+        with pytest.raises(EntlError, match="collection.json is damaged.*no published shard"):
             opener(root)
     with pytest.raises(EntlError, match="collection.json is damaged.*cannot be resumed"):
         collect(root, frames=10**6, max_shards=3, **KW)
@@ -273,11 +283,16 @@ def test_a_damaged_manifest_or_settings_file(reference, tmp_path):
 def test_settings_under_which_no_episode_succeeds_stop_with_a_message(tmp_path, monkeypatch):
     from entl.data import collect as collect_mod
 
-    calls = []
-    monkeypatch.setattr(collect_mod, "_episode", lambda *a: calls.append(1))  # every episode empty
-    with pytest.raises(EntlError, match="50 episodes in a row came back empty.*split=train"):
-        collect(tmp_path, frames=10, **KW)
-    assert len(calls) == collect_mod.MAX_FAILED
+    calls, real = [], collect_mod._episode
+
+    def episode(*a):  # empty but for the 50th, which resets the count
+        calls.append(1)
+        return real(*a) if len(calls) == collect_mod.MAX_FAILED else None
+
+    monkeypatch.setattr(collect_mod, "_episode", episode)
+    with pytest.raises(EntlError, match="50 episodes in a row came back empty.*split=train.*--keep-clear.*new --out"):
+        collect(tmp_path, frames=10**6, max_shards=2, **KW)  # shard 0 gets the one episode, shard 1 none
+    assert len(calls) == 2 * collect_mod.MAX_FAILED
     for bad, kw in (("--episodes-per-shard", dict(KW, episodes_per_shard=0)),
                     ("max_shards", dict(KW, max_shards=0))):
         with pytest.raises(ValueError, match=bad):
@@ -296,4 +311,13 @@ def test_a_shard_is_on_disk_before_it_is_published(tmp_path, monkeypatch):
     files = {str(p.relative_to(shard)) for p in shard.rglob("*")}
     tmp = str(shard) + ".tmp"
     done = {os.path.relpath(p, tmp) for p in synced if p.startswith(tmp + os.sep)}
-    assert files and files <= done and str(tmp_path) in synced
+    assert files and files <= done
+    # the directory that holds the rename is fsynced after it
+    import entl.data.store as store
+
+    real_rename = os.rename
+    monkeypatch.setattr(store.os, "rename", lambda a, b: synced.append(("rename", str(b))) or real_rename(a, b))
+    synced.clear()
+    collect(tmp_path, frames=10**6, max_shards=2, **KW)
+    i = synced.index(("rename", str(tmp_path / "shard-00001.zarr")))
+    assert synced[i + 1] == str(tmp_path)  # straight after, before the manifest names the shard

@@ -156,13 +156,22 @@ def test_a_seeded_first_reset_replaces_the_constructors_seed():
 
 
 def test_close_closes_the_hidden_render_window_and_others_still_render():
+    ref = make_env("pointnav", split="val", seed=0)
+    ref.reset(seed=5)
+    expected = ref.step(2)[0]["rgb"]
+    ref.close()
     a, b = make_env("pointnav", split="val", seed=0), make_env("pointnav", split="val", seed=0)
-    first, _ = a.reset(seed=4)
+    b.reset(seed=5)
+    first, _ = a.reset(seed=4)  # a's walls are now the ones in the shared display list
     window = a.world.shadow_window
     a.close()
     a.close()  # twice is harmless
     assert a.world.shadow_window is None and window.context is None
-    again, _ = b.reset(seed=4)  # the other env's GL context still renders the same frame
+    with pytest.raises(RuntimeError, match="closed.*make a new one"):
+        a.world.render_obs()
+    # the other env renders its own house, with its own GL context, after its owner closed
+    assert np.array_equal(b.step(2)[0]["rgb"], expected)
+    again, _ = b.reset(seed=4)
     assert np.array_equal(first["rgb"], again["rgb"])
     b.close()
 
@@ -177,7 +186,11 @@ def test_envs_side_by_side_render_their_own_houses():
             out.append(env.step(a)[0]["rgb"])
         return out
 
-    alone = [frames(e, s) for e, s in ((make_env("pointnav", split="val"), 1), (make_env("pointnav", split="val"), 2))]
+    alone = []
+    for seed in (1, 2):
+        env = make_env("pointnav", split="val")
+        alone.append(frames(env, seed))
+        env.close()
     vec = gym.vector.SyncVectorEnv([lambda: make_env("pointnav", split="val")] * 2)
     obs, _ = vec.reset(seed=[1, 2])
     together = [obs["rgb"]]

@@ -43,7 +43,8 @@ class _Policy:
         n = self.model.config.num_categories  # the goal embedding clamps: category n would read as n - 1
         if int(goal[0, 0, 0]) == tk.TASK_OBJECTNAV and not 0 <= int(goal[0, 0, 1]) < n:
             raise ValueError(f"ObjectNav goal category {int(goal[0, 0, 1])} is out of range: the model knows "
-                             f"{n} categories (0-{n - 1})")
+                             f"{n} categories (0-{n - 1}); give a goal among them, or train on data whose "
+                             "houses hold that category")
         return goal
 
     def _choose(self, logits: torch.Tensor) -> int:

@@ -33,10 +33,12 @@ def add_parser(sub) -> None:
                    help="episodes of TASK (pointnav, the default, or objectnav) driven by the exploring expert, "
                         "which plans over only what it has seen, instead of tours; with --policy it labels "
                         "the policy's PointNav episodes")
-    p.add_argument("--temperature", type=float, default=0.5, help="with --policy: its action temperature")
-    p.add_argument("--expert-prob", type=float, default=0.0,
-                   help="with --policy: probability per step of taking the expert's action instead (DAgger's beta)")
-    p.add_argument("--max-steps", type=int, default=300, help="with --policy or --explore: frames per episode at most")
+    p.add_argument("--temperature", type=float, help="with --policy: its action temperature (default 0.5)")
+    p.add_argument("--expert-prob", type=float,
+                   help="with --policy: probability per step of taking the expert's action instead (DAgger's beta, "
+                        "default 0)")
+    p.add_argument("--max-steps", type=int,
+                   help="with --policy or --explore: frames per episode at most (default 300)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_collect)
 
@@ -59,14 +61,16 @@ def _collect(args) -> int:
     if args.policy and args.perturb:
         raise ValueError("--perturb perturbs the expert; with --policy the policy drives (see --expert-prob)")
     if not args.policy:  # the expert drives: these would be ignored
-        for flag, value, default in (("--temperature", args.temperature, 0.5), ("--expert-prob", args.expert_prob, 0.0)):
-            if value != default:
-                raise ValueError(f"{flag} is for --policy runs; the expert's tours take no {flag}")
-    if not (args.policy or args.explore) and args.max_steps != 300:
+        for flag, value in (("--temperature", args.temperature), ("--expert-prob", args.expert_prob)):
+            if value is not None:
+                raise ValueError(f"{flag} is for --policy runs; the expert drives these episodes and takes no {flag}")
+    if not (args.policy or args.explore) and args.max_steps is not None:
         raise ValueError("--max-steps is for --policy and --explore episodes; a tour runs until it has seen "
                          "its house's objects")
-    policy = policy_settings(args.policy, args.temperature, args.expert_prob, args.max_steps) if args.policy else None
-    explore = explore_settings(args.explore, args.max_steps) if args.explore else None
+    max_steps = 300 if args.max_steps is None else args.max_steps
+    policy = (policy_settings(args.policy, 0.5 if args.temperature is None else args.temperature,
+                              args.expert_prob or 0.0, max_steps) if args.policy else None)
+    explore = explore_settings(args.explore, max_steps) if args.explore else None
     m = collect(args.out, args.frames, workers=args.workers, split=args.split, resolution=args.resolution,
                 noise=args.noise, perturb=args.perturb, seed=args.seed,
                 episodes_per_shard=args.episodes_per_shard or EPISODES_PER_SHARD,

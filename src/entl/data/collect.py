@@ -149,14 +149,15 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
     world = world or _WORLD
     started = time.time()
     buf = EpisodeBuffer()
-    j = 0
     attempt = failed = 0
     while len(buf.episode_ends) < settings["episodes_per_shard"]:
         if failed >= MAX_FAILED:
             # settings under which no episode can succeed would otherwise retry seeds for ever
+            check = ("--max-steps (too few to reach a goal)" if "max_steps" in settings else
+                     "--keep-clear (a clearance that leaves the houses no path) and --split")
             raise EntlError(f"{failed} episodes in a row came back empty (no reachable goal, or none reached "
                             f"within the step limit) under these settings: {_described(settings)}; check "
-                            "--max-steps, --explore and --split")
+                            f"{check}, and collect into a new --out (this one keeps these settings)")
         seed = _episode_seed(settings, shard, attempt)
         attempt += 1
         rng = np.random.default_rng(seed)
@@ -169,7 +170,6 @@ def make_shard(root: str, settings: dict, shard: int, world=None, on_episode=Non
             continue  # a house with nothing reachable to see: the next seed replaces it
         failed = 0
         buf.add_episode(ep, scene_seed=world.spec.seed, episode_seed=seed, target_order=ep["target_order"])
-        j += 1
         if on_episode is not None:
             on_episode(len(ep["action"]))
         elif _PROGRESS is not None:

@@ -163,10 +163,11 @@ def publish_shard(root: str | os.PathLike, index: int, buf: EpisodeBuffer, attrs
         shutil.rmtree(stale, ignore_errors=True)
         os.rename(final, stale)
         os.rename(tmp, final)
+        fsync_dir(root)  # the renames themselves, before the old shard goes
         shutil.rmtree(stale)
     else:
         os.rename(tmp, final)
-    fsync_dir(root)  # the rename itself
+        fsync_dir(root)  # the rename itself
     return entry
 
 
@@ -227,18 +228,39 @@ def read_manifest(root: Path) -> dict:
 
 
 def read_settings(root: Path, advice: str = "collect the dataset again into a new directory") -> dict:
-    """``root``'s collection settings ({} where it has none); a damaged file is a clear error that
-    ends with ``advice``."""
+    """``root``'s collection settings ({} where it has none). A damaged file is rebuilt from a
+    published shard's attributes (each shard keeps the settings it was collected with); with no
+    such shard it is a clear error that ends with ``advice``."""
     path = Path(root) / SETTINGS
     if not path.exists():
         return {}
     try:
         settings = json.loads(path.read_text())
-        if not isinstance(settings, dict):
-            raise ValueError("not an object")
+        if isinstance(settings, dict):
+            return settings
     except ValueError:
-        raise EntlError(f"{path} is damaged (not JSON): the collection's settings are lost; {advice}") from None
+        pass
+    except OSError as exc:
+        raise EntlError(f"{path} cannot be read ({exc}); {advice}") from None
+    settings = settings_from_shards(Path(root))
+    if settings is None:
+        raise EntlError(f"{path} is damaged (not a JSON object of settings) and no published shard holds a copy; "
+                        f"{advice}")
     return settings
+
+
+def settings_from_shards(root: Path) -> dict | None:
+    """The collection settings kept in the attributes of ``root``'s first readable published shard."""
+    for shard in sorted(root.glob("shard-*.zarr")):
+        if not (shard / "entl-shard.json").exists():  # never published
+            continue
+        try:
+            attrs = read_shard(shard)["attrs"]
+        except EntlError:
+            continue
+        if "format" in attrs:
+            return {k: v for k, v in attrs.items() if k not in ("shard", "target_orders")}
+    return None
 
 
 class Dataset:

@@ -258,11 +258,17 @@ class HouseWorld(MiniWorldEnv):
                 out[idx, k] = ~segments_cross(pts[idx], np.repeat(self.object_xz[i][None], len(idx), 0), walls)
         return out
 
+    def _check_open(self) -> None:
+        if getattr(self, "shadow_window", True) is None:  # close() dropped its GL context
+            raise RuntimeError("this HouseWorld is closed (close() released its window); make a new one")
+
     def _render_static(self):
+        self._check_open()
         super()._render_static()
         _STATIC_OWNER["world"] = weakref.ref(self)
 
     def _own_static(self) -> None:
+        self._check_open()
         if _STATIC_OWNER["world"]() is not self:  # another world's scene is in the shared list
             self.shadow_window.switch_to()
             self._render_static()
@@ -274,10 +280,6 @@ class HouseWorld(MiniWorldEnv):
     def render_top_view(self, *args, **kwargs):
         self._own_static()
         return super().render_top_view(*args, **kwargs)
-
-    def render_depth(self, frame_buffer=None):
-        self._own_static()
-        return super().render_depth(frame_buffer)
 
     def render_rgb(self) -> np.ndarray:
         return self.render_obs()

@@ -459,7 +459,8 @@ class ENTL(nn.Module):
         on = goal[..., 0] == tk.TASK_OBJECTNAV
         if on.any() and int(goal[..., 1][on].max()) >= self.config.num_categories:
             raise ValueError(f"ObjectNav goal category {int(goal[..., 1][on].max())} is out of range: the model "
-                             f"knows {self.config.num_categories} categories (0-{self.config.num_categories - 1})")
+                             f"knows {self.config.num_categories} categories (0-{self.config.num_categories - 1}); give a goal "
+                             "among them, or train on data whose houses hold that category")
 
     def embed_goal(self, g):  # (B, T, 3) → (B, T, 3, D)
         task, a, b = g.unbind(-1)

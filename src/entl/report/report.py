@@ -139,11 +139,10 @@ def _evaluate_parallel(out: Path, todo: dict, workers: int, results: dict, progr
                 fut.cancel()
             # those already running finish anyway (the pool waits for them): their results are kept
             for fut, name in running.items():
-                if not fut.cancelled():
-                    try:
-                        results[name] = _save_result(out, name, todo[name][0], fut.result())
-                    except Exception:  # failed too, or its worker went with the interrupt
-                        pass
+                # exception(), not result(): a worker's own failure (its KeyboardInterrupt too) is
+                # returned, so the others' results are still kept; a second Ctrl-C here raises
+                if not fut.cancelled() and fut.exception() is None:
+                    results[name] = _save_result(out, name, todo[name][0], fut.result())
             raise
 
 

@@ -158,13 +158,13 @@ def cmd_recon(args) -> int:
 
 
 def cmd_probe(args) -> int:
-    from entl.tokenizer.probe import format_probe, object_probe
+    from entl.tokenizer.probe import INPUTS, format_probe, object_probe
 
     if args.json_out:
         check_output_file(args.json_out, "--json")  # before the classifiers train, not after
     inputs = [k.strip() for k in args.inputs.split(",") if k.strip()]
     if not inputs:
-        raise ValueError(f"--inputs {args.inputs!r} names no input; give some of tokens, latents, pixels")
+        raise ValueError(f"--inputs {args.inputs!r} names no input; give some of {', '.join(INPUTS)}")
     result = object_probe(_load(args), args.data, args.val_data, inputs=inputs, epochs=args.epochs,
                           max_frames=args.max_frames or None, seed=args.seed, progress=not args.quiet)
     if args.json_out:
