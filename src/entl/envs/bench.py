@@ -3,7 +3,7 @@
 * ``raw_fps``: MiniWorld's own ``step`` with random moves/turns (render included), in the same
   houses the collection measurement tours — the ceiling for anything built on it. Rendering
   cost grows with a house's rooms and objects, so both run over the same houses, after one
-  warm-up load of each (textures and meshes load once per process).
+  warm-up collection of them (textures and meshes load once per process).
 * ``env_fps``: PointNav env steps/s with random non-Stop actions (pose, visibility, geodesic),
   the house builds of its episode resets (one every 500 steps, at the step limit) included.
 * ``collect_fps``: one worker's collection frames/s: expert planning, visibility, recording and
@@ -39,21 +39,19 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> dict:
-    from entl.data.collect import _episode_seed, collect, collection_settings, make_shard
-    from entl.envs.house import generate_house
-    from entl.envs.tasks import HOUSE_POOL, make_env
+    from entl.data.collect import collect, collection_settings, make_shard
+    from entl.envs.tasks import make_env
     from entl.envs.world import HouseWorld, MiniWorldEnv
 
     res = args.resolution
     settings = collection_settings("train", res, "none", seed=123)
     world = HouseWorld(res)
     houses = []
-    for k in range(args.shards):
-        for j in range(settings["episodes_per_shard"]):
-            rng = np.random.default_rng(_episode_seed(settings, k, j))
-            houses.append(generate_house("train", int(rng.integers(HOUSE_POOL["train"]))))
-    for h in houses:  # warm-up: first loads of textures and meshes
-        world.load(h)
+    with tempfile.TemporaryDirectory() as tmp:
+        # warm-up: the shards once (first loads of textures and meshes), noting the houses they toured;
+        # a house with nothing to tour is skipped by the collection, so its houses are read, not derived
+        for k in range(args.shards):
+            make_shard(tmp, settings, k, world=world, on_episode=lambda n: houses.append(world.spec))
     rng = np.random.default_rng(0)
     moves = [MiniWorldEnv.Actions.turn_left, MiniWorldEnv.Actions.turn_right,
              MiniWorldEnv.Actions.move_forward, MiniWorldEnv.Actions.move_back]
