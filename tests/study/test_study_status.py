@@ -72,6 +72,19 @@ def test_status_states_and_time_left(study, monkeypatch):
     assert "plus the rows not yet measured: il-lstm" in text and "at --jobs 2" in text
 
 
+def test_the_time_left_counts_the_validation_and_saving_finished_cells_took(study, monkeypatch):
+    monkeypatch.setattr(status_mod, "_flops_per_frame", lambda model, tok: None)
+    info = json.loads((study / "runs/entl/seed-0/cell.json").read_text())
+    # its 128 frames at 10 frames/s are 12.8 s of steps; the cell trained for 19.2 s in all
+    (study / "runs/entl/seed-0/cell.json").write_text(json.dumps({**info, "train_seconds": 19.2}))
+    cells = {(c["row"], c["cell"]): c for c in study_status(study)["cells"]}
+    assert cells["entl", "seed-1"]["seconds_left"] == pytest.approx(64 / 8 * 1.5 + 7 * 5)
+    # a cell resumed in a later invocation counts only that one's seconds: never below the steps' own time
+    (study / "runs/entl/seed-0/cell.json").write_text(json.dumps({**info, "train_seconds": 2.0}))
+    cells = {(c["row"], c["cell"]): c for c in study_status(study)["cells"]}
+    assert cells["entl", "seed-1"]["seconds_left"] == pytest.approx(64 / 8 + 7 * 5)
+
+
 def test_status_names_bf16_cells_that_would_resume_emulated(study, monkeypatch):
     monkeypatch.setattr(status_mod, "_flops_per_frame", lambda model, tok: None)
     for cell in ("seed-0", "seed-1"):  # both trained in bf16; seed-1 stopped half-way

@@ -88,11 +88,15 @@ def study_status(out) -> dict:
             active = time.time() - (run / "metrics.jsonl").stat().st_mtime < ACTIVE_SECONDS
         except OSError:
             active = False
+        info = _read(run / "cell.json")
         cells.append({"row": row, "cell": cell_name(m, d), "kind": kind, "frames_done": min(done, target),
                       "frames_target": target, "trained": finished, "evals_missing": missing,
                       "evals_planned": len(plan), "active": active and not finished,
                       "rate": statistics.median(rates[-20:]) if rates else None,  # frames/s of its latest steps
-                      "eval_seconds": _read(run / "cell.json").get("eval_seconds", {}),
+                      # a finished cell's wall seconds per second of its steps' own time (validation, saving)
+                      "overhead": (info["train_seconds"] * statistics.median(rates) / target
+                                   if finished and rates and info.get("train_seconds") else None),
+                      "eval_seconds": info.get("eval_seconds", {}),
                       "precision": _read(run / "config.json").get("train", {}).get("precision")})
     _estimate(cells, p, config.get("tokenizer", ""))
     from entl.precision import native_bf16
@@ -110,8 +114,9 @@ def study_status(out) -> dict:
 
 
 def _estimate(cells: list[dict], p: StudyPreset, tokenizer: str) -> None:
-    """Fill each cell's ``seconds_left``: training frames left over a measured rate, plus its missing
-    evaluations at the seconds other cells of its kind took for them (None: nothing to go on)."""
+    """Fill each cell's ``seconds_left``: training frames left over a measured rate (times the wall time
+    per step time that finished cells of its kind took), plus its missing evaluations at the seconds
+    other cells of its kind took for them (None: nothing to go on)."""
     by_row: dict[str, list[float]] = {}
     for c in cells:
         if c["rate"]:
@@ -133,6 +138,13 @@ def _estimate(cells: list[dict], p: StudyPreset, tokenizer: str) -> None:
             return None
         return statistics.median(by_row["entl"]) * flops[base] / flops[model]
 
+    # the steps' logged rate leaves out validation and saving: scaled by what finished cells of the kind took.
+    # At least 1: a cell resumed in a later invocation counts only that invocation's seconds
+    factors: dict[str, list[float]] = {}
+    for c in cells:
+        if c["overhead"]:
+            factors.setdefault(c["kind"], []).append(c["overhead"])
+    overhead = {kind: max(1.0, statistics.median(f)) for kind, f in factors.items()}
     eval_times: dict[tuple[str, str], list[float]] = {}
     for c in cells:
         for name, sec in c["eval_seconds"].items():
@@ -141,7 +153,7 @@ def _estimate(cells: list[dict], p: StudyPreset, tokenizer: str) -> None:
         left = 0.0
         if not c["trained"]:
             r = rate(c)
-            left = None if r is None else (c["frames_target"] - c["frames_done"]) / r
+            left = None if r is None else (c["frames_target"] - c["frames_done"]) / r * overhead.get(c["kind"], 1.0)
         for name in c["evals_missing"]:
             secs = eval_times.get((c["kind"], name)) or eval_times.get(("entl", name))
             left = None if left is None or not secs else left + statistics.mean(secs)
