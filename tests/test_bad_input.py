@@ -250,3 +250,30 @@ def test_a_study_checks_the_datasets_it_is_given_before_collecting_the_others(ca
 def test_a_tokenizer_given_as_a_run_is_named_as_such(capsys, tokenized):
     msg = fails(capsys, "eval", "--agent", str(tokenized["tokenizer"]), "--task", "pointnav", "--episodes", "1")
     assert "is a tokenizer file (entl tokenizer train), not a run's checkpoint" in msg and "train it again" not in msg
+
+
+def test_training_on_houses_that_evaluation_draws_from_is_refused(capsys, tmp_path, make_tokenized):
+    """ENTL, the baselines and the tokenizer train on `train` collections only; a `val` one may be the
+    validation data."""
+    import shutil
+
+    ds = make_tokenized(tmp_path / "t")
+    val = tmp_path / "val"
+    shutil.copytree(ds["data"], val)
+    settings = json.loads((val / "collection.json").read_text())
+    (val / "collection.json").write_text(json.dumps({**settings, "split": "val"}))
+    tok, data = str(ds["tokenizer"]), str(ds["data"])
+    said = f"--data {val} was collected on the 'val' houses"
+    assert said in fails(capsys, "train", "--data", str(val), "--tokenizer", tok, "--out", str(tmp_path / "r"),
+                         "--preset", "entl-tiny", "--steps", "1", "--quiet")
+    assert "--extra-data" in fails(capsys, "train", "--data", data, "--extra-data", str(val), "--tokenizer", tok,
+                                   "--out", str(tmp_path / "r"), "--preset", "entl-tiny", "--steps", "1", "--quiet")
+    assert said in fails(capsys, "baseline", "train", "--kind", "il-lstm", "--data", str(val), "--tokenizer", tok,
+                         "--out", str(tmp_path / "b"), "--steps", "1", "--quiet")
+    assert said in fails(capsys, "tokenizer", "train", "--data", str(val), "--out", str(tmp_path / "tok.pt"),
+                         "--preset", "quick", "--steps", "1", "--quiet")
+    assert not (tmp_path / "r" / "last.pt").exists() and not (tmp_path / "tok.pt").exists()
+    # as validation data it is read
+    assert main(["baseline", "train", "--kind", "il-lstm", "--data", data, "--val-data", str(val), "--tokenizer", tok,
+                 "--out", str(tmp_path / "b2"), "--steps", "1", "--window", "8", "--batch-size", "2",
+                 "--quiet"]) == 0

@@ -293,3 +293,32 @@ def test_the_stop_gate_needs_the_object_head_and_a_probability():
         StreamingPolicy(random_model(), stop_gate=0.5)
     with pytest.raises(ValueError, match="probability"):
         StreamingPolicy(random_model(object_loss_weight=1.0), stop_gate=1.5)
+
+
+def test_without_a_pose_sensor_the_agent_reads_no_true_pose():
+    """The harness hands every agent ``info``; with ``pose_sensor="none"`` its true pose (start pose
+    included) changes nothing the agent computes, with ``"gt"`` it does."""
+    from entl.tokenizer import Tokenizer
+    from entl.tokenizer.config import TokenizerConfig
+    from entl.tokenizer.model import VQModel
+
+    torch.manual_seed(0)
+    tok = Tokenizer(VQModel(TokenizerConfig(resolution=64, grid=4, patch=4, channels=(8, 8, 8), latent_dim=8,
+                                            quantizer="fsq", fsq_levels=(4, 4))))
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (6, 64, 64, 3), dtype=np.uint8)
+    goal = np.array([2.0, 1.0], np.float32)
+    walked = np.array([(0.25 * t, 0.0, 0.0, 0.0) for t in range(6)])
+    elsewhere = np.column_stack([rng.uniform(-9, 9, (6, 2)), rng.uniform(0, 360, 6), np.zeros(6)])
+
+    def logits(sensor, poses):
+        agent = Agent(StreamingPolicy(random_model()), tok, pose_sensor=sensor).as_eval_agent("pointnav")
+        agent.reset(None, {"rgb": frames[0], "goal": goal}, {"pose": poses[0]})
+        out = []
+        for t in range(6):
+            agent.act({"rgb": frames[t], "goal": goal}, {"pose": poses[t]})
+            out.append(agent.agent.policy.last["action_logits"].clone())
+        return torch.stack(out)
+
+    assert torch.equal(logits("none", walked), logits("none", elsewhere))
+    assert not torch.equal(logits("gt", walked), logits("gt", elsewhere))

@@ -49,6 +49,25 @@ def test_info_fields_and_truncation(env):
     assert set(info) >= {"pose", "visible", "geodesic_distance", "success"}
     assert info["pose"].shape == (4,) and info["visible"].dtype == bool
     assert info["geodesic_distance"] > 0
+    # at most 500 steps: turning on the spot, the 500th truncates the episode, none before it
+    for t in range(1, 501):
+        _, _, terminated, truncated, info = env.step(2)
+        assert not terminated and truncated == (t == 500) and not info["success"]
+
+
+def test_pointnav_succeeds_on_stop_within_0_2_m_of_the_goal():
+    from entl.envs.world import STOP
+
+    env = make_env("pointnav", split="val", seed=0)
+    for offset, success in ((0.19, True), (0.21, False), (0.0, True)):
+        env.reset(seed=5)
+        env.unwrapped.goal_xz = env.unwrapped.world.agent_xz() + np.array([offset * 0.6, offset * 0.8])
+        _, _, terminated, _, info = env.step(STOP)
+        assert terminated and info["success"] is success
+    env.reset(seed=5)
+    env.unwrapped.goal_xz = env.unwrapped.world.agent_xz()
+    assert not env.step(2)[4]["success"]  # only a Stop succeeds, on the goal or not
+    env.close()
 
 
 def test_house_episodes_keeps_the_house_for_unseeded_resets_only():

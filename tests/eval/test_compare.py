@@ -43,10 +43,16 @@ def test_identical_results_and_spl():
 
 
 @pytest.mark.parametrize("over, word", [({"split": "shift"}, "split"), ({"seed": 1}, "seed"),
-                                        ({"noise": "stochastic"}, "noise")])
+                                        ({"noise": "stochastic"}, "noise"), ({"resolution": 128}, "resolution"),
+                                        ({"max_steps": 100}, "max_steps")])
 def test_different_sets_are_refused(over, word):
     with pytest.raises(ValueError, match=f"different episode sets: {word}"):
         compare(result([1, 0]), result([1, 1], **over))
+
+
+def test_a_result_from_before_resolution_and_step_limit_were_recorded_reads_as_their_defaults():
+    c = compare(result([1, 0]), result([1, 1], resolution=64, max_steps=500))
+    assert c["resolution"] == 64 and c["max_steps"] == 500
 
 
 def test_different_houses_are_refused():

@@ -104,6 +104,7 @@ def test_outcomes_and_blocked_moves():
         assert e["outcome"] == "timeout" and e["moves"] == 120
         assert e["blocked_moves"] == 120 - round(e["path_length"] / STEP) > 0
     assert ahead["outcomes"] == {"success": 0, "stopped": 0, "timeout": 2}
+    assert ahead["max_steps"] == 120 and ahead["resolution"] == 64  # the episode set's settings, recorded
     assert ahead["blocked_move_fraction"] == sum(e["blocked_moves"] for e in ahead["per_episode"]) / 240
     assert "0 stopped away from the goal, 2 ran out of steps" in format_table(ahead)
     # MoveAhead for ever: pinned where at least 3 in 4 of the moves were blocked
@@ -111,6 +112,7 @@ def test_outcomes_and_blocked_moves():
     assert f"({ahead['pinned_timeouts']} pinned: 75% or more of their moves blocked)" in format_table(ahead)
 
     stop = evaluate(_Fixed(6), "pointnav", "val", episodes=2, seed=3, progress=False)
+    assert stop["max_steps"] == 500
     assert stop["outcomes"] == {"success": 0, "stopped": 2, "timeout": 0} and stop["blocked_move_fraction"] == 0
     assert stop["pinned_timeouts"] == 0 and "pinned" not in format_table(stop)
     expert = evaluate(ExpertAgent(), "pointnav", "val", episodes=2, seed=3, progress=False)

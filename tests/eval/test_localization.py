@@ -60,6 +60,32 @@ def test_an_agent_that_dead_reckons_scores_as_dead_reckoning():
     assert r["compass_error_mean"] >= 0 and np.isfinite(r["compass_error_std"])
 
 
+class _Oracle(_DeadReckoner):
+    """An agent that reports the true pose it was last given, in the start frame."""
+
+    def reset(self, env, start_pose=None):
+        self.start = self.last = np.asarray(start_pose)
+
+    def act(self, rgb, pose=None, action=None):
+        self.last = np.asarray(pose)
+
+    def pose(self):
+        from entl.model.tokens import relative_pose
+
+        return relative_pose(np.stack([self.start, self.last]))[-1]
+
+
+def test_the_estimate_is_scored_against_the_pose_of_the_last_frame():
+    """The truth is the frame the agent last saw: an agent that knows it exactly scores 0, while the
+    blind and compass baselines, scored on the same truth, do not."""
+    from entl.eval.localization import evaluate_localization
+
+    r = evaluate_localization(_Oracle(), episodes=2, steps=12, seed=5, progress=False)
+    for e in r["per_episode"]:
+        assert e["error"] == pytest.approx(0.0, abs=1e-9) and e["dead_reckoning_error"] > 0
+    assert r["error_mean"] == pytest.approx(0.0, abs=1e-9)
+
+
 def test_the_spread_is_the_sample_one_and_the_tours_render_at_the_agents_resolution(monkeypatch):
     from entl.eval import trajectories
     from entl.eval.localization import evaluate_localization

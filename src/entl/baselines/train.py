@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from entl.baselines.models import KINDS, BaselineConfig, build_model, configure_optimizer
+from entl.data.store import check_training_split
 from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_json, jsonl_line, truncate_jsonl
 from entl.machine import describe
@@ -90,6 +91,7 @@ class BaselineTrainer:
         self.cfg = cfg
         self.device = resolve_device(cfg.device)
         warn_if_emulated(cfg.precision, self.device)
+        check_training_split(cfg.data)
         if tokens is None:
             if not cfg.tokenizer:
                 raise ValueError("give --tokenizer FILE for the image tokens")

@@ -249,6 +249,17 @@ def read_settings(root: Path, advice: str = "collect the dataset again into a ne
     return settings
 
 
+def check_training_split(root: str | os.PathLike, flag: str = "--data") -> None:
+    """Refuse to train on a collection of houses that evaluation draws from: any split but ``train``
+    (``val``, ``shift`` and their factors hold the reported episodes; ``dev``, those settings are
+    chosen on). A validation loss may read them (``--val-data``); training may not."""
+    split = read_settings(Path(root)).get("split")
+    if split is not None and split != "train":
+        raise EntlError(f"{flag} {root} was collected on the {split!r} houses, which evaluation draws its episodes "
+                        f"from: a model trained on them would be scored on houses it has seen; train on a "
+                        f"collection of `entl collect --split train` (a {split} one may be --val-data)")
+
+
 def settings_from_shards(root: Path) -> dict | None:
     """The collection settings kept in the attributes of ``root``'s first readable published shard."""
     for shard in sorted(root.glob("shard-*.zarr")):

@@ -25,7 +25,9 @@ from entl.envs.house import EVAL_SPLITS, base_split
 from entl.eval.metrics import mean_ci
 
 NAV_TASKS = ("pointnav", "objectnav")
-SAME_SET = ("task", "split", "noise", "seed", "episodes")
+SAME_SET = ("task", "split", "noise", "seed", "episodes", "resolution", "max_steps")
+# what a result written before it recorded these settings was evaluated at (the only values then)
+RECORDED_LATER = {"resolution": 64, "max_steps": 500}
 
 
 def load_result(path) -> dict:
@@ -54,13 +56,13 @@ def load_result(path) -> dict:
 def check_same_set(a: dict, b: dict) -> None:
     """Raise ValueError naming the first difference if ``a`` and ``b`` are not one episode set."""
     def episodes_of(key, result):  # a shift factor family runs its base family's episodes
-        value = result.get(key)
+        value = result.get(key, RECORDED_LATER.get(key))
         return base_split(value) if key == "split" and value in EVAL_SPLITS else value
 
     for key in SAME_SET:
         if episodes_of(key, a) != episodes_of(key, b):
             raise ValueError(f"the results are of different episode sets: {key} {a.get(key)!r} vs {b.get(key)!r} "
-                             "(evaluate both with the same --task, --split, --noise, --seed and --episodes)")
+                             "(evaluate both with the same --task, --split, --noise, --seed, --episodes and --resolution)")
     for ea, eb in zip(a["per_episode"], b["per_episode"]):
         if ea.get("house") != eb.get("house"):
             raise ValueError(f"episode {ea.get('episode')} ran in house {ea.get('house')} in one result and "
@@ -89,7 +91,7 @@ def compare(a: dict, b: dict) -> dict:
     discordant = counts["only_a"] + counts["only_b"]
     mcnemar = float(stats.binomtest(counts["only_b"], discordant, 0.5).pvalue) if discordant else 1.0
     return {
-        **{k: a[k] for k in SAME_SET},
+        **{k: a.get(k, RECORDED_LATER.get(k)) for k in SAME_SET},
         "split": a["split"] if a["split"] == b["split"] else f"{a['split']} → {b['split']}",
         "agent_a": a.get("agent"), "agent_b": b.get("agent"),
         "success": _paired(sa, sb),

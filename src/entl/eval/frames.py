@@ -35,6 +35,20 @@ def repeat_last_ssim_steps(frames: np.ndarray, c: int, horizon: int = HORIZON) -
     return open_loop, ssim_per_image(frames[c:c + horizon], target)
 
 
+def copy_baselines(rgb: np.ndarray, recon: np.ndarray, c: int, horizon: int = HORIZON) -> dict:
+    """SSIM per step k = 1..``horizon`` against the true ``rgb[c+k]`` of the copy baselines and the
+    ceiling, ``recon`` being decode(encode(``rgb``)): ``rep`` / ``rep_reseed`` copy the raw frame
+    (:func:`repeat_last_ssim_steps`), ``rep_tok`` / ``rep_tok_reseed`` its reconstruction
+    (``recon[c]`` open loop, ``recon[c+k-1]`` reseeded), ``ceil`` the next frame's own
+    reconstruction ``recon[c+k]``."""
+    target = rgb[c + 1:c + 1 + horizon]
+    rep, rep_reseed = repeat_last_ssim_steps(rgb, c, horizon)
+    return {"rep": rep, "rep_reseed": rep_reseed,
+            "rep_tok": ssim_per_image(np.repeat(recon[c][None], horizon, 0), target),
+            "rep_tok_reseed": ssim_per_image(recon[c:c + horizon], target),
+            "ceil": ssim_per_image(recon[c + 1:c + 1 + horizon], target)}
+
+
 def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0, context: int = 8,
                     progress: bool = True, keep_examples: int = 4, resolution: int | None = None) -> dict:
     """``resolution``: of the rendered tours (default: the agent's tokenizer's)."""
@@ -86,16 +100,12 @@ def evaluate_frames(agent, split: str = "val", episodes: int = 20, seed: int = 0
         rows["pred1"].append(s_re[0])
         rows["reseed"].append(s_re.mean())
         rows["noreseed"].append(ssim_per_image(dec_open, target).mean())
-        rep, rep_reseed = repeat_last_ssim_steps(rgb, c)
-        # tokenized: decode(encode(·)) of the copied frame against the raw truth
-        rep_tok, rep_tok_reseed = (ssim_per_image(np.repeat(recon[c][None], HORIZON, 0), target),
-                                   ssim_per_image(recon[c:c + HORIZON], target))
-        ceil = ssim_per_image(recon[c + 1:c + 1 + HORIZON], target)
-        for one, five, per_step in (("rep1", "rep5", rep), ("rep1_tok", "rep5_tok", rep_tok), ("ceil1", "ceil5", ceil)):
-            rows[one].append(per_step[0])            # 1 step
-            rows[five].append(per_step.mean())       # the mean over the 5 steps
-        rows["rep5_reseed"].append(rep_reseed.mean())
-        rows["rep5_tok_reseed"].append(rep_tok_reseed.mean())
+        base = copy_baselines(rgb, recon, c)
+        for one, five, key in (("rep1", "rep5", "rep"), ("rep1_tok", "rep5_tok", "rep_tok"), ("ceil1", "ceil5", "ceil")):
+            rows[one].append(base[key][0])            # 1 step
+            rows[five].append(base[key].mean())       # the mean over the 5 steps
+        rows["rep5_reseed"].append(base["rep_reseed"].mean())
+        rows["rep5_tok_reseed"].append(base["rep_tok_reseed"].mean())
         rows["acc1"].append(float((pred_reseed[0] == true_tokens[c + 1]).float().mean()))
         rows["copy_acc1"].append(float((true_tokens[c] == true_tokens[c + 1]).float().mean()))
         if len(examples) < keep_examples:

@@ -93,7 +93,7 @@ def evaluate(agent, task: str, split: str = "val", episodes: int = 30, seed: int
     return {
         "task": task, "split": split, "agent": getattr(agent, "name", str(agent)),
         "agent_source": getattr(agent, "source", None), "noise": noise,
-        "seed": seed, "episodes": len(rows),
+        "seed": seed, "episodes": len(rows), "resolution": resolution, "max_steps": env.max_steps,
         "success": sr, "success_ci95": sr_ci, "success_wilson95": list(wilson_interval(int(s.sum()), len(s))),
         "spl": sp, "spl_ci95": sp_ci,
         "distance_to_goal": dist, "distance_to_goal_ci95": dist_ci,

@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from entl.data import Dataset
+from entl.data.store import check_training_split
 from entl.errors import EntlError
 from entl.fileio import jsonl_line, truncate_jsonl
 from entl.precision import autocast, resolve_device, resolve_precision
@@ -97,6 +98,7 @@ class Trainer:
         self.trained_precision = None  # a resumed checkpoint's (older ones do not record it)
         self.ckpt_every, self.log_every, self.progress = ckpt_every, log_every, progress
         self.ds = Dataset(self.data)
+        check_training_split(self.data)
         check_resolution(self.ds, cfg.resolution)
         self.checksum = dataset_checksum(self.data)
 

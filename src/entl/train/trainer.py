@@ -27,6 +27,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from entl.data.store import check_training_split
 from entl.errors import EntlError, check_choice
 from entl.fileio import atomic_write_text, jsonl_line, to_json, truncate_jsonl
 from entl.machine import describe
@@ -289,6 +290,9 @@ class Trainer:
         if str(self.device) == "cuda" and self.world > 1:
             self.device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}")
         warn_if_emulated(cfg.precision, self.device)
+        check_training_split(cfg.data)
+        for d in cfg.extra_data:
+            check_training_split(d, "--extra-data")
         if tokens is None:
             if not cfg.tokenizer:
                 raise ValueError("give --tokenizer FILE (or --tokens FILE.npy) for the image tokens")
