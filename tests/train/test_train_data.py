@@ -30,6 +30,12 @@ def test_windows_and_batch(tiny_data):
     first, later = ds.window_at(0, np.random.default_rng(0)), ds.window_at(3, np.random.default_rng(0))
     assert (first["prev_image"][0] == -1).all()  # an episode's first frame has no previous frame
     assert np.array_equal(later["prev_image"][0], ds.tokens[ds.starts[3] - 1])
+    # the pose before the window: frame s-1's, from the window's origin (frame s here), never frame s's
+    s3 = ds.starts[3]
+    assert np.array_equal(later["prev_pose"][0], tk.pose_tokens(ds.pose[s3 - 1:s3], origin=ds.pose[s3])[0])
+    assert not np.array_equal(later["prev_pose"][0], later["pose"][0])
+    assert np.array_equal(first["prev_pose"][0], [tk.POS_BINS, tk.POS_BINS, tk.HEADING_BINS])  # none: padding
+    assert later["prev_action"][0] == ds.action[s3 - 1] and first["prev_action"][0] == tk.NUM_ACTIONS
     assert b["image"].dtype == torch.int64 and b["action_label"].shape == (5, 8)
     # what is in view, per frame: the object head's labels
     assert np.array_equal(later["visible"], ds.visible[ds.starts[3]:ds.starts[3] + 8])
@@ -38,6 +44,11 @@ def test_windows_and_batch(tiny_data):
     changed = b["action_label"] != expert
     assert (b["action_label"][changed] == tk.STOP).all()
     assert (expert != b["action"]).any()  # the fixture's data was perturbed
+
+
+def test_frames_used_leaves_out_episodes_shorter_than_the_window(tiny_data):
+    ds = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=31)  # episodes of 30, 31, 32
+    assert len(ds) == 1 + 2 and ds.frames_used == 31 + 32 and ds.episodes_dropped == 1
 
 
 def test_windows_carry_rgb_pairs_for_a_motion_encoder(tiny_data):

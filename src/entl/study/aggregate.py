@@ -13,9 +13,10 @@ splits them: data orders alone (model seed 0, data seeds 0..K-1) and model seeds
 seed 0). A cell that was not run or not finished is "—", never a number.
 
 Every other row is also set against the ``entl`` row seed by seed (:func:`paired_differences`):
-seed k of both rows was scored on the same episodes (and, for rows trained on data, trained on
-data order k), so the difference of the two, averaged over the seeds both have, varies less
-than either row does.
+of the rows trained on data, seed k of each was trained on data order k (every seed of every row
+is scored on the same episodes, so pairing by seed shares the data order only). The paired
+interval is narrower than the rows' own only where their seeds correlate; where they do not
+(or anti-correlate) it is as wide or wider, and it says so.
 """
 
 from __future__ import annotations
@@ -387,10 +388,11 @@ def render_markdown(study: dict, plots: bool = True) -> str:
             text = fmt(d) if not d else (f"{d['mean']:+.3f}" + (f" ± {d['ci95']:.3f}" if d["ci95"] is not None else ""))
             return text + (f" (n = {d['n']})" if d and d["n"] < res["entl"]["n_seeds"] else "")
 
-        lines += ["Each row minus the `entl` row, seed by seed (seed k of both rows scored on the same episodes; "
-                  "of the rows trained on data, each on data order k), mean ± 95% interval over the seeds both "
-                  "have: an interval that excludes 0 is a difference these seeds resolve. For localization error, "
-                  "negative is better.", ""]
+        lines += ["Each row minus the `entl` row, seed by seed (of the rows trained on data, seed k of each on "
+                  "data order k; every seed of every row is scored on the same episodes), mean ± 95% interval "
+                  "over the seeds both have: an interval that excludes 0 is a difference these seeds resolve. "
+                  "Pairing narrows the interval only where the two rows' seeds correlate. For localization "
+                  "error, negative is better.", ""]
         lines += _table(["row", *(METRIC_LABELS.get(m, m) for m in SENSITIVITY_METRICS)],
                         [[label(r), *(diff(r, m) for m in SENSITIVITY_METRICS)] for r in paired])
     lines += ["", "## Sensitivity: data orders alone vs model seeds alone (`entl` row)", ""]
@@ -404,7 +406,7 @@ def render_markdown(study: dict, plots: bool = True) -> str:
 
         lines += ["Mean ± 95% interval (sample std, n runs) of the same recipe when only the data order changes "
                   "(model seed 0, data seeds 0..K-1), only the initialisation changes (data seed 0, model seeds "
-                  "0..K-1), or both (seed k × k, the tables above).", ""]
+                  "0..K-1), or both (seed k × k, the tables above). The three share the run at seed 0 × 0.", ""]
         lines += _table(["metric", "data orders alone", "model seeds alone", "both"],
                         [[METRIC_LABELS.get(m, m), group("data_orders", m), group("model_seeds", m), group("both", m)]
                          for m in SENSITIVITY_METRICS])

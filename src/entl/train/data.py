@@ -107,7 +107,6 @@ class WindowDataset:
                 raise EntlError(f"--data-frames {max_frames} is shorter than the first episode "
                                 f"({int(ends[0] - starts[0]) if len(ends) else 0} frames); give more frames")
             starts, ends = starts[keep], ends[keep]
-        self.frames_used = int((ends - starts).sum())
         self.leg_start[starts[starts < n]] = False  # an episode's first frame ends no leg
         if self.target is not None:
             # A tour records the state where it sees its target under the next target: it moves
@@ -126,6 +125,10 @@ class WindowDataset:
         if not win:
             longest = int((ends - starts).max()) if len(ends) else 0
             raise EntlError(f"no episode has {self.window} frames (longest: {longest}); use a smaller --window")
+        # the frames trained on: an episode shorter than the window gives no window, so none of its frames
+        long_enough = ends - starts >= self.window
+        self.frames_used = int((ends - starts)[long_enough].sum())
+        self.episodes_dropped = int((~long_enough).sum())
         self.starts = np.concatenate(win)  # (W,) first global frame of each window
         self.episode_end = ends[np.concatenate(self.episode_of_start)]  # (W,)
         self.episode_start = starts[np.concatenate(self.episode_of_start)]  # (W,)
