@@ -24,13 +24,17 @@ def train_losses(out):
     return [json.loads(x)["loss"] for x in (out / "metrics.jsonl").read_text().splitlines() if '"train"' in x]
 
 
+def run(argv, env):
+    """Run a training command; a failure shows its output (torchrun's ranks print their errors there)."""
+    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, f"exit {done.returncode}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+
+
 def test_torchrun_two_ranks_match_single_process(tiny_data, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
-                    "-m", "entl", "train", *common(tiny_data, tmp_path / "ddp")], check=True, env=env,
-                   capture_output=True, timeout=120)
-    subprocess.run([sys.executable, "-m", "entl", "train", *common(tiny_data, tmp_path / "one")], check=True,
-                   env=env, capture_output=True, timeout=120)
+    run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+         "-m", "entl", "train", *common(tiny_data, tmp_path / "ddp")], env)
+    run([sys.executable, "-m", "entl", "train", *common(tiny_data, tmp_path / "one")], env)
     ddp, one = train_losses(tmp_path / "ddp"), train_losses(tmp_path / "one")
     assert len(ddp) == len(one) == 4
     for a, b in zip(ddp, one):
