@@ -46,9 +46,13 @@ def test_windows_and_batch(tiny_data):
     assert (expert != b["action"]).any()  # the fixture's data was perturbed
 
 
-def test_frames_used_leaves_out_episodes_shorter_than_the_window(tiny_data):
+def test_frames_used_leaves_out_episodes_shorter_than_the_window(tiny_data, capsys):
     ds = WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=31)  # episodes of 30, 31, 32
     assert len(ds) == 1 + 2 and ds.frames_used == 31 + 32 and ds.episodes_dropped == 1
+    assert "1 episode(s) of the data are shorter than the 31-frame window and are left out (30 frames)" in \
+        capsys.readouterr().err
+    WindowDataset.from_dir(tiny_data["data"], tiny_data["tokens"], window=30)
+    assert "warning" not in capsys.readouterr().err
 
 
 def test_windows_carry_rgb_pairs_for_a_motion_encoder(tiny_data):

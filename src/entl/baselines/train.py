@@ -215,6 +215,7 @@ def train(cfg: BaselineTrainConfig, *, resume: bool = False, tokens: np.ndarray 
     out.mkdir(parents=True, exist_ok=True)
     resolved = {"kind": cfg.kind, "train": dataclasses.asdict(cfg), "model": tr.model_config.to_dict(),
                 "threads": torch.get_num_threads(), "windows": len(tr.data), "data_frames_used": tr.data.frames_used,
+                "episodes_too_short": tr.data.episodes_dropped,
                 "params": sum(p.numel() for p in tr.model.parameters()), "machine": describe()}
     atomic_write_json(out / "config.json", resolved)
     metrics_path = out / "metrics.jsonl"

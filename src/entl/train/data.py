@@ -21,6 +21,7 @@ data-parallel ranks split each global batch by position.
 from __future__ import annotations
 
 import os
+import sys
 
 import numpy as np
 import torch
@@ -129,6 +130,11 @@ class WindowDataset:
         long_enough = ends - starts >= self.window
         self.frames_used = int((ends - starts)[long_enough].sum())
         self.episodes_dropped = int((~long_enough).sum())
+        if self.episodes_dropped:
+            short = int((ends - starts)[~long_enough].sum())
+            print(f"entl: warning: {self.episodes_dropped} episode(s) of the data are shorter than the "
+                  f"{self.window}-frame window and are left out ({short} frames); a smaller --window keeps them",
+                  file=sys.stderr)
         self.starts = np.concatenate(win)  # (W,) first global frame of each window
         self.episode_end = ends[np.concatenate(self.episode_of_start)]  # (W,)
         self.episode_start = starts[np.concatenate(self.episode_of_start)]  # (W,)

@@ -468,6 +468,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, tokens: np.ndarray | None =
         resolved = {"train": dataclasses.asdict(cfg), "model": tr.model_config.to_dict(), "world_size": tr.world,
                     "threads": torch.get_num_threads(),
                     "windows": len(tr.data), "data_frames_used": tr.data.frames_used,
+                    "episodes_too_short": tr.data.episodes_dropped,
                     "params": tr.model.param_counts()["params"], "machine": describe()}
         atomic_write_text(out / "config.json", to_json(resolved))
         if resume:
