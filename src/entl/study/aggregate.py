@@ -16,7 +16,7 @@ Every other row is also set against the ``entl`` row seed by seed (:func:`paired
 of the rows trained on data, seed k of each was trained on data order k (every seed of every row
 is scored on the same episodes, so pairing by seed shares the data order only). The paired
 interval is narrower than the rows' own only where their seeds correlate; where they do not
-(or anti-correlate) it is as wide or wider, and it says so.
+(or anti-correlate) it is as wide or wider.
 """
 
 from __future__ import annotations
