@@ -27,8 +27,9 @@ def pose_gap(a, b) -> float:
     return max(float((a[:2] - b[:2]).abs().max()), float((a[2, :tk.HEADING_BINS] - b[2, :tk.HEADING_BINS]).abs().max()))
 
 
-def test_cached_steps_equal_recompute_over_100_steps():
-    policy = StreamingPolicy(random_model(window=8))
+@pytest.mark.parametrize("goal_history", [False, True])
+def test_cached_steps_equal_recompute_over_100_steps(goal_history):
+    policy = StreamingPolicy(random_model(window=8, goal_history=goal_history))
     policy.reset(tk.pointnav_goal(np.array([2.0, -1.0])))
     rng = np.random.default_rng(0)
     worst = 0.0

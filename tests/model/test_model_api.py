@@ -92,9 +92,12 @@ def test_training_flops_count_the_pixel_encoders_convolutions():
     assert pixels.rgb_encoder_flops(128) == 4 * pixels.rgb_encoder_flops(64) - 3 * 3 * 2 * 4 * 4 * 128 * 64
     motion = ENTL(ENTLConfig.preset("entl-tiny", motion_encoder=8))
     assert motion.flops_per_frame(16) > plain.flops_per_frame(16)
-    # the window only changes temporal attention's mean context, (T + 1) / 2 frames
+    # the window only changes temporal attention's mean context, (T + 1) / 2 frames, for every
+    # slot (but the 3 goal slots without goal_history: they see their own frame only)
     c, N = plain.config, plain.layout.N
     assert plain.flops_per_frame(32) - plain.flops_per_frame(16) == pytest.approx(3 * c.n_temporal * N * 4 * c.d_model * 8)
+    own = ENTL(ENTLConfig.preset("entl-tiny", goal_history=False))
+    assert own.flops_per_frame(32) - own.flops_per_frame(16) == pytest.approx(3 * c.n_temporal * (N - 3) * 4 * c.d_model * 8)
 
 
 def test_the_pixel_encoder_fills_the_token_grid_row_major():
@@ -121,8 +124,9 @@ def test_the_pixel_encoder_fills_the_token_grid_row_major():
         PixelEncoder(4, 8, 12)
 
 
-def test_streaming_encoder_equals_full_recompute(make_model):
-    model = make_model()
+@pytest.mark.parametrize("goal_history", [False, True])
+def test_streaming_encoder_equals_full_recompute(make_model, goal_history):
+    model = make_model(goal_history=goal_history)
     batch = ENTL.example_batch(model.config, B=2, T=6)
     with torch.no_grad():
         x = model.embed(batch)
@@ -143,10 +147,11 @@ def test_streaming_encoder_equals_full_recompute(make_model):
         assert cache.frames == 3 and cache.next_pos == 5
 
 
+@pytest.mark.parametrize("goal_history", [False, True])
 @pytest.mark.parametrize("W", [1, 3, 5])
-def test_sliding_context_streaming_equals_banded_full_recompute(make_model, W):
+def test_sliding_context_streaming_equals_banded_full_recompute(make_model, W, goal_history):
     """Past the window, a sliding cache equals a full recompute in which each frame sees W frames."""
-    model = make_model()
+    model = make_model(goal_history=goal_history)
     batch = ENTL.example_batch(model.config, B=2, T=12, seed=5)
     with torch.no_grad():
         x = model.embed(batch)

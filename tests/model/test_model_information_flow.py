@@ -1,7 +1,8 @@
 """DESIGN §5 information flow, proven by perturbing every input at every step of a T=6 batch.
 
-pose head at t: I_≤t, p_<t, a_<t (not the goal); action head: I_≤t, p_≤t, a_<t, goal;
-frame head: I_≤t, p_≤t, a_≤t and nothing of I_{t+1}. "Unchanged" means bit-identical.
+pose head at t: I_≤t, p_<t, a_<t (not the goal); action head: I_≤t, p_≤t, a_<t, g_≤t (g_t alone
+without ``goal_history``); frame head: I_≤t, p_≤t, a_≤t and nothing of I_{t+1}.
+"Unchanged" means bit-identical.
 """
 
 import contextlib
@@ -126,6 +127,24 @@ def test_goal_t(setup, t):
     assert same(a["frame"], b["frame"])  # nor does the frame head
     assert same(a["action"][:, :t], b["action"][:, :t])
     assert not same(a["action"][:, t], b["action"][:, t])
+    if t + 1 < T:  # the goal slots remember earlier goals
+        assert not same(a["action"][:, t + 1], b["action"][:, t + 1])
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_without_goal_history_a_goal_reaches_only_its_own_step(make_model, precision):
+    """g_t reaches the action head at t and at no later step: a goal that changed (after a
+    hindsight-relabelled stop) is no cue for a Stop."""
+    model = make_model(goal_history=False)
+    batch = ENTL.example_batch(model.config, B=2, T=T, seed=1, resolution=16)
+    for t in range(T):
+        a, b = run(model, batch, precision), run(model, perturbed(batch, "goal", t), precision)
+        assert same(a["pose"], b["pose"]) and same(a["frame"], b["frame"])
+        assert same(a["action"][:, :t], b["action"][:, :t]) and same(a["action"][:, t + 1:], b["action"][:, t + 1:])
+        assert not same(a["action"][:, t], b["action"][:, t])
+    for key in ("image", "pose", "action"):  # the other inputs still reach later steps
+        a, b = run(model, batch, precision), run(model, perturbed(batch, key, 0), precision)
+        assert not same(a["action"][:, T - 1], b["action"][:, T - 1]), key
 
 
 def test_nothing_of_the_future_reaches_the_past(setup):

@@ -60,16 +60,18 @@ def test_interleaved_steps_take_turns():
     assert set(times) == {"bf16", "fp32"} and all(t >= 0 for t in times.values())
 
 
-def test_joint_attention_lets_through_what_divided_attention_does():
+@pytest.mark.parametrize("goal_history", [False, True])
+def test_joint_attention_lets_through_what_divided_attention_does(goal_history):
     """The comparison's joint model has the divided model's information flow: the pose head never
-    sees a goal, whichever frame it was given at."""
+    sees a goal, whichever frame it was given at; the action head an earlier frame's goal only
+    with ``goal_history``."""
     import torch
 
     from entl.model import ENTL, ENTLConfig
     from entl.train.bench import joint_encode
 
     torch.manual_seed(0)
-    model = ENTL(ENTLConfig.preset("entl-micro")).eval()
+    model = ENTL(ENTLConfig.preset("entl-micro", goal_history=goal_history)).eval()
     for p in model.parameters():  # temporal outputs start at zero: give every layer weight
         torch.nn.init.normal_(p, std=0.2)
     batch = ENTL.example_batch(model.config, 1, 4)
@@ -78,7 +80,8 @@ def test_joint_attention_lets_through_what_divided_attention_does():
     with torch.no_grad():
         a, b = (model.heads(joint_encode(model, model.embed(x))) for x in (batch, other))
     assert torch.equal(a["pose"], b["pose"])  # the pose head reads no goal, at any step
-    assert not torch.equal(a["action"][:, 1:], b["action"][:, 1:])  # the action head reads earlier goals
+    assert not torch.equal(a["action"][:, 0], b["action"][:, 0])
+    assert torch.equal(a["action"][:, 1:], b["action"][:, 1:]) != goal_history
 
 
 def test_a_failed_attention_child_says_why(monkeypatch):

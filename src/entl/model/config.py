@@ -43,6 +43,13 @@ class ENTLConfig:
     """0: off; C > 0: a CNN of C channels reads each frame's RGB into its image-token slots, added
     to the token embeddings (:mod:`entl.model.pixels`: the objects the tokens erase); the batch
     then carries ``rgb``"""
+    goal_history: bool = True
+    """whether the goal slots attend to earlier frames' goals in the temporal layers. On, they
+    carry a goal-conditioned memory (what the frames showed of the goal), and also the goal's
+    history: hindsight relabelling changes a window's goal right after each stop state and gives
+    an incidental ObjectNav stop its goal for that frame alone, so a changed goal marks a Stop,
+    while an episode's goal never changes. Off, each frame's goal slots see only their own frame
+    in time: no such cue, and no goal-conditioned memory (docs/experiments.md)."""
     dropout: float = 0.0
     rope_base: float = 10000.0
     tie_frame_embedding: bool = True

@@ -11,10 +11,14 @@ Frame t is a row of N = S + 8 + GOAL_LEN tokens (slots), in four groups:
 
 Spatial layers attend inside one frame under a group mask (query → keys): C → C; P → C, P;
 G → C, P, G; A → C, P, A. Temporal layers attend, per slot, to the same slot of frames ≤ t
-(causal, rotary time positions). A slot therefore only ever carries what its group may see:
+(causal, rotary time positions); with ``goal_history`` off the goal slots attend to their own
+frame only, so no earlier goal reaches the action head (a goal that changed marks a
+hindsight-relabelled Stop; an episode's goal never changes). A slot therefore only ever carries
+what its group may see:
 
     C at t: I_≤t, p_<t, a_<t        → pose head   (reads C)           predicts p_t
-    G at t: I_≤t, p_≤t, a_<t, goal  → action head (reads C, P, G)     predicts a_t
+    G at t: I_≤t, p_≤t, a_<t, g_≤t  → action head (reads C, P, G)     predicts a_t (g_t alone
+                                                                      without goal_history)
     A at t: I_≤t, p_≤t, a_≤t        → frame head  (reads C, P, A)     predicts I_{t+1}
 
 The previous pose/action enter as context slots because in divided attention an image slot
@@ -61,6 +65,7 @@ class Layout:
         self.goal = S + 7
         self.action = S + 7 + tk.GOAL_LEN
         self.N = self.action + 1
+        self.goal_slots = slice(self.goal, self.action)
         group = torch.zeros(self.N, dtype=torch.long)  # 0 C, 1 P, 2 G, 3 A
         group[self.pose:self.goal] = 1
         group[self.goal:self.action] = 2
@@ -224,6 +229,15 @@ class Block(nn.Module):
         a, kv = self.attn(self.ln1(x), pos=pos, past=past, max_context=max_context)
         x = x + a
         return x + self.mlp(self.ln2(x)), kv
+
+    def forward_own_frame(self, x):
+        """The temporal block for slots that attend to their own frame only: attention over a
+        single key gives it weight exactly 1, so the output is the projected value (no rotation,
+        no other frame, bit-exact)."""
+        d = x.shape[-1]
+        v = F.linear(self.ln1(x), self.attn.qkv.weight[2 * d:], self.attn.qkv.bias[2 * d:])
+        x = x + self.attn.proj(v)
+        return x + self.mlp(self.ln2(x))
 
 
 @dataclass
@@ -561,15 +575,19 @@ class ENTL(nn.Module):
         B, T, N, D = x.shape
         start = cache.next_pos if cache is not None else 0
         pos = torch.arange(start, start + T, device=x.device)
+        g = self.layout.goal_slots
+        own = not self.config.goal_history  # the goal slots see only their frame (the cache holds the others)
         new_kv, li = [], 0
         for block in self.encoder:
             if block.temporal:
-                h = rearrange(x, "b t n d -> (b n) t d")
+                xt = torch.cat([x[:, :, :g.start], x[:, :, g.stop:]], 2) if own else x
+                h = rearrange(xt, "b t n d -> (b n) t d")
                 past = cache.kv[li] if cache is not None and cache.kv else None
                 h, kv = block.forward_temporal(h, pos=pos, past=past, max_context=max_context)
                 new_kv.append(kv)
                 li += 1
-                x = rearrange(h, "(b n) t d -> b t n d", b=B)
+                h = rearrange(h, "(b n) t d -> b t n d", b=B)
+                x = torch.cat([h[:, :, :g.start], block.forward_own_frame(x[:, :, g]), h[:, :, g.start:]], 2) if own else h
             else:
                 x = block(x.reshape(B * T, N, D), mask=self.spatial_mask).view(B, T, N, D)
         if cache is not None:
@@ -708,9 +726,9 @@ class ENTL(nn.Module):
         """Training FLOPs (forward + backward ≈ 3 × forward) per frame of a T-frame window.
 
         Matmuls: linear layers, attention scores and weighted sums (causal temporal attention
-        counted at its mean context (T+1)/2), and the output layers; plus, for a model that reads
-        RGB frames of ``resolution`` pixels, its motion and pixel encoders' convolutions
-        (:meth:`rgb_encoder_flops`).
+        counted at its mean context (T+1)/2; goal slots that see only their own frame need
+        neither), and the output layers; plus, for a model that reads RGB frames of
+        ``resolution`` pixels, its motion and pixel encoders' convolutions (:meth:`rgb_encoder_flops`).
         """
         return self._transformer_flops(T) + self.rgb_encoder_flops(resolution)
 
@@ -739,7 +757,9 @@ class ENTL(nn.Module):
         c, L = self.config, self.layout
         d, N, S = c.d_model, L.N, L.S
         per_tok_layer = 2 * (4 + 2 * c.mlp_ratio) * d * d  # qkv + proj + MLP
-        enc = c.n_spatial * N * (per_tok_layer + 4 * N * d) + c.n_temporal * N * (per_tok_layer + 4 * (T + 1) / 2 * d)
+        G = 0 if c.goal_history else L.action - L.goal  # goal slots in time: value, proj and MLP only
+        enc = (c.n_spatial * N * (per_tok_layer + 4 * N * d) + c.n_temporal * (N - G) * (per_tok_layer + 4 * (T + 1) / 2 * d)
+               + c.n_temporal * G * 2 * (2 + 2 * c.mlp_ratio) * d * d)
         # (tokens in, tokens read out): a head's last layer computes only the positions read out
         heads = 0.0
         for n, r in ((L.pose, 3), (L.action, 1), (len(L.frame_inputs), S)):

@@ -10,8 +10,9 @@ can be encoded group by group, each group exactly once:
 
 In every spatial layer a group attends to its own keys plus the stored keys of the groups
 before it in the same frame; in every temporal layer each slot attends to the cached keys of
-the same slot in the last ``window - 1`` frames. That is the whole-frame computation in another
-order, so the result equals :meth:`ENTL.encode` over the history (to float rounding).
+the same slot in the last ``window - 1`` frames (without ``goal_history`` the goal slots attend
+to their own key only). That is the whole-frame computation in another order, so the result
+equals :meth:`ENTL.encode` over the history (to float rounding).
 
 Only the frame head reads the A slot, and nothing but later A slots reads it. So once a_t is
 chosen its A slot waits: it is encoded in the same pass as the next frame's C group (one
@@ -59,6 +60,8 @@ class FrameStream:
                              + [torch.arange(L.N)[self.slots[g]]])
             m = model.spatial_mask[self.slots[g]][:, keys]
             self.masks[g] = None if bool(m.all()) else m
+        # goal slots attending to their own frame only in time (ENTLConfig.goal_history off): how many
+        self.own_goal = 0 if model.config.goal_history else L.action - L.goal
         self.cache: dict[str, list] = {g: [] for g in self.slots}  # per temporal layer (k, v): (n_slots, h, frames, hd)
         self.spatial: dict[tuple, list] = {}  # (frame, group) → (k, v) per spatial layer, for later groups
         self.deferred: _Segment | None = None  # the last frame's A slot, not yet encoded
@@ -148,7 +151,12 @@ class FrameStream:
                     if self.cache[s.group]:
                         pk, pv = self.cache[s.group][ti]
                         ks, vs = torch.cat([pk, ks], 2), torch.cat([pv, vs], 2)
-                    mixed.append(attn.mix(q[r], ks, vs))
+                    if s.group == "PG" and self.own_goal:  # the goal slots (PG's last rows) see only their frame
+                        g = slice(r.stop - self.own_goal, r.stop)
+                        mixed += [attn.mix(q[r.start:g.start], ks[:-self.own_goal], vs[:-self.own_goal]),
+                                  attn.mix(q[g], k[g], v[g])]
+                    else:
+                        mixed.append(attn.mix(q[r], ks, vs))
                     new_cache[s.group].append((ks[:, :, -(self.window - 1):], vs[:, :, -(self.window - 1):]))
                 y = (torch.cat(mixed, 0) if len(mixed) > 1 else mixed[0]).transpose(0, 1)
                 ti += 1

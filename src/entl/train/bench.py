@@ -95,6 +95,11 @@ def joint_encode(model: ENTL, x: torch.Tensor) -> torch.Tensor:
     B, T, N, D = x.shape
     t = torch.arange(T, device=x.device).repeat_interleave(N)  # (T·N,) frame of each token
     mask = (t[:, None] >= t[None, :]) & model.spatial_mask.repeat(T, T)
+    if not model.config.goal_history:  # goal slots read no other frame's goal slots
+        goal = torch.zeros(N, dtype=torch.bool, device=x.device)
+        goal[model.layout.goal_slots] = True
+        goal = goal.repeat(T)
+        mask &= ~(goal[:, None] & goal[None, :] & (t[:, None] != t[None, :]))
     h = x.reshape(B, T * N, D)
     for block in model.encoder:
         if block.temporal:
