@@ -44,16 +44,19 @@ class _Windows:
 
 
 class _Stub(torch.nn.Module):
-    """Stop logit +5 where the goal is the category in view (if ``reads_goal``), else −5; 0 for
-    the other six actions."""
+    """Stop logit +5 where the goal is the category in view (if ``reads_goal``; with ``cue``, only
+    where the goal also just changed), else −5; 0 for the other six actions."""
 
-    def __init__(self, reads_goal):
+    def __init__(self, reads_goal, cue=False):
         super().__init__()
-        self.reads_goal = reads_goal
+        self.reads_goal, self.cue = reads_goal, cue
 
     def forward(self, batch):
         seen = batch["image"][..., 0] - 1
-        match = (batch["goal"][..., 1] == seen) if self.reads_goal else (seen >= 0)
+        goal = batch["goal"][..., 1]
+        match = (goal == seen) if self.reads_goal else (seen >= 0)
+        if self.cue:
+            match &= torch.cat([torch.zeros_like(goal[:, :1], dtype=torch.bool), goal[:, 1:] != goal[:, :-1]], 1)
         logits = torch.zeros(*seen.shape, tk.NUM_ACTIONS)
         logits[..., tk.STOP] = torch.where(match, 5.0, -5.0)
         return type("Out", (), {"logits": {"action": logits}})()
@@ -68,6 +71,11 @@ def test_a_goal_reading_stop_and_a_goal_blind_one():
     blind = goal_probe(_Stub(False), _Windows(10), n_windows=10, batch_size=4)
     assert blind["p_stop_goal_in_view"] == pytest.approx(p_hit) == pytest.approx(blind["p_stop_goal_absent"])
     assert blind["stop_goal_dependence"] == 0.0 and blind["share_more_likely_in_view"] == 0.0
+    assert r["p_stop_goal_changed"] == pytest.approx(p_hit) and r["stop_change_cue"] == 0.0  # the goal at t alone
+    # a Stop that reads the change of goal, as an incidental stop's one-frame goal offers
+    cue = goal_probe(_Stub(True, cue=True), _Windows(10), n_windows=10, batch_size=4)
+    assert cue["p_stop_goal_in_view"] == pytest.approx(p_miss) and cue["p_stop_goal_changed"] == pytest.approx(p_hit)
+    assert cue["stop_change_cue"] == pytest.approx(p_hit - p_miss)
 
 
 def test_the_command_on_a_tiny_run(tokenized, tmp_path, capsys):
@@ -81,10 +89,11 @@ def test_the_command_on_a_tiny_run(tokenized, tmp_path, capsys):
     out = tmp_path / "probe.json"
     assert main(["eval", "--agent", str(run), "--task", "goal-probe", "--episodes", "20", "--quiet",
                  "--json", str(out)]) == 0
-    assert "goal probe (" in capsys.readouterr().out
     r = json.loads(out.read_text())
     assert r["task"] == "goal-probe" and 0 < r["states"] <= r["windows"] <= 20
     assert 0 <= r["p_stop_goal_in_view"] <= 1 and 0 <= r["p_stop_goal_absent"] <= 1
+    printed = capsys.readouterr().out
+    assert "goal probe (" in printed and "change cue" in printed and 0 <= r["p_stop_goal_changed"] <= 1
     assert main(["eval", "--agent", str(run / "last.pt"), "--task", "goal-probe", "--episodes", "4", "--quiet"]) == 0
     assert main(["eval", "--agent", str(run), "--task", "goal-probe", "--split", "shift", "--quiet"]) == 2
     assert "validation tours" in capsys.readouterr().err
@@ -94,3 +103,16 @@ def test_the_command_on_a_tiny_run(tokenized, tmp_path, capsys):
     assert r["task"] == "frames" and r["noise"] == "none" and r["episodes"] == 1
     for k in ("ssim_1step", "ssim_5step_reseed", "ssim_5step_noreseed", "repeat_last_ssim", "tokenizer_ssim"):
         assert -1 <= r[k] <= 1, k
+
+
+def test_without_goal_history_a_trained_run_has_no_change_cue(tokenized, tmp_path):
+    """Its goal slots see only their own frame: the goal before the state cannot move its Stop."""
+    from entl.eval.goal_probe import run_goal_probe
+    from entl.train.trainer import TrainConfig, train
+
+    run = tmp_path / "own"
+    train(TrainConfig(data=str(tokenized["data"]), val_data=str(tokenized["data"]), out=str(run),
+                      tokenizer=str(tokenized["tokenizer"]), window=4, steps=2, batch_size=2, warmup=1, quiet=True,
+                      model={"d_model": 32, "n_heads": 2, "goal_history": False}))
+    r = run_goal_probe(run, n_windows=20, progress=False)
+    assert r["states"] > 0 and r["stop_change_cue"] == 0.0 and r["p_stop_goal_changed"] == r["p_stop_goal_in_view"]

@@ -8,6 +8,13 @@ window. The goal token is replaced at every step of the window (an episode has o
 frames, poses and actions are the tour's. A policy that reads its goal stops in the first case
 and not in the second; one that ignores it gives both the same probability.
 
+A third case asks whether the Stop reads the goal's history: the goal is the absent category at
+the steps before the state and the category in view from it on, as hindsight relabelling gives
+an incidental stop (a goal for that frame alone). Evaluation never changes the goal, so what a
+policy stops for here and not with the goal held throughout (the change cue) is a shortcut
+training offered; it is exactly 0 for a model whose goal slots see only their own frame
+(``ENTLConfig.goal_history`` off).
+
 One state per window (the first with a single category in view), windows evenly spaced over
 the tours, the absent category drawn by a seeded generator: the same states for every run on
 the same data. The interval of the difference is a paired Student-t interval over the states.
@@ -39,13 +46,17 @@ def probe_states(visible: np.ndarray, starts: np.ndarray, window: int, rng: np.r
     return out
 
 
-def stop_probabilities(model, batch: dict, steps, categories) -> np.ndarray:
-    """P(Stop) at ``steps[i]`` of window i of ``batch`` with ObjectNav goal ``categories[i]``."""
+def stop_probabilities(model, batch: dict, steps, categories, before=None) -> np.ndarray:
+    """P(Stop) at ``steps[i]`` of window i of ``batch`` with ObjectNav goal ``categories[i]``
+    (``before``: another goal category for the steps before ``steps[i]``)."""
     import torch
 
     goal = torch.zeros_like(batch["goal"])
     goal[..., 0] = tk.TASK_OBJECTNAV
     goal[..., 1] = torch.as_tensor(categories).view(-1, 1)
+    if before is not None:
+        earlier = torch.arange(goal.shape[1])[None, :] < torch.as_tensor(steps)[:, None]
+        goal[..., 1] = torch.where(earlier, torch.as_tensor(before).view(-1, 1), goal[..., 1])
     with torch.inference_mode():
         logits = model({**batch, "goal": goal}).logits["action"].float()
     p = torch.softmax(logits[torch.arange(len(steps)), torch.as_tensor(steps)], -1)[:, tk.STOP]
@@ -64,21 +75,26 @@ def goal_probe(model, windows, *, n_windows: int = 200, seed: int = 0, batch_siz
         raise EntlError("no window of the validation tours has a state with one object category in view; "
                         "collect longer tours or more of them")
     model.eval()
-    in_view, absent = [], []
+    in_view, absent, changed = [], [], []
     for a in tqdm(range(0, len(states), batch_size), desc="goal probe", unit="batch", disable=not progress):
         chunk = states[a:a + batch_size]
         items = [windows.window_at(int(pick[w]), np.random.default_rng([seed, int(pick[w])])) for w, *_ in chunk]
         batch = {k: torch.from_numpy(np.stack([it[k] for it in items])) for k in items[0]}
         steps = [t for _, t, _, _ in chunk]
-        in_view += list(stop_probabilities(model, batch, steps, [c for *_, c, _ in chunk]))
-        absent += list(stop_probabilities(model, batch, steps, [c for *_, c in chunk]))
-    in_view, absent = np.asarray(in_view), np.asarray(absent)
-    (p_in, ci_in), (p_out, ci_out) = mean_ci(in_view), mean_ci(absent)
+        seen, other = [c for *_, c, _ in chunk], [c for *_, c in chunk]
+        in_view += list(stop_probabilities(model, batch, steps, seen))
+        absent += list(stop_probabilities(model, batch, steps, other))
+        changed += list(stop_probabilities(model, batch, steps, seen, before=other))
+    in_view, absent, changed = np.asarray(in_view), np.asarray(absent), np.asarray(changed)
+    (p_in, ci_in), (p_out, ci_out), (p_ch, ci_ch) = mean_ci(in_view), mean_ci(absent), mean_ci(changed)
     diff, diff_ci = mean_ci(in_view - absent)
+    cue, cue_ci = mean_ci(changed - in_view)
     return {"task": "goal-probe", "split": "val", "seed": seed, "windows": int(len(pick)), "states": int(len(states)),
             "p_stop_goal_in_view": p_in, "p_stop_goal_in_view_ci95": ci_in,
             "p_stop_goal_absent": p_out, "p_stop_goal_absent_ci95": ci_out,
             "stop_goal_dependence": diff, "stop_goal_dependence_ci95": diff_ci,
+            "p_stop_goal_changed": p_ch, "p_stop_goal_changed_ci95": ci_ch,
+            "stop_change_cue": cue, "stop_change_cue_ci95": cue_ci,
             "share_more_likely_in_view": float(np.mean(in_view > absent))}
 
 
@@ -114,4 +130,6 @@ def format_probe(result: dict) -> str:
 
     return (f"goal probe ({result['states']} states with one category in view): P(Stop) with that category as "
             f"goal {cell('p_stop_goal_in_view')}, with a category not in view {cell('p_stop_goal_absent')}; "
-            f"difference {cell('stop_goal_dependence')} (0: the Stop ignores the goal)")
+            f"difference {cell('stop_goal_dependence')} (0: the Stop ignores the goal); with the goal changed "
+            f"to the category in view at that state {cell('p_stop_goal_changed')}, change cue "
+            f"{cell('stop_change_cue')} (0: the Stop does not read the goal's history)")
