@@ -233,7 +233,7 @@ class Block(nn.Module):
     def forward_own_frame(self, x):
         """The temporal block for slots that attend to their own frame only: attention over a
         single key gives it weight exactly 1, so the output is the projected value (no rotation,
-        no other frame, bit-exact)."""
+        no other frame, bit-exact; attention dropout, which would drop that one weight, is not applied)."""
         d = x.shape[-1]
         v = F.linear(self.ln1(x), self.attn.qkv.weight[2 * d:], self.attn.qkv.bias[2 * d:])
         x = x + self.attn.proj(v)
@@ -244,7 +244,8 @@ class Block(nn.Module):
 class KVCache:
     """Keys/values of every temporal layer for the frames encoded so far (streaming inference).
 
-    ``kv[i]`` holds layer i's (k, v), each (B·N, h, frames, hd). ``next_pos`` is the absolute
+    ``kv[i]`` holds layer i's (k, v), each (B·N, h, frames, hd) (without ``goal_history``,
+    B·(N − GOAL_LEN): the goal slots keep none). ``next_pos`` is the absolute
     time index the next frame gets. :meth:`trim` keeps the last frames only (a sliding window);
     rotary positions make the kept keys stay valid.
     """
