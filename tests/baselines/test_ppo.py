@@ -175,7 +175,9 @@ def test_wrong_task_and_options_are_one_line_errors(ppo_run, tmp_path, capsys):
                          (["--kind", "il-lstm", "--data", "d", "--house-episodes", "2"], "is for --kind ppo"),
                          (["--kind", "ppo", "--house-episodes", "0"], "--house-episodes must be ≥ 1"),
                          (["--kind", "ppo", "--envs", "3", "--n-steps", "5"], "minibatches"),
-                         (["--kind", "ppo", "--out", str(ppo_run)], "--resume")]:
+                         (["--kind", "ppo", "--out", str(ppo_run)], "--resume"),
+                         (["--kind", "ppo", "--out", str(ppo_run), "--randomize-appearance", "--resume"],
+                          "trained with --randomize-appearance False")]:
         assert main(train + args) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and needle in err[0], (args, err)

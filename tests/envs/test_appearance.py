@@ -61,3 +61,27 @@ def test_recoloured_textures_render():
     world.load(house)  # and back: the plain textures are still MiniWorld's own
     again = world.render_rgb()
     assert np.array_equal(plain, again)
+
+
+def test_an_env_with_randomized_appearance_runs_the_same_episode_in_other_colours():
+    """PPO's train houses as a study's tours show them: the same episode, the randomized house."""
+    from entl.baselines.ppo_env import make_ppo_env
+    from entl.envs.tasks import make_env
+
+    plain, varied = (make_env("pointnav", split="train", seed=7, randomize_appearance=r) for r in (False, True))
+    try:
+        obs0, _ = plain.reset()
+        obs1, _ = varied.reset()
+        assert plain.house == varied.house and np.array_equal(plain.start_pose, varied.start_pose)
+        assert np.array_equal(obs0["goal"], obs1["goal"]) and plain.shortest_path_length == varied.shortest_path_length
+        assert plain.world.spec == generate_house("train", plain.house)
+        assert varied.world.spec == randomize_appearance(generate_house("train", plain.house))
+        assert np.abs(obs0["rgb"].astype(int) - obs1["rgb"].astype(int)).mean() > 5
+    finally:
+        plain.close()
+        varied.close()
+    ppo = make_ppo_env("pointnav", "rgb", seed=7, randomize_appearance=True, monitor=False)
+    try:
+        assert ppo.unwrapped.randomize_appearance
+    finally:
+        ppo.close()

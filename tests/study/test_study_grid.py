@@ -347,6 +347,49 @@ def test_every_row_trains_with_a_valid_command(preset, tmp_path):
     assert parser.parse_args(study.train_argv("entl", 0, 0, tmp_path / "x", False)).frame_input is None  # tokens
 
 
+@pytest.mark.parametrize("preset", ["smoke", "cpu", "gpu"])
+def test_randomized_appearance_is_for_the_train_tours_and_ppo_houses_not_the_val_tours(preset, tmp_path):
+    """`entl study --randomize-appearance`: the train data (and PPO's train houses) with randomized
+    textures and light; the val tours, which only the validation loss reads, keep val's own.
+    Without it (the presets' default, and a study recorded before the setting existed) neither."""
+    from entl.cli import build_parser
+    from entl.study.presets import preset_from_dict
+    from entl.study.runner import Study
+
+    parser = build_parser()
+    base = get_preset(preset)
+    for p, want in ((dataclasses.replace(base, randomize_appearance=True), True), (base, False),
+                    (preset_from_dict({k: v for k, v in dataclasses.asdict(base).items()
+                                       if k != "randomize_appearance"}), False)):
+        study = Study(StudyConfig(preset=p, out=str(tmp_path), rows=("entl", "ppo")))
+        train = parser.parse_args(study.collect_argv("train", tmp_path / "train", p.train_frames))
+        val = parser.parse_args(study.collect_argv("val", tmp_path / "val", p.val_frames))
+        assert (train.split, train.frames, train.seed, train.keep_clear) == ("train", p.train_frames, 0, 0.3)
+        assert train.randomize_appearance is want and val.randomize_appearance is False
+        assert (val.split, val.frames, val.keep_clear, val.noise) == ("val", p.val_frames, 0.3, train.noise)
+        ppo = parser.parse_args(study.train_argv("ppo", 0, 0, tmp_path / "ppo", resume=False))
+        assert ppo.randomize_appearance is (True if want else None)  # None: PPO's default, the houses' own
+
+
+def test_a_study_started_without_randomized_appearance_continues_without_it(tmp_path, capsys):
+    """A study collects its data again (on another machine) as its first invocation did: one
+    recorded without the setting (or before it existed) is not given randomized appearance by a
+    later `--randomize-appearance`."""
+    from entl.study.runner import Study
+
+    p = get_preset("smoke")
+    recorded = {k: v for k, v in dataclasses.asdict(p).items() if k != "randomize_appearance"}
+    (tmp_path / "study_config.json").write_text(json.dumps({"preset": recorded, "rows": ["entl"], "seeds": 1}))
+    study = Study(StudyConfig(preset=dataclasses.replace(p, randomize_appearance=True), out=str(tmp_path),
+                              rows=("entl",)))
+    study.train_dir, study.val_dir, study.tok = tmp_path / "train", tmp_path / "val", tmp_path / "tok.pt"
+    study._record_config()
+    assert "continues so" in capsys.readouterr().out
+    assert not study.p.randomize_appearance and not study.cfg.preset.randomize_appearance
+    assert "--randomize-appearance" not in study.collect_argv("train", study.train_dir, 10)
+    assert json.loads((tmp_path / "study_config.json").read_text())["preset"]["randomize_appearance"] is False
+
+
 def test_gpu_preset_gives_ppo_twenty_times_entls_frames():
     """The design's comparison: ENTL against PPO (RGB, RGB-D, recurrent) on at least 20x its frames of
     experience (the training set's frames, as the paper counts them)."""
@@ -451,3 +494,13 @@ def test_a_parallel_study_says_how_far_its_running_cells_are(tmp_path):
     from entl.study.runner import ppo_frames
 
     assert study.cell_progress("ppo", 1, 1) == f"ppo seed-1 frames 64/{ppo_frames(p)}"
+
+
+def test_study_cli_randomize_appearance_sets_the_preset(monkeypatch, tmp_path):
+    import entl.study.runner
+
+    seen = []
+    monkeypatch.setattr(entl.study.runner, "run_study", seen.append)
+    for flags, want in (([], False), (["--randomize-appearance"], True)):
+        assert main(["study", "--preset", "smoke", "--out", str(tmp_path), *flags]) == 0
+        assert seen[-1].preset.randomize_appearance is want

@@ -17,7 +17,7 @@ KIND_NAMES = ("il-lstm", "decision-transformer")  # checked against models.KINDS
 RL_KIND_NAMES = ("ppo",)  # entl.baselines.ppo.KIND: trained in the simulator, not on KIND_NAMES' windows
 # options only --kind ppo reads (default None, so giving one to another kind is caught)
 PPO_OPTIONS = ("task", "frames", "envs", "obs", "policy", "n_steps", "minibatches", "epochs", "noise",
-               "resolution", "house_episodes")
+               "resolution", "house_episodes", "randomize_appearance")
 # options only the behaviour-cloning kinds read that name data (a ppo run given one would ignore it)
 DATA_OPTIONS = ("data", "tokenizer", "tokens", "val_data", "val_tokens")
 # the behaviour-cloning options that are BaselineTrainConfig fields of the same name: left out (None),
@@ -88,6 +88,9 @@ def add_parser(sub) -> None:
     g.add_argument("--resolution", type=int, choices=(64, 128, 256), help="frame size (default 64)")
     g.add_argument("--house-episodes", type=int,
                    help="episodes per house before a worker builds the next (default 8; 1: a new house each)")
+    g.add_argument("--randomize-appearance", action="store_true", default=None,
+                   help="the train houses' textures and light randomized as entl collect --randomize-appearance "
+                        "draws them (the appearance of the tours an ENTL run trained on)")
     t.set_defaults(func=cmd_train)
 
 
@@ -154,10 +157,11 @@ def _train_ppo(args) -> int:
     opts = {o: getattr(args, o) for o in PPO_OPTIONS + ("lr", "save_every") if getattr(args, o) is not None}
     if args.resume and Path(args.out, "config.json").is_file():
         # a resumed run keeps its settings (as the BC kinds'); one given that differs would be ignored
-        saved = {"policy": "cnn", **read_config(args.out).get("train", {})}  # runs from before --policy: cnn
+        # runs from before --policy and --randomize-appearance: cnn, the houses' own appearance
+        saved = {"policy": "cnn", "randomize_appearance": False, **read_config(args.out).get("train", {})}
         asked = {**opts, **({"seed": args.seed} if args.seed is not None else {})}
         for key in ("task", "obs", "policy", "envs", "n_steps", "minibatches", "epochs", "noise", "resolution", "lr",
-                    "house_episodes", "seed"):
+                    "house_episodes", "randomize_appearance", "seed"):
             if key in asked and key in saved and asked[key] != saved[key]:
                 raise ValueError(f"{args.out} was trained with --{key.replace('_', '-')} {saved[key]}; "
                                  f"resume it with the same value (or start a new --out)")

@@ -71,6 +71,9 @@ class PPOTrainConfig:
     house_episodes: int = 8
     """episodes a worker runs in one house (new start and goal each) before it draws the next:
     building a house costs ~65 ms, and an untrained policy's episodes last a few steps"""
+    randomize_appearance: bool = False
+    """the train houses with their textures and light randomized, as the tours of ``entl collect
+    --randomize-appearance`` that the ENTL rows of a study train on"""
     success_bonus: float = SUCCESS_BONUS
     time_penalty: float = TIME_PENALTY
     n_steps: int = 128
@@ -111,7 +114,8 @@ class PPOTrainConfig:
 
     def env_kwargs(self) -> dict:
         return {"resolution": self.resolution, "noise": self.noise, "success_bonus": self.success_bonus,
-                "time_penalty": self.time_penalty, "house_episodes": self.house_episodes}
+                "time_penalty": self.time_penalty, "house_episodes": self.house_episodes,
+                "randomize_appearance": self.randomize_appearance}
 
 
 def algorithm(policy: str):

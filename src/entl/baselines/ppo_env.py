@@ -135,12 +135,13 @@ class PolicyObservation(gym.ObservationWrapper):
 
 def make_ppo_env(task: str, obs_kind: str, seed: int, *, split: str = "train", resolution: int = 64,
                  noise: str = "none", success_bonus: float = SUCCESS_BONUS, time_penalty: float = TIME_PENALTY,
-                 house_episodes: int = 1, monitor: bool = True) -> gym.Env:
+                 house_episodes: int = 1, randomize_appearance: bool = False, monitor: bool = True) -> gym.Env:
     """One training env: task env → shaped reward → policy observation (→ SB3 Monitor, which
     puts the episode's return, length and ``success`` in the last step's ``info["episode"]``)."""
     from entl.envs.tasks import make_env  # MiniWorld through entl.envs.render: headless in every worker
 
-    env = make_env(task, split=split, seed=seed, resolution=resolution, noise=noise, house_episodes=house_episodes)
+    env = make_env(task, split=split, seed=seed, resolution=resolution, noise=noise, house_episodes=house_episodes,
+                   randomize_appearance=randomize_appearance)
     env = PolicyObservation(GeodesicReward(env, success_bonus, time_penalty), obs_kind)
     if monitor:
         from stable_baselines3.common.monitor import Monitor

@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from entl.envs.house import CATEGORY_NAMES, EVAL_SPLITS, SHIFT_FACTORS, base_split, generate_house
+from entl.envs.house import CATEGORY_NAMES, EVAL_SPLITS, SHIFT_FACTORS, base_split, generate_house, randomize_appearance
 from entl.envs.visibility import GOAL_RADIUS
 from entl.errors import check_choice
 
@@ -73,7 +73,7 @@ class NavEnv(gym.Env):
 
     def __init__(self, split: str = "val", seed: int | None = None, resolution: int = 64,
                  noise: str = "none", max_steps: int = MAX_STEPS, render_mode: str | None = None,
-                 house_episodes: int = 1):
+                 house_episodes: int = 1, randomize_appearance: bool = False):
         from entl.envs.world import ACTIONS, NOISE_PROFILES, HouseWorld
 
         check_choice("split", split, EVAL_SPLITS)
@@ -84,6 +84,7 @@ class NavEnv(gym.Env):
             raise ValueError(f"house_episodes must be ≥ 1, got {house_episodes}")
         self.split, self.noise, self.resolution, self.max_steps = split, noise, resolution, max_steps
         self.house_episodes, self._house_uses = int(house_episodes), 0
+        self.randomize_appearance = bool(randomize_appearance)
         self.render_mode = render_mode
         self._default_seed = seed
         self.world = HouseWorld(resolution)
@@ -112,7 +113,8 @@ class NavEnv(gym.Env):
             else:
                 house = int(rng.integers(HOUSE_POOL[self.split]))
                 self._house_uses = 0
-            self.world.load(generate_house(self.split, house))
+            spec = generate_house(self.split, house)
+            self.world.load(randomize_appearance(spec) if self.randomize_appearance else spec)
             free = self.world.occupancy.free_points()
             start = free[int(rng.integers(len(free)))]
             self.world.set_agent(start[0], start[1], float(rng.uniform(-math.pi, math.pi)))
@@ -237,13 +239,15 @@ class ObjectNavEnv(NavEnv):
 
 
 def make_env(task: str, split: str = "val", seed: int = 0, resolution: int = 64, noise: str = "none",
-             max_steps: int = MAX_STEPS, house_episodes: int = 1) -> NavEnv:
+             max_steps: int = MAX_STEPS, house_episodes: int = 1, randomize_appearance: bool = False) -> NavEnv:
     """A gymnasium env for ``task`` in {pointnav, objectnav}; the first reset uses ``seed``.
 
     ``house_episodes`` > 1: unseeded resets keep the house for that many episodes (new start
     and goal each), skipping the house's build: for RL, whose early episodes are a few steps
-    long and would otherwise spend most of their time building houses."""
+    long and would otherwise spend most of their time building houses. ``randomize_appearance``:
+    each house's textures and light as ``entl collect --randomize-appearance`` draws them (the
+    same episodes, other pixels), for an agent trained in the simulator on the tours' appearance."""
     check_choice("task", task, TASKS)
     cls = PointNavEnv if task == "pointnav" else ObjectNavEnv
     return cls(split=split, seed=seed, resolution=resolution, noise=noise, max_steps=max_steps,
-               house_episodes=house_episodes)
+               house_episodes=house_episodes, randomize_appearance=randomize_appearance)

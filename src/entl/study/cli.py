@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from entl.errors import positive_int
@@ -19,6 +20,10 @@ def add_parser(sub) -> None:
     p.add_argument("--data", help="re-use this training dataset (entl collect) instead of collecting one")
     p.add_argument("--val-data", help="re-use this validation dataset")
     p.add_argument("--tokenizer", help="re-use this tokenizer file instead of training one")
+    p.add_argument("--randomize-appearance", action="store_true",
+                   help="collect the train tours with randomized textures and light (entl collect "
+                        "--randomize-appearance) and train PPO in houses drawn so; a study keeps what its first "
+                        "invocation chose")
     p.add_argument("--publish", metavar="FILE", help="also put study.md into FILE between its study markers "
                                                      "(docs/results.md)")
     p.add_argument("--aggregate-only", action="store_true",
@@ -74,6 +79,8 @@ def _study(args) -> int:
     from entl.study.presets import get_preset, parse_rows
 
     preset = get_preset(args.preset)
+    if args.randomize_appearance:
+        preset = dataclasses.replace(preset, randomize_appearance=True)
     for flag, path in (("--data", args.data), ("--val-data", args.val_data), ("--tokenizer", args.tokenizer)):
         if path and not Path(path).exists():  # said now, not after collecting the rest
             raise FileNotFoundError(f"{flag} {path} does not exist")

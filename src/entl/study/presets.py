@@ -109,6 +109,11 @@ class StudyPreset:
     # the expert keeps 0.3 m clear of walls: it halved the PointNav timeouts pinned against a wall
     # (docs/experiments.md, "Where PointNav fails")
     collect_args: tuple[str, ...] = ("--noise", "stochastic", "--perturb", "0.2", "--keep-clear", "0.3")
+    randomize_appearance: bool = False
+    """the train tours (and PPO's train houses) with randomized textures and light (``entl collect
+    --randomize-appearance``; ``entl study --randomize-appearance``); the val tours keep val's own.
+    Off by default: over three seeds of the demo's recipe it moved successes from `val` to `shift`
+    in one seed and cost `val` in another (docs/experiments.md, "What appearance randomization buys")"""
     tokenizer_preset: str = "quick"
     tokenizer_steps: int = 1000
     model: str = "entl-tiny"
@@ -174,6 +179,7 @@ def get_preset(name: str) -> StudyPreset:
 def preset_from_dict(d: dict) -> StudyPreset:
     """The preset a study recorded (``study_config.json``), rebuilt; keys of other versions are ignored."""
     names = {f.name for f in dataclasses.fields(StudyPreset)}
+    d = {"randomize_appearance": False, **d}  # a study recorded before the setting collected without it
     return StudyPreset(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names})
 
 

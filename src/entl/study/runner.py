@@ -189,6 +189,13 @@ class Study:
             if old.get("preset", {}).get("name") != self.p.name:
                 raise EntlError(f"{self.out} holds a study of preset {old.get('preset', {}).get('name')!r}; re-run it "
                                 f"with --preset {old.get('preset', {}).get('name')} or choose another --out")
+            # its data stay what its first invocation collected (one recorded before the setting: without)
+            recorded = bool(old.get("preset", {}).get("randomize_appearance", False))
+            if recorded != self.p.randomize_appearance:
+                self._say(f"entl study: {self.out} was started {'with' if recorded else 'without'} randomized "
+                          f"appearance in its train tours (and PPO's houses); it continues so")
+                self.p = dataclasses.replace(self.p, randomize_appearance=recorded)
+                self.cfg = dataclasses.replace(self.cfg, preset=self.p)
             # a study grows: rows and seeds of earlier invocations stay in its tables
             rows = list(dict.fromkeys(old.get("rows", []) + rows))
             seeds = max(seeds, old.get("seeds", 0))
@@ -224,7 +231,7 @@ class Study:
     # -- stages ----------------------------------------------------------------------------------
 
     def prepare_data(self) -> None:
-        p, w = self.p, str(self.p.workers)
+        p = self.p
         splits = (("train", self.train_dir, p.train_frames, self.cfg.data),
                   ("val", self.val_dir, p.val_frames, self.cfg.val_data))
         # what the command names is checked first: a wrong path fails now, not after a collection
@@ -240,8 +247,7 @@ class Study:
             if given:
                 continue
             self._say(f"== collect {split}: {frames} frames -> {d} ==")
-            self._entl(["collect", "--split", split, "--frames", str(frames), "--workers", w, "--out", str(d),
-                        "--seed", "0", *p.collect_args, *self.quiet], f"collecting {split} data")
+            self._entl(self.collect_argv(split, d, frames), f"collecting {split} data")
         if not self.tok.exists():
             self._say(f"== tokenizer ({p.tokenizer_preset}, {p.tokenizer_steps} steps) -> {self.tok} ==")
             self._entl(["tokenizer", "train", "--data", str(self.train_dir), "--out", str(self.tok), "--preset",
@@ -262,13 +268,22 @@ class Study:
                       f"({FINGERPRINT}), in {len(differ)} shard(s): {'; '.join(differ[:5])}"
                       f"{' ...' if len(differ) > 5 else ''}; recorded in timings.json")
 
+    def collect_argv(self, split: str, out: Path, frames: int) -> list[str]:
+        """The ``entl collect`` command of a split's tours: randomized appearance for ``train`` only,
+        the val tours (the validation loss) in val's own."""
+        p = self.p
+        randomize = ["--randomize-appearance"] if p.randomize_appearance and split == "train" else []
+        return ["collect", "--split", split, "--frames", str(frames), "--workers", str(p.workers), "--out", str(out),
+                "--seed", "0", *p.collect_args, *randomize, *self.quiet]
+
     def train_argv(self, row: str, m: int, d: int, run: Path, resume: bool) -> list[str]:
         p, spec = self.p, ROWS[row]
         extra = [*spec.args, *p.row_args.get(row, ())]
         tail = ["--out", str(run), "--seed", str(m), *self.threads, *self.quiet, *(["--resume"] if resume else [])]
         if spec.kind == "ppo":
             return ["baseline", "train", "--kind", "ppo", "--task", "pointnav", "--frames", str(ppo_frames(p)),
-                    "--device", p.device, *p.ppo_args, *extra, *tail]
+                    "--device", p.device, *(["--randomize-appearance"] if p.randomize_appearance else []),
+                    *p.ppo_args, *extra, *tail]
         from entl.model.config import PRESETS as MODEL_PRESETS
 
         common = ["--data", str(self.train_dir), "--val-data", str(self.val_dir), "--tokenizer", str(self.tok),
